@@ -1,0 +1,2 @@
+//! Criterion benches for kinematics (filled with the kinematics crate).
+fn main() {}

@@ -1,0 +1,4 @@
+//! One module per `suture` subcommand family. Each exposes a clap `Command` (or `Args`) type and
+//! a `run` function returning the process exit code.
+
+pub mod kinematics;

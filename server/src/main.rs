@@ -1,0 +1,54 @@
+//! `suture`: the command-line interface and (with the `[server]` issue) the orchestration server.
+//!
+//! Each subcommand lives in its own module under `cli/`; `main` only parses and dispatches, and
+//! prints the whole error chain on failure. Exit codes: 0 success, 2 bad input (a clear line on
+//! stderr), other codes as each subcommand documents.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cli;
+
+/// suture: autonomous robotic suturing with learning from demonstration.
+#[derive(Debug, Parser)]
+#[command(name = "suture", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Robot models, forward/inverse kinematics, manipulability and experiments.
+    #[command(subcommand)]
+    Kinematics(cli::kinematics::Command),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            // clap prints help/version to stdout with exit 0, usage errors to stderr with 2.
+            let _ = err.print();
+            return if err.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    match run(cli) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Kinematics(cmd) => cli::kinematics::run(cmd),
+    }
+}
