@@ -1,0 +1,175 @@
+//! Manipulability (20)/(29) of the whole chain or of an active joint subset, and its analytic
+//! gradient (31) with SPEC 4's correction.
+
+use crate::error::{Error, Result};
+use crate::linalg::{Cholesky, Col, Rows, gram};
+use crate::robot::Robot;
+use crate::workspace::Workspace;
+
+/// A set of active joints (bit i = joint i). Locked joints keep their value; FK always uses
+/// every joint (thesis 4.2.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ActiveSet(pub(crate) u64);
+
+impl ActiveSet {
+    /// Every joint of an `n`-joint robot.
+    pub fn all(n: usize) -> Self {
+        Self(if n >= 64 { u64::MAX } else { (1u64 << n) - 1 })
+    }
+
+    /// The joints at these 0-based indices.
+    ///
+    /// # Errors
+    /// [`Error::InvalidActiveSet`] for an empty list, an index >= `n`, or a repeated index.
+    pub fn from_indices(indices: &[usize], n: usize) -> Result<Self> {
+        if indices.is_empty() {
+            return Err(Error::InvalidActiveSet {
+                reason: "no joint is active",
+            });
+        }
+        let mut bits = 0u64;
+        for &i in indices {
+            if i >= n || i >= 64 {
+                return Err(Error::InvalidActiveSet {
+                    reason: "a joint index is beyond the robot's joints",
+                });
+            }
+            if bits & (1 << i) != 0 {
+                return Err(Error::InvalidActiveSet {
+                    reason: "a joint index is repeated",
+                });
+            }
+            bits |= 1 << i;
+        }
+        Ok(Self(bits))
+    }
+
+    /// Whether joint `i` is active.
+    pub fn contains(&self, i: usize) -> bool {
+        i < 64 && self.0 & (1 << i) != 0
+    }
+
+    /// Number of active joints.
+    pub fn len(&self) -> usize {
+        self.0.count_ones() as usize
+    }
+
+    /// `true` when no joint is active.
+    pub fn is_empty(&self) -> bool {
+        self.0 == 0
+    }
+
+    /// Active joint indices, ascending.
+    pub fn indices(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..64).filter(|&i| self.0 & (1 << i) != 0)
+    }
+
+    /// The raw bit mask.
+    pub fn bits(&self) -> u64 {
+        self.0
+    }
+
+    pub(crate) fn check(&self, n: usize) -> Result<()> {
+        if self.is_empty() || (n < 64 && self.0 >> n != 0) {
+            return Err(Error::InvalidActiveSet {
+                reason: "the set is empty or names joints the robot does not have",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// `mu = sqrt(det(J_S J_S^T))` over the given rows; 0 when rank-deficient.
+pub(crate) fn mu_of(cols: &[Col], active: u64, rows: Rows) -> f64 {
+    Cholesky::factor(&gram(cols, active, rows, 0.0), rows.len).map_or(0.0, |c| c.sqrt_det())
+}
+
+/// Gradient of `mu_S` with respect to every joint, from the Hessian in `ws` (31), corrected:
+/// `dmu/dq_i = mu * tr((J J^T)^-1 J H_i^T) = mu * sum_j b_j . H_ij` with `b_j = (J J^T)^-1 J_j`.
+/// (The thesis' (31) lacks the factor 1/2 of d sqrt(det)/d det, which the identity
+/// `d(J J^T)/dq_i = H_i J^T + J H_i^T` cancels.) Returns mu; `out` is zero when mu = 0.
+pub(crate) fn mu_gradient(ws: &mut Workspace, active: u64, rows: Rows, out: &mut [f64]) -> f64 {
+    let n = ws.n;
+    let Some(ch) = Cholesky::factor(&gram(&ws.jacobian, active, rows, 0.0), rows.len) else {
+        out.iter_mut().for_each(|x| *x = 0.0);
+        return 0.0;
+    };
+    let mu = ch.sqrt_det();
+    for j in 0..n {
+        if active & (1 << j) == 0 {
+            continue;
+        }
+        let mut b = [0.0; 6];
+        b[..rows.len].copy_from_slice(&ws.jacobian[j][rows.start..rows.start + rows.len]);
+        ch.solve(&mut b);
+        ws.cols[j] = b;
+    }
+    for (i, o) in out.iter_mut().enumerate().take(n) {
+        let mut s = 0.0;
+        for j in 0..n {
+            if active & (1 << j) == 0 {
+                continue;
+            }
+            let h = &ws.hessian[i * n + j];
+            let b = &ws.cols[j];
+            for r in 0..rows.len {
+                s += b[r] * h[rows.start + r];
+            }
+        }
+        *o = mu * s;
+    }
+    mu
+}
+
+impl Robot {
+    /// Manipulability of the whole chain, `mu = sqrt(det(J J^T))` (20)/(29), with the 6 x n
+    /// geometric Jacobian (J J^T, not the thesis' J^T J of (22), which is singular for n > 6).
+    /// Units follow the Jacobian's mixed rows (m and rad); 0 at a singularity.
+    ///
+    /// # Errors
+    /// As [`Robot::forward`].
+    pub fn manipulability(&self, q: &[f64], ws: &mut Workspace) -> Result<f64> {
+        self.manipulability_of(q, ActiveSet::all(self.dof()), ws)
+    }
+
+    /// Manipulability of an active joint subset: `sqrt(det(J_S J_S^T))` with the sub-Jacobian of
+    /// the active columns (locked joints still move the frames through FK).
+    ///
+    /// # Errors
+    /// As [`Robot::forward`], plus [`Error::InvalidActiveSet`].
+    pub fn manipulability_of(
+        &self,
+        q: &[f64],
+        active: ActiveSet,
+        ws: &mut Workspace,
+    ) -> Result<f64> {
+        active.check(self.dof())?;
+        self.jacobian(q, ws)?;
+        Ok(mu_of(&ws.jacobian, active.0, Rows::ALL))
+    }
+
+    /// Analytic gradient `dmu_S/dq` (31, corrected; see the crate docs) into `out` (length n,
+    /// every joint, including locked ones); returns `mu_S`. Computes FK, the Jacobian and the
+    /// Hessian on the way.
+    ///
+    /// # Errors
+    /// As [`Robot::manipulability_of`], plus [`Error::WrongLength`] for `out`.
+    pub fn manipulability_gradient(
+        &self,
+        q: &[f64],
+        active: ActiveSet,
+        ws: &mut Workspace,
+        out: &mut [f64],
+    ) -> Result<f64> {
+        active.check(self.dof())?;
+        if out.len() != self.dof() {
+            return Err(Error::WrongLength {
+                what: "gradient output",
+                expected: self.dof(),
+                actual: out.len(),
+            });
+        }
+        self.hessian(q, ws)?;
+        Ok(mu_gradient(ws, active.0, Rows::ALL, out))
+    }
+}
