@@ -121,8 +121,9 @@ fn jacobian_has_six_rows_and_mu_is_sqrt_det_j_jt() {
         det *= a[c][c];
         for r in c + 1..6 {
             let f = a[r][c] / a[c][c];
-            for k in c..6 {
-                a[r][k] -= f * a[c][k];
+            let pivot = a[c];
+            for (x, p) in a[r].iter_mut().zip(pivot).skip(c) {
+                *x -= f * p;
             }
         }
     }
