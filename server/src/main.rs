@@ -23,6 +23,9 @@ enum Command {
     /// Robot models, forward/inverse kinematics, manipulability and experiments.
     #[command(subcommand)]
     Kinematics(cli::kinematics::Command),
+    /// Suture plans: the default plan, validation, optimisation.
+    #[command(subcommand)]
+    Plan(cli::plan::Command),
 }
 
 fn main() -> ExitCode {
@@ -50,5 +53,6 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Kinematics(cmd) => cli::kinematics::run(cmd),
+        Command::Plan(cmd) => cli::plan::run(cmd),
     }
 }

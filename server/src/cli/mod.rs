@@ -2,3 +2,4 @@
 //! a `run` function returning the process exit code.
 
 pub mod kinematics;
+pub mod plan;

@@ -1,0 +1,548 @@
+//! Plan validation: per-stitch diagnostics with stable snake_case codes.
+
+use serde::{Deserialize, Serialize};
+
+use crate::plan::{Plan, PointKind, Stitch};
+
+/// Minimum distance between points of different stitches (cm): 3 mm.
+pub const MIN_SPACING_CM: f64 = 0.3;
+
+/// Why a plan (or one stitch of it) is not executable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum Code {
+    /// A number is NaN or infinite.
+    NotFinite,
+    /// A size, scale or radius is zero or negative, or an angle out of its range.
+    OutOfRange,
+    /// The incision has zero length.
+    DegenerateIncision,
+    /// A point lies outside the tissue pad.
+    OffTissue,
+    /// A point lies on the incision line.
+    OnIncision,
+    /// Insertion and exit lie on the same side of the incision.
+    SameSide,
+    /// The stitch crosses the incision's line outside the incision.
+    MissesIncision,
+    /// Insertion and exit coincide.
+    ZeroBite,
+    /// The bite is wider than the needle's diameter: the needle cannot join the two points.
+    BiteTooWide,
+    /// The needle would pass deeper than the tissue is thick.
+    TooDeep,
+    /// Two stitches are closer than 3 mm.
+    TooClose,
+    /// The plan has no stitches.
+    NoStitches,
+    /// The cell names a robot the kinematics crate does not know.
+    UnknownRobot,
+    /// No IK solution inside the joint limits for a pose the stitch needs.
+    Unreachable,
+    /// The arm reaches the pose only near a singularity (mu < 0.015).
+    NearSingular,
+    /// The arm reaches the pose only near its joint limits or a singularity (H above the
+    /// threshold).
+    HighCost,
+}
+
+impl Code {
+    /// The stable snake_case name (as in JSON).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Code::NotFinite => "not_finite",
+            Code::OutOfRange => "out_of_range",
+            Code::DegenerateIncision => "degenerate_incision",
+            Code::OffTissue => "off_tissue",
+            Code::OnIncision => "on_incision",
+            Code::SameSide => "same_side",
+            Code::MissesIncision => "misses_incision",
+            Code::ZeroBite => "zero_bite",
+            Code::BiteTooWide => "bite_too_wide",
+            Code::TooDeep => "too_deep",
+            Code::TooClose => "too_close",
+            Code::NoStitches => "no_stitches",
+            Code::UnknownRobot => "unknown_robot",
+            Code::Unreachable => "unreachable",
+            Code::NearSingular => "near_singular",
+            Code::HighCost => "high_cost",
+        }
+    }
+}
+
+impl std::fmt::Display for Code {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One finding: which stitch (or `None` for the plan as a whole), which field, a stable code
+/// and a readable message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Diagnostic {
+    /// Stitch index, or `None` (JSON `null`) for plan-wide findings.
+    pub stitch: Option<usize>,
+    /// The JSON field concerned, e.g. `insertion_cm` or `tissue.width_cm`.
+    pub field: String,
+    /// Stable machine-readable code.
+    pub code: Code,
+    /// Human-readable explanation.
+    pub message: String,
+}
+
+impl Diagnostic {
+    pub(crate) fn new(
+        stitch: Option<usize>,
+        field: impl Into<String>,
+        code: Code,
+        message: impl Into<String>,
+    ) -> Self {
+        Self {
+            stitch,
+            field: field.into(),
+            code,
+            message: message.into(),
+        }
+    }
+}
+
+/// The outcome of validating a plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// True when there are no diagnostics.
+    pub valid: bool,
+    /// All findings, plan-wide first, then by stitch.
+    pub diagnostics: Vec<Diagnostic>,
+}
+
+impl Report {
+    pub(crate) fn from_diagnostics(mut diagnostics: Vec<Diagnostic>) -> Self {
+        // Stable order: plan-wide (None) first, then by stitch; ties keep insertion order.
+        diagnostics.sort_by_key(|d| d.stitch.map_or(0, |s| s + 1));
+        Self {
+            valid: diagnostics.is_empty(),
+            diagnostics,
+        }
+    }
+}
+
+/// Full validation: [`check_geometry`], then (when nothing plan-wide is wrong)
+/// [`crate::check_reachability`] with `settings`.
+///
+/// # Errors
+/// Kinematics input errors that the geometric checks did not already catch (none known).
+pub fn validate(plan: &Plan, settings: crate::ReachSettings) -> crate::Result<Report> {
+    let mut diags = check_geometry(plan);
+    if diags
+        .iter()
+        .all(|d| d.stitch.is_some() || d.code == Code::NoStitches)
+    {
+        let (reach, _) = crate::check_reachability(plan, settings)?;
+        diags.extend(reach);
+    }
+    Ok(Report::from_diagnostics(diags))
+}
+
+fn field(kind: PointKind) -> &'static str {
+    match kind {
+        PointKind::Insertion => "insertion_cm",
+        PointKind::Exit => "exit_cm",
+    }
+}
+
+/// The geometric checks (no kinematics): finite numbers, sizes, points on the tissue, insertion
+/// and exit on opposite sides of the incision and crossing it, a bite the needle can make
+/// within the tissue's thickness, and 3 mm between stitches. Returns the diagnostics.
+pub fn check_geometry(plan: &Plan) -> Vec<Diagnostic> {
+    let mut out = Vec::new();
+    let mut plan_ok = true;
+    for (name, v) in plan.scalar_fields() {
+        if !v.is_finite() {
+            plan_ok = false;
+            out.push(Diagnostic::new(
+                None,
+                name,
+                Code::NotFinite,
+                format!("{v} is not a finite number"),
+            ));
+        }
+    }
+    let positives = [
+        ("tissue.width_cm", plan.tissue.width_cm),
+        ("tissue.height_cm", plan.tissue.height_cm),
+        ("tissue.thickness_mm", plan.tissue.thickness_mm),
+        ("calibration.px_per_cm", plan.calibration.px_per_cm),
+        ("needle.radius_m", plan.needle.radius_m),
+        ("grid_cm", plan.grid_cm),
+    ];
+    for (name, v) in positives {
+        if v.is_finite() && v <= 0.0 {
+            plan_ok = false;
+            out.push(Diagnostic::new(
+                None,
+                name,
+                Code::OutOfRange,
+                format!("must be positive, is {v}"),
+            ));
+        }
+    }
+    for (name, g) in [
+        (
+            "needle.primary_grasp.angle_rad",
+            plan.needle.primary_grasp.angle_rad,
+        ),
+        (
+            "needle.secondary_grasp.angle_rad",
+            plan.needle.secondary_grasp.angle_rad,
+        ),
+    ] {
+        if g.is_finite() && !(0.0..=std::f64::consts::PI).contains(&g) {
+            out.push(Diagnostic::new(
+                None,
+                name,
+                Code::OutOfRange,
+                format!("a body angle on the semicircle must be in [0, pi], is {g}"),
+            ));
+        }
+    }
+    if plan.incision.length_cm() == 0.0 {
+        plan_ok = false;
+        out.push(Diagnostic::new(
+            None,
+            "incision",
+            Code::DegenerateIncision,
+            "start_cm and end_cm coincide",
+        ));
+    }
+    if plan_ok {
+        for (name, p) in [
+            ("incision.start_cm", plan.incision.start_cm),
+            ("incision.end_cm", plan.incision.end_cm),
+        ] {
+            if !plan.on_tissue(p) {
+                out.push(Diagnostic::new(
+                    None,
+                    name,
+                    Code::OffTissue,
+                    format!(
+                        "({}, {}) cm is outside the {} x {} cm tissue",
+                        p[0], p[1], plan.tissue.width_cm, plan.tissue.height_cm
+                    ),
+                ));
+            }
+        }
+    }
+    if plan.stitches.is_empty() {
+        out.push(Diagnostic::new(
+            None,
+            "stitches",
+            Code::NoStitches,
+            "the plan has no stitches",
+        ));
+    }
+    let mut finite = vec![true; plan.stitches.len()];
+    for (i, s) in plan.stitches.iter().enumerate() {
+        for kind in [PointKind::Insertion, PointKind::Exit] {
+            let p = s.point(kind);
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                finite[i] = false;
+                out.push(Diagnostic::new(
+                    Some(i),
+                    field(kind),
+                    Code::NotFinite,
+                    format!("{kind} point has a non-finite coordinate"),
+                ));
+            }
+        }
+        if finite[i] && plan_ok {
+            check_stitch(plan, i, s, &mut out);
+        }
+    }
+    // Spacing between stitches: every pair of points of different stitches.
+    for i in 0..plan.stitches.len() {
+        for j in (i + 1)..plan.stitches.len() {
+            if !(finite[i] && finite[j]) {
+                continue;
+            }
+            for ki in [PointKind::Insertion, PointKind::Exit] {
+                for kj in [PointKind::Insertion, PointKind::Exit] {
+                    let a = plan.stitches[i].point(ki);
+                    let b = plan.stitches[j].point(kj);
+                    let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+                    if d < MIN_SPACING_CM - 1e-9 {
+                        out.push(Diagnostic::new(
+                            Some(j),
+                            field(kj),
+                            Code::TooClose,
+                            format!(
+                                "{kj} point is {:.1} mm from the {ki} point of stitch {i} (minimum 3 mm)",
+                                d * 10.0
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+fn check_stitch(plan: &Plan, i: usize, s: &Stitch, out: &mut Vec<Diagnostic>) {
+    let mut on = true;
+    for kind in [PointKind::Insertion, PointKind::Exit] {
+        let p = s.point(kind);
+        if !plan.on_tissue(p) {
+            on = false;
+            out.push(Diagnostic::new(
+                Some(i),
+                field(kind),
+                Code::OffTissue,
+                format!(
+                    "{kind} point ({}, {}) cm is outside the {} x {} cm tissue",
+                    p[0], p[1], plan.tissue.width_cm, plan.tissue.height_cm
+                ),
+            ));
+        }
+    }
+    let si = plan.incision.side(s.insertion_cm);
+    let se = plan.incision.side(s.exit_cm);
+    // Side values are cross products (cm^2) with the incision vector: scale to a distance.
+    let len = plan.incision.length_cm();
+    let tol = 1e-6 * len;
+    if si.abs() <= tol {
+        out.push(Diagnostic::new(
+            Some(i),
+            "insertion_cm",
+            Code::OnIncision,
+            "insertion point lies on the incision",
+        ));
+    }
+    if se.abs() <= tol {
+        out.push(Diagnostic::new(
+            Some(i),
+            "exit_cm",
+            Code::OnIncision,
+            "exit point lies on the incision",
+        ));
+    }
+    if si.abs() > tol && se.abs() > tol {
+        if si.signum() == se.signum() {
+            out.push(Diagnostic::new(
+                Some(i),
+                "exit_cm",
+                Code::SameSide,
+                "insertion and exit points lie on the same side of the incision",
+            ));
+        } else {
+            // Where the segment insertion -> exit crosses the incision's line.
+            let w = si / (si - se);
+            let c = [
+                s.insertion_cm[0] + w * (s.exit_cm[0] - s.insertion_cm[0]),
+                s.insertion_cm[1] + w * (s.exit_cm[1] - s.insertion_cm[1]),
+            ];
+            let t = plan.incision.project(c);
+            if !(-1e-9..=1.0 + 1e-9).contains(&t) {
+                out.push(Diagnostic::new(
+                    Some(i),
+                    "insertion_cm",
+                    Code::MissesIncision,
+                    format!(
+                        "the stitch crosses the incision's line {:.1} cm beyond its end",
+                        (if t < 0.0 { -t } else { t - 1.0 }) * len
+                    ),
+                ));
+            }
+        }
+    }
+    let bite_cm = s.bite_cm();
+    let r_cm = plan.needle.radius_m * 100.0;
+    if bite_cm == 0.0 {
+        out.push(Diagnostic::new(
+            Some(i),
+            "exit_cm",
+            Code::ZeroBite,
+            "insertion and exit points coincide",
+        ));
+    } else if bite_cm > 2.0 * r_cm {
+        out.push(Diagnostic::new(
+            Some(i),
+            "exit_cm",
+            Code::BiteTooWide,
+            format!(
+                "insertion and exit are {:.1} mm apart; a needle of radius {:.1} mm spans at most {:.1} mm",
+                bite_cm * 10.0,
+                r_cm * 10.0,
+                2.0 * r_cm * 10.0
+            ),
+        ));
+    } else if on {
+        // The needle's lowest point: r - sqrt(r^2 - (bite/2)^2) below the surface.
+        let h = (r_cm * r_cm - bite_cm * bite_cm / 4.0).sqrt();
+        let depth_mm = (r_cm - h) * 10.0;
+        if depth_mm > plan.tissue.thickness_mm {
+            out.push(Diagnostic::new(
+                Some(i),
+                "exit_cm",
+                Code::TooDeep,
+                format!(
+                    "the needle would pass {depth_mm:.1} mm deep, the tissue is {:.1} mm thick",
+                    plan.tissue.thickness_mm
+                ),
+            ));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn codes(p: &Plan) -> Vec<(Option<usize>, String, Code)> {
+        check_geometry(p)
+            .into_iter()
+            .map(|d| (d.stitch, d.field, d.code))
+            .collect()
+    }
+
+    #[test]
+    fn default_is_geometrically_valid() {
+        assert_eq!(codes(&Plan::default_plan()), vec![]);
+    }
+
+    // Table: (edit, expected findings), each computed by hand from the default geometry
+    // (incision y = 4 from x = 1 to 11, insertions at y = 4.5, exits at 3.5, x = 1.5 + i).
+    #[test]
+    fn geometry_table() {
+        type Edit = fn(&mut Plan);
+        type Case = (&'static str, Edit, Vec<(Option<usize>, &'static str, Code)>);
+        let cases: Vec<Case> = vec![
+            (
+                "nan",
+                |p| p.stitches[2].insertion_cm[0] = f64::NAN,
+                vec![(Some(2), "insertion_cm", Code::NotFinite)],
+            ),
+            (
+                "off",
+                |p| p.tissue.width_cm = 10.4,
+                vec![
+                    (None, "incision.end_cm", Code::OffTissue),
+                    (Some(9), "insertion_cm", Code::OffTissue),
+                    (Some(9), "exit_cm", Code::OffTissue),
+                ],
+            ),
+            (
+                "same side",
+                |p| p.stitches[3].exit_cm = [4.5, 4.8],
+                vec![(Some(3), "exit_cm", Code::SameSide)],
+            ),
+            (
+                "on line",
+                |p| p.stitches[3].exit_cm = [4.5, 4.0],
+                vec![(Some(3), "exit_cm", Code::OnIncision)],
+            ),
+            (
+                "misses",
+                |p| {
+                    p.stitches[9].insertion_cm = [11.8, 4.5];
+                    p.stitches[9].exit_cm = [11.8, 3.5];
+                },
+                vec![(Some(9), "insertion_cm", Code::MissesIncision)],
+            ),
+            // 2.5 mm between the insertions of stitches 4 and 5 (and between their exits).
+            (
+                "close",
+                |p| {
+                    p.stitches[5].insertion_cm = [5.75, 4.5];
+                    p.stitches[5].exit_cm = [5.75, 3.5];
+                },
+                vec![
+                    (Some(5), "insertion_cm", Code::TooClose),
+                    (Some(5), "exit_cm", Code::TooClose),
+                ],
+            ),
+            // 3 mm exactly is allowed.
+            (
+                "3mm ok",
+                |p| {
+                    p.stitches[5].insertion_cm = [5.8, 4.5];
+                    p.stitches[5].exit_cm = [5.8, 3.5];
+                },
+                vec![],
+            ),
+            (
+                "wide",
+                |p| p.stitches[1].exit_cm = [2.5, 2.0],
+                vec![(Some(1), "exit_cm", Code::BiteTooWide)],
+            ),
+            (
+                "zero",
+                |p| p.stitches[1].exit_cm = p.stitches[1].insertion_cm,
+                vec![
+                    (Some(1), "exit_cm", Code::SameSide),
+                    (Some(1), "exit_cm", Code::ZeroBite),
+                ],
+            ),
+            // Bite 16 mm with r = 8.5 mm: depth = 8.5 - sqrt(72.25 - 64) = 5.63 mm > 5 mm.
+            (
+                "deep",
+                |p| {
+                    p.tissue.thickness_mm = 5.0;
+                    p.stitches[1].insertion_cm = [2.5, 4.8];
+                    p.stitches[1].exit_cm = [2.5, 3.2];
+                },
+                vec![(Some(1), "exit_cm", Code::TooDeep)],
+            ),
+            (
+                "width",
+                |p| p.tissue.width_cm = -1.0,
+                vec![(None, "tissue.width_cm", Code::OutOfRange)],
+            ),
+            (
+                "yaw nan",
+                |p| p.calibration.yaw_rad = f64::INFINITY,
+                vec![(None, "calibration.yaw_rad", Code::NotFinite)],
+            ),
+            (
+                "incision",
+                |p| p.incision.end_cm = p.incision.start_cm,
+                vec![(None, "incision", Code::DegenerateIncision)],
+            ),
+            (
+                "empty",
+                |p| p.stitches.clear(),
+                vec![(None, "stitches", Code::NoStitches)],
+            ),
+        ];
+        for (name, edit, want) in cases {
+            let mut p = Plan::default_plan();
+            edit(&mut p);
+            let want: Vec<_> = want
+                .into_iter()
+                .map(|(s, f, c)| (s, f.to_owned(), c))
+                .collect();
+            assert_eq!(codes(&p), want, "case {name}");
+        }
+    }
+
+    #[test]
+    fn codes_serialize_snake_case() {
+        let d = Diagnostic::new(Some(1), "exit_cm", Code::TooClose, "m");
+        let v = serde_json::to_value(&d).unwrap();
+        assert_eq!(
+            v,
+            serde_json::json!({"stitch": 1, "field": "exit_cm", "code": "too_close", "message": "m"})
+        );
+        for c in [
+            Code::NotFinite,
+            Code::MissesIncision,
+            Code::HighCost,
+            Code::NearSingular,
+        ] {
+            assert_eq!(
+                serde_json::to_value(c).unwrap(),
+                serde_json::Value::String(c.as_str().to_owned())
+            );
+        }
+    }
+}

@@ -1,0 +1,139 @@
+//! `suture plan default|validate|optimize`: suture plan files.
+//!
+//! Exit codes: `validate` exits 0 for a valid plan, 1 for an invalid one, 2 when the file is
+//! not a plan (unreadable, not JSON, wrong shape or version). `default` and `optimize` exit 0,
+//! or 2 on bad input.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use suture_planner::{OptimizeSettings, Plan, ReachSettings, Report, optimize, validate};
+
+/// Plan subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Print the default plan (10 stitches along a 10 cm incision) as JSON.
+    Default,
+    /// Check a plan: geometry, then reachability of every stitch for its arms.
+    Validate {
+        /// Plan file (JSON).
+        file: PathBuf,
+        /// Print `{"valid": bool, "diagnostics": [...]}` instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Move and turn stitches within bounds to lower the arms' summed cost H; prints the
+    /// improved plan (stdout) and the per-stitch cost table (stderr).
+    Optimize {
+        /// Plan file (JSON).
+        file: PathBuf,
+        /// Print one JSON object `{"plan", "costs", "before_total", "after_total"}` instead.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn read_plan(path: &Path) -> anyhow::Result<Plan> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Plan::from_json(&text).with_context(|| format!("reading plan {}", path.display()))
+}
+
+/// Runs a plan subcommand.
+pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
+    let mut out = std::io::stdout().lock();
+    match cmd {
+        Command::Default => {
+            writeln!(out, "{}", Plan::default_plan().to_json_pretty()?)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Validate { file, json } => {
+            let plan = read_plan(&file)?;
+            let report =
+                validate(&plan, ReachSettings::default()).context("validating the plan")?;
+            if json {
+                writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
+            } else {
+                print_report(&mut out, &file, &plan, &report)?;
+            }
+            Ok(if report.valid {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Optimize { file, json } => {
+            let plan = read_plan(&file)?;
+            let o = optimize(&plan, &OptimizeSettings::default()).context("optimising the plan")?;
+            if json {
+                writeln!(out, "{}", serde_json::to_string_pretty(&o)?)?;
+            } else {
+                writeln!(out, "{}", o.plan.to_json_pretty()?)?;
+                let mut err = std::io::stderr().lock();
+                writeln!(
+                    err,
+                    "{:>6}  {:>10}  {:>10}  {:>9}  {:>8}",
+                    "stitch", "H before", "H after", "shift cm", "turn deg"
+                )?;
+                for c in &o.costs {
+                    writeln!(
+                        err,
+                        "{:>6}  {:>10.4}  {:>10.4}  {:>9.2}  {:>8.1}",
+                        c.stitch,
+                        c.before,
+                        c.after,
+                        c.shift_cm,
+                        c.turn_rad.to_degrees()
+                    )?;
+                }
+                writeln!(
+                    err,
+                    "{:>6}  {:>10.4}  {:>10.4}",
+                    "total", o.before_total, o.after_total
+                )?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_report(
+    out: &mut impl Write,
+    file: &Path,
+    plan: &Plan,
+    report: &Report,
+) -> anyhow::Result<()> {
+    if report.valid {
+        writeln!(
+            out,
+            "{}: valid ({} stitches)",
+            file.display(),
+            plan.stitches.len()
+        )?;
+        return Ok(());
+    }
+    writeln!(
+        out,
+        "{}: invalid ({} diagnostics)",
+        file.display(),
+        report.diagnostics.len()
+    )?;
+    writeln!(
+        out,
+        "{:>6}  {:<24}  {:<18}  message",
+        "stitch", "field", "code"
+    )?;
+    for d in &report.diagnostics {
+        let stitch = d.stitch.map_or_else(|| "-".to_owned(), |s| s.to_string());
+        writeln!(
+            out,
+            "{stitch:>6}  {:<24}  {:<18}  {}",
+            d.field,
+            d.code.as_str(),
+            d.message
+        )?;
+    }
+    Ok(())
+}
