@@ -243,8 +243,8 @@ fn ramp(robot: &Robot) -> anyhow::Result<()> {
     let mut prev_dq = vec![0.0; q.len()];
     let mut last: Option<Speed> = None;
     let mut peak: f64 = 0.0;
-    println!("| t (s) | v (m/s) | switch         | largest joint-velocity jump (rad/s) |");
-    println!("|-------|---------|----------------|-------------------------------------|");
+    println!("| t (s) | v (m/s) | switch           | largest joint-velocity jump (rad/s) |");
+    println!("|-------|---------|------------------|-------------------------------------|");
     for k in 0..=steps {
         let v = 0.15 - 0.30 * k as f64 / steps as f64;
         let twist = [v, 0.0, 0.0, 0.0, 0.0, 0.0];
@@ -262,7 +262,7 @@ fn ramp(robot: &Robot) -> anyhow::Result<()> {
                 .fold(0.0, f64::max);
             peak = peak.max(jump);
             println!(
-                "| {:5.3} | {v:7.3} | {:>6} -> {:<6}| {jump:35.3} |",
+                "| {:5.3} | {v:7.3} | {:>6} -> {:<6} | {jump:35.3} |",
                 k as f64 * dt,
                 prev.as_str(),
                 r.used.as_str()
