@@ -6,38 +6,85 @@ SHELL := bash
 CARGO ?= cargo
 SUTURE_CACHE ?= $(HOME)/.cache/suture
 export SUTURE_CACHE
+PYTHON ?= python3
 
-.PHONY: run test build bench lint fmt setup-rust test-rust
+# libtorch for the `torch` feature (SPEC §9): taken from PyPI's torch wheel, trimmed to what tch
+# links, cached at a stable path (torch-sys rebuilds when LIBTORCH changes). Binaries find it
+# through an rpath that build.rs scripts add from LIBTORCH, so no LD_LIBRARY_PATH is needed.
+LIBTORCH_VERSION := 2.13.0
+LIBTORCH_DIR := $(SUTURE_CACHE)/libtorch-$(LIBTORCH_VERSION)
+LIBTORCH_PIP := torch==$(LIBTORCH_VERSION) nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
+export LIBTORCH := $(LIBTORCH_DIR)/torch
+# Full torch in a venv, for the Python reference trainer and the Rust/Python interop test.
+TORCH_VENV := $(SUTURE_CACHE)/venv-torch
+export SUTURE_TORCH_PYTHON := $(TORCH_VENV)/bin/python
+TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch
+# Python mcap/mcap-ros2-support/pyarrow/numpy for the recordings interop tests (skipped when unset).
+RECORDINGS_VENV := $(SUTURE_CACHE)/venv-recordings
+export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
+
+.PHONY: run test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
 
 ## run: build the release binary and start suture (see README for what it shows today).
 run: build
 	./target/release/suture kinematics experiment --robot panda-wrist
 
 ## test: formatting, clippy -D warnings, and every test suite.
-test: lint test-rust
+test: setup-recordings-venv lint test-rust
 	@echo "make test: all suites passed"
 
 ## build: the release `suture` binary with every feature.
-build: setup-rust
-	$(CARGO) build --release -p suture-server --bin suture
+build: setup-rust setup-libtorch
+	$(CARGO) build --release -p suture-server --bin suture --features torch
 
 ## bench: criterion benchmarks (numbers print as ns per call).
-bench: setup-rust
+bench: setup-rust setup-libtorch setup-torch-venv
 	$(CARGO) bench -p suture-kinematics
+	$(CARGO) bench -p suture-lfd --features torch
 
 ## lint: rustfmt check and clippy with warnings as errors.
-lint: setup-rust
+lint: setup-rust setup-libtorch
 	$(CARGO) fmt --all -- --check
-	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	$(CARGO) clippy --workspace --all-targets $(TORCH_FEATURES) -- -D warnings
+	# The crates with a `torch` feature must also be clean without it (plain `cargo build`).
+	$(CARGO) clippy -p suture-lfd -p suture-server --all-targets -- -D warnings
 
 fmt:
 	$(CARGO) fmt --all
 
-test-rust: setup-rust
-	$(CARGO) test --workspace
+test-rust: setup-rust setup-libtorch setup-torch-venv
+	$(CARGO) test --workspace $(TORCH_FEATURES)
 
 # The toolchain comes with rustup; rustfmt and clippy are components of it.
 setup-rust:
 	@command -v $(CARGO) >/dev/null || { echo "cargo not found: install Rust with rustup" >&2; exit 1; }
 	@$(CARGO) fmt --version >/dev/null 2>&1 || rustup component add rustfmt
 	@$(CARGO) clippy --version >/dev/null 2>&1 || rustup component add clippy
+
+setup-libtorch: $(LIBTORCH_DIR)/.complete
+$(LIBTORCH_DIR)/.complete:
+	rm -rf "$(LIBTORCH_DIR).download" "$(LIBTORCH_DIR)"
+	nice $(PYTHON) -m pip install --quiet --no-deps --target "$(LIBTORCH_DIR).download" $(LIBTORCH_PIP)
+	d="$(LIBTORCH_DIR).download"; o="$(LIBTORCH_DIR)"; \
+	mkdir -p "$$o/torch/lib" "$$o/nvidia/cu13/lib"; \
+	mv "$$d/torch/include" "$$o/torch/include"; \
+	for f in libtorch_cpu.so libtorch.so libc10.so libgomp.so.1; do mv "$$d/torch/lib/$$f" "$$o/torch/lib/"; done; \
+	cp "$$d/torch/version.py" "$$o/torch/"; \
+	for f in libcudart.so.13 libcupti.so.13; do mv "$$d/nvidia/cu13/lib/$$f" "$$o/nvidia/cu13/lib/"; done; \
+	rm -rf "$$d"
+	touch "$@"
+
+setup-torch-venv: $(TORCH_VENV)/.complete
+$(TORCH_VENV)/.complete:
+	rm -rf "$(TORCH_VENV)"
+	$(PYTHON) -m venv "$(TORCH_VENV)"
+	nice "$(TORCH_VENV)/bin/python" -m pip install --quiet torch==$(LIBTORCH_VERSION) pyarrow numpy
+	touch "$@"
+
+setup-recordings-venv: $(RECORDINGS_VENV)/.complete
+$(RECORDINGS_VENV)/.complete:
+	rm -rf "$(RECORDINGS_VENV)"
+	$(PYTHON) -m venv "$(RECORDINGS_VENV)"
+	nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
+	touch "$@"
+

@@ -97,7 +97,7 @@ fn hessian_gradient(c: &mut Criterion) {
                 black_box(ws.hessian_at(0, 1)[0])
             })
         });
-        g.bench_function(format!("hessian+dmu/{label}"), |b| {
+        g.bench_function(format!("fk+jacobian+dmu/{label}"), |b| {
             b.iter(|| {
                 black_box(
                     robot

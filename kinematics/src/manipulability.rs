@@ -2,7 +2,7 @@
 //! gradient (31) with SPEC 4's correction.
 
 use crate::error::{Error, Result};
-use crate::linalg::{Cholesky, Col, Rows, gram};
+use crate::linalg::{Cholesky, Col, Rows, cross, gram};
 use crate::robot::Robot;
 use crate::workspace::Workspace;
 
@@ -84,39 +84,55 @@ pub(crate) fn mu_of(cols: &[Col], active: u64, rows: Rows) -> f64 {
     Cholesky::factor(&gram(cols, active, rows, 0.0), rows.len).map_or(0.0, |c| c.sqrt_det())
 }
 
-/// Gradient of `mu_S` with respect to every joint, from the Hessian in `ws` (31), corrected:
-/// `dmu/dq_i = mu * tr((J J^T)^-1 J H_i^T) = mu * sum_j b_j . H_ij` with `b_j = (J J^T)^-1 J_j`.
-/// (The thesis' (31) lacks the factor 1/2 of d sqrt(det)/d det, which the identity
-/// `d(J J^T)/dq_i = H_i J^T + J H_i^T` cancels.) Returns mu; `out` is zero when mu = 0.
-pub(crate) fn mu_gradient(ws: &mut Workspace, active: u64, rows: Rows, out: &mut [f64]) -> f64 {
+/// Gradient of `mu_S` with respect to every joint (31), corrected:
+/// `dmu/dq_i = mu * tr((J J^T)^-1 J H_i^T) = mu * sum_{j in S} b_j . H_ij`, with
+/// `b_j = (J J^T)^-1 J_j`. (The thesis' (31) lacks the factor 1/2 of d sqrt(det)/d det, which the
+/// identity `d(J J^T)/dq_i = H_i J^T + J H_i^T` cancels.)
+///
+/// The Hessian never has to be formed: with `H_ij = [w_min(i,j) x v_max(i,j); i < j ? w_i x w_j : 0]`
+/// (see [`Robot::hessian`]) and `a . (b x c) = b . (c x a)`,
+/// `sum_j b_j . H_ij = w_i . sum_{j >= i} (v_j x b_j^lin + w_j x b_j^ang)
+///                   + v_i . sum_{j < i} (b_j^lin x w_j)`,
+/// a suffix and a prefix sum: O(n) after the n solves, instead of O(n^2).
+/// Needs FK and the Jacobian in `ws`. Returns mu; `out` is zero when mu = 0.
+pub(crate) fn mu_gradient(ws: &mut Workspace, active: u64, out: &mut [f64]) -> f64 {
     let n = ws.n;
-    let Some(ch) = Cholesky::factor(&gram(&ws.jacobian, active, rows, 0.0), rows.len) else {
+    let Some(ch) = Cholesky::factor(&gram(&ws.jacobian, active, Rows::ALL, 0.0), 6) else {
         out.iter_mut().for_each(|x| *x = 0.0);
         return 0.0;
     };
     let mu = ch.sqrt_det();
     for j in 0..n {
         if active & (1 << j) == 0 {
+            ws.cols[j] = [0.0; 6];
             continue;
         }
-        let mut b = [0.0; 6];
-        b[..rows.len].copy_from_slice(&ws.jacobian[j][rows.start..rows.start + rows.len]);
+        let mut b = ws.jacobian[j];
         ch.solve(&mut b);
         ws.cols[j] = b;
     }
-    for (i, o) in out.iter_mut().enumerate().take(n) {
-        let mut s = 0.0;
-        for j in 0..n {
-            if active & (1 << j) == 0 {
-                continue;
-            }
-            let h = &ws.hessian[i * n + j];
-            let b = &ws.cols[j];
-            for r in 0..rows.len {
-                s += b[r] * h[rows.start + r];
-            }
+    // Suffix sums, from the tip down: S_i = sum_{j >= i} (v_j x b_j^lin + w_j x b_j^ang).
+    let mut suffix = [0.0; 3];
+    for i in (0..n).rev() {
+        let (c, b) = (&ws.jacobian[i], &ws.cols[i]);
+        let t1 = cross(&[c[0], c[1], c[2]], &[b[0], b[1], b[2]]);
+        let t2 = cross(&[c[3], c[4], c[5]], &[b[3], b[4], b[5]]);
+        for r in 0..3 {
+            suffix[r] += t1[r] + t2[r];
         }
-        *o = mu * s;
+        let w = &ws.axes[i];
+        out[i] = w[0] * suffix[0] + w[1] * suffix[1] + w[2] * suffix[2];
+    }
+    // Prefix sums, from the base up: P_i = sum_{j < i} b_j^lin x w_j.
+    let mut prefix = [0.0; 3];
+    for (i, o) in out.iter_mut().enumerate().take(n) {
+        let c = &ws.jacobian[i];
+        *o = mu * (*o + c[0] * prefix[0] + c[1] * prefix[1] + c[2] * prefix[2]);
+        let b = &ws.cols[i];
+        let t = cross(&[b[0], b[1], b[2]], &ws.axes[i]);
+        for r in 0..3 {
+            prefix[r] += t[r];
+        }
     }
     mu
 }
@@ -149,8 +165,8 @@ impl Robot {
     }
 
     /// Analytic gradient `dmu_S/dq` (31, corrected; see the crate docs) into `out` (length n,
-    /// every joint, including locked ones); returns `mu_S`. Computes FK, the Jacobian and the
-    /// Hessian on the way.
+    /// every joint, including locked ones); returns `mu_S`. Computes FK and the Jacobian on the
+    /// way; the Hessian terms are summed in O(n) without forming the Hessian.
     ///
     /// # Errors
     /// As [`Robot::manipulability_of`], plus [`Error::WrongLength`] for `out`.
@@ -169,7 +185,7 @@ impl Robot {
                 actual: out.len(),
             });
         }
-        self.hessian(q, ws)?;
-        Ok(mu_gradient(ws, active.0, Rows::ALL, out))
+        self.jacobian(q, ws)?;
+        Ok(mu_gradient(ws, active.0, out))
     }
 }

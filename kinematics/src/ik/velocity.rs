@@ -294,9 +294,8 @@ impl VelocityIk {
         }
         // (27)-(28): + (I - J^+ J) k dmu/dq.
         if self.nullspace_gain > 0.0 {
-            robot.hessian_from_jacobian(ws);
             let mut g = std::mem::take(&mut ws.grad);
-            mu_gradient(ws, active, Rows::ALL, &mut g);
+            mu_gradient(ws, active, &mut g);
             for (i, gi) in g.iter_mut().enumerate() {
                 *gi = if active & (1 << i) != 0 {
                     *gi * self.nullspace_gain

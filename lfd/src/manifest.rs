@@ -1,0 +1,352 @@
+//! `model.json`: the manifest beside every model file (format `suture-lfd/1`).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// The manifest format version this crate reads and writes.
+pub const FORMAT: &str = "suture-lfd/1";
+
+/// Which code runs the model file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// A TorchScript module (`model.pt`) run through libtorch.
+    Torchscript,
+    /// A contextual ProMP (native; parameters in a JSON file).
+    Promp,
+    /// A goal-conditioned DMP (native; parameters in a JSON file).
+    Dmp,
+}
+
+impl Backend {
+    /// The name used in manifests and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Backend::Torchscript => "torchscript",
+            Backend::Promp => "promp",
+            Backend::Dmp => "dmp",
+        }
+    }
+}
+
+/// What the model's output holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputKind {
+    /// `D` values per time: the mean joint angles.
+    Mean,
+    /// `2D` values per time: the mean, then the log standard deviation.
+    MeanLogstd,
+}
+
+/// One entry of the condition vector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConditionField {
+    /// Field name, e.g. `insertion_x` (the export's column is `cond_<name>`).
+    pub name: String,
+    /// Unit, e.g. `m` or `rad`.
+    pub unit: String,
+}
+
+/// Normalisation statistics: the model sees `(c - condition_mean) / condition_std` and returns
+/// `(q - q_mean) / q_std`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Normalization {
+    /// Mean of each condition field (length C).
+    pub condition_mean: Vec<f64>,
+    /// Standard deviation of each condition field (length C, all > 0).
+    pub condition_std: Vec<f64>,
+    /// Mean of each joint (length dof), radians.
+    pub q_mean: Vec<f64>,
+    /// Standard deviation of each joint (length dof, all > 0), radians.
+    pub q_std: Vec<f64>,
+}
+
+impl Normalization {
+    /// The identity normalisation (means 0, standard deviations 1).
+    pub fn identity(conditions: usize, dof: usize) -> Self {
+        Normalization {
+            condition_mean: vec![0.0; conditions],
+            condition_std: vec![1.0; conditions],
+            q_mean: vec![0.0; dof],
+            q_std: vec![1.0; dof],
+        }
+    }
+}
+
+/// Where the model came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The program that trained it, e.g. `suture-lfd 0.1.0 cnmp` or `train_cnmp.py`.
+    pub trainer: String,
+    /// SHA-256 (hex) of the training data file.
+    pub dataset_sha256: String,
+    /// Number of demonstrations used.
+    pub episodes: usize,
+    /// Creation time, RFC 3339 (UTC).
+    pub created: String,
+}
+
+/// The `model.json` manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Motion primitive, e.g. `insert`.
+    pub primitive: String,
+    /// Arm, `primary` or `secondary`.
+    pub arm: String,
+    /// Backend that runs `file`.
+    pub backend: Backend,
+    /// Model file, relative to the manifest's folder (no path separators).
+    pub file: String,
+    /// Number of joints produced.
+    pub dof: usize,
+    /// Joint names (length dof).
+    pub joint_names: Vec<String>,
+    /// Condition fields, in vector order.
+    pub condition: Vec<ConditionField>,
+    /// Duration of the trajectory at t = 1, seconds.
+    pub duration_s: f64,
+    /// Output kind.
+    pub output: OutputKind,
+    /// Normalisation statistics.
+    pub normalization: Normalization,
+    /// Training provenance.
+    pub provenance: Provenance,
+}
+
+impl Manifest {
+    /// Reads and validates `path` (a `model.json`).
+    ///
+    /// # Errors
+    /// [`Error::Io`], [`Error::ManifestJson`] (schema), [`Error::Manifest`] (consistency).
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let manifest: Manifest =
+            serde_json::from_str(&text).map_err(|source| Error::ManifestJson {
+                path: path.to_owned(),
+                source,
+            })?;
+        manifest.validate()?;
+        Ok(manifest)
+    }
+
+    /// Writes the manifest as pretty JSON.
+    ///
+    /// # Errors
+    /// [`Error::Io`].
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(|source| Error::ManifestJson {
+            path: path.to_owned(),
+            source,
+        })?;
+        std::fs::write(path, text + "\n").map_err(|e| Error::io(path, e))
+    }
+
+    /// Number of condition fields C.
+    pub fn conditions(&self) -> usize {
+        self.condition.len()
+    }
+
+    /// Checks everything the schema cannot: format version, lengths, positive stds, finite
+    /// numbers, a plain file name.
+    ///
+    /// # Errors
+    /// [`Error::Manifest`] naming the first problem.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Manifest(m));
+        if self.format != FORMAT {
+            return bad(format!(
+                "format is {:?}, this build reads {FORMAT:?}",
+                self.format
+            ));
+        }
+        if self.dof == 0 {
+            return bad("dof is 0".into());
+        }
+        if self.primitive.is_empty() || self.arm.is_empty() {
+            return bad("primitive and arm must be non-empty".into());
+        }
+        if self.file.is_empty()
+            || self.file.contains('/')
+            || self.file.contains('\\')
+            || self.file == ".."
+        {
+            return bad(format!(
+                "file {:?} must be a plain file name beside model.json",
+                self.file
+            ));
+        }
+        if self.joint_names.len() != self.dof {
+            return bad(format!(
+                "{} joint_names for dof {}",
+                self.joint_names.len(),
+                self.dof
+            ));
+        }
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
+            return bad(format!("duration_s {} must be > 0", self.duration_s));
+        }
+        let n = &self.normalization;
+        let c = self.conditions();
+        for (name, v, len, std) in [
+            ("condition_mean", &n.condition_mean, c, false),
+            ("condition_std", &n.condition_std, c, true),
+            ("q_mean", &n.q_mean, self.dof, false),
+            ("q_std", &n.q_std, self.dof, true),
+        ] {
+            if v.len() != len {
+                return bad(format!(
+                    "normalization.{name} has {} values, expected {len}",
+                    v.len()
+                ));
+            }
+            if let Some((i, x)) = v
+                .iter()
+                .enumerate()
+                .find(|(_, x)| !x.is_finite() || (std && **x <= 0.0))
+            {
+                return bad(format!(
+                    "normalization.{name}[{i}] = {x} (must be finite{})",
+                    if std { " and > 0" } else { "" }
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Normalises a physical condition into `out` (both length C).
+    pub(crate) fn normalize_condition(&self, c: &[f64], out: &mut [f64]) {
+        let n = &self.normalization;
+        for (((o, x), m), s) in out
+            .iter_mut()
+            .zip(c)
+            .zip(&n.condition_mean)
+            .zip(&n.condition_std)
+        {
+            *o = (x - m) / s;
+        }
+    }
+}
+
+/// Current UTC time as RFC 3339 (seconds), without a date crate.
+pub fn now_rfc3339() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    // Civil from days (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let y = yoe + era * 400;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = if m <= 2 { y + 1 } else { y };
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn sample() -> Manifest {
+        Manifest {
+            format: FORMAT.into(),
+            primitive: "insert".into(),
+            arm: "primary".into(),
+            backend: Backend::Promp,
+            file: "model.json.promp".into(),
+            dof: 2,
+            joint_names: vec!["j0".into(), "j1".into()],
+            condition: vec![ConditionField {
+                name: "insertion_x".into(),
+                unit: "m".into(),
+            }],
+            duration_s: 4.0,
+            output: OutputKind::Mean,
+            normalization: Normalization::identity(1, 2),
+            provenance: Provenance {
+                trainer: "test".into(),
+                dataset_sha256: "00".into(),
+                episodes: 1,
+                created: now_rfc3339(),
+            },
+        }
+    }
+
+    #[test]
+    fn contract_example_parses() {
+        let text = r#"{"format": "suture-lfd/1", "primitive": "insert", "arm": "primary",
+            "backend": "torchscript", "file": "model.pt", "dof": 2, "joint_names": ["a", "b"],
+            "condition": [{"name": "insertion_x", "unit": "m"}], "duration_s": 4.0,
+            "output": "mean_logstd",
+            "normalization": {"condition_mean": [0.1], "condition_std": [0.2],
+                              "q_mean": [0, 0], "q_std": [1, 1]},
+            "provenance": {"trainer": "x", "dataset_sha256": "ab", "episodes": 40,
+                           "created": "2026-01-01T00:00:00Z"}}"#;
+        let m: Manifest = serde_json::from_str(text).unwrap();
+        m.validate().unwrap();
+        assert_eq!(m.backend, Backend::Torchscript);
+        assert_eq!(m.output, OutputKind::MeanLogstd);
+        // Round trip.
+        let back: Manifest = serde_json::from_str(&serde_json::to_string(&m).unwrap()).unwrap();
+        assert_eq!(back, m);
+    }
+
+    #[test]
+    fn validation_names_the_problem() {
+        let check = |f: &dyn Fn(&mut Manifest), needle: &str| {
+            let mut m = sample();
+            f(&mut m);
+            let err = m.validate().unwrap_err().to_string();
+            assert!(err.contains(needle), "{err:?} lacks {needle:?}");
+        };
+        check(&|m| m.format = "suture-lfd/2".into(), "format");
+        check(
+            &|m| m.joint_names.pop().map(drop).unwrap_or(()),
+            "joint_names",
+        );
+        check(&|m| m.normalization.q_std[1] = 0.0, "q_std[1]");
+        check(
+            &|m| m.normalization.condition_mean.push(1.0),
+            "condition_mean",
+        );
+        check(&|m| m.file = "../x.pt".into(), "plain file name");
+        check(&|m| m.duration_s = -1.0, "duration_s");
+    }
+
+    #[test]
+    fn unknown_fields_and_backends_are_rejected() {
+        let mut v = serde_json::to_value(sample()).unwrap();
+        v["backend"] = "onnx".into();
+        assert!(serde_json::from_value::<Manifest>(v).is_err());
+        let mut v = serde_json::to_value(sample()).unwrap();
+        v["extra"] = 1.into();
+        assert!(serde_json::from_value::<Manifest>(v).is_err());
+    }
+
+    #[test]
+    fn rfc3339_shape() {
+        let s = now_rfc3339();
+        assert_eq!(s.len(), 20, "{s}");
+        assert!(s.starts_with("20") && s.ends_with('Z'));
+    }
+}

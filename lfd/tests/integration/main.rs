@@ -1,0 +1,6 @@
+//! The one integration-test binary of `suture-lfd`.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod allocation;
+#[cfg(feature = "torch")]
+mod torch_interop;
