@@ -25,12 +25,16 @@ export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
 
 .PHONY: run test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
 
-## run: build the release binary and start suture (see README for what it shows today).
-run: build
-	./target/release/suture kinematics experiment --robot panda-wrist
+## run: build the release binary and the web UI, then start the server with the simulated
+## dual-arm cell (open the URL it prints; SUTURE_ADDR, SUTURE_MODELS and SUTURE_DATA override).
+SUTURE_ADDR ?= 127.0.0.1:8080
+SUTURE_MODELS ?= models
+SUTURE_DATA ?= suture-data
+run: build web-build
+	./target/release/suture serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
 
 ## test: formatting, clippy -D warnings, and every test suite.
-test: setup-recordings-venv lint test-rust
+test: setup-recordings-venv lint test-rust test-web
 	@echo "make test: all suites passed"
 
 ## build: the release `suture` binary with every feature.
@@ -88,3 +92,30 @@ $(RECORDINGS_VENV)/.complete:
 	nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
 	touch "$@"
 
+# ---- web UI (web/): TypeScript + Vite from npm; browser tests drive Debian's Chromium through
+# playwright-core (never a downloaded browser).
+NPM ?= npm
+CHROMIUM ?= /usr/bin/chromium
+WEB_SRC := $(shell find web/src -type f 2>/dev/null) web/index.html web/vite.config.ts web/tsconfig.json
+WEB_STAMP := web/node_modules/.suture-npm-ci
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: setup-web web-build test-web
+
+## setup-web: the UI's npm packages (npm ci, from web/package-lock.json) and Debian's Chromium.
+setup-web: $(WEB_STAMP)
+	@test -x $(CHROMIUM) || { $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium; }
+$(WEB_STAMP): web/package.json web/package-lock.json
+	cd web && nice $(NPM) ci --no-audit --no-fund
+	touch $@
+
+## web-build: the UI bundle in web/dist (served by `suture serve`).
+web-build: web/dist/index.html
+web/dist/index.html: $(WEB_STAMP) $(WEB_SRC)
+	cd web && nice $(NPM) run build
+
+## test-web: vitest unit tests, then the browser test against the debug server binary.
+test-web: setup-web web-build setup-rust setup-libtorch
+	nice $(CARGO) build -p suture-server --bin suture $(TORCH_FEATURES)
+	cd web && $(NPM) test
+	cd web && SUTURE_BIN=../target/debug/suture CHROMIUM=$(CHROMIUM) node tests/e2e.mjs

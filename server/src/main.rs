@@ -8,7 +8,14 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod api;
+mod app;
 mod cli;
+mod control;
+mod recorder;
+mod sim;
+mod store;
+mod supervisor;
 
 /// suture: autonomous robotic suturing with learning from demonstration.
 #[derive(Debug, Parser)]
@@ -23,9 +30,23 @@ enum Command {
     /// Robot models, forward/inverse kinematics, manipulability and experiments.
     #[command(subcommand)]
     Kinematics(cli::kinematics::Command),
+    /// MCAP recordings: inspect, echo, recover.
+    #[command(subcommand)]
+    Recordings(cli::recordings::Command),
     /// Suture plans: the default plan, validation, optimisation.
     #[command(subcommand)]
     Plan(cli::plan::Command),
+    /// Export recordings as training data (Parquet, NPZ, CSV, LeRobot v2.1).
+    Export(Box<cli::export::Args>),
+    /// Learned trajectory models: generate from a model folder, synthetic demonstrations.
+    #[command(subcommand)]
+    Lfd(cli::lfd::Command),
+    /// Train a trajectory model (cnmp, promp, dmp) on an export.
+    Train(cli::lfd::TrainArgs),
+    /// Evaluate model folders on held-out demonstrations.
+    Eval(cli::lfd::EvalArgs),
+    /// Run the orchestration server (REST + WebSocket) with the simulated dual-arm cell.
+    Serve(cli::serve::Args),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +74,12 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Kinematics(cmd) => cli::kinematics::run(cmd),
+        Command::Recordings(cmd) => cli::recordings::run(cmd),
         Command::Plan(cmd) => cli::plan::run(cmd),
+        Command::Export(args) => cli::export::run(*args),
+        Command::Lfd(cmd) => cli::lfd::run(cmd),
+        Command::Train(args) => cli::lfd::train(args),
+        Command::Eval(args) => cli::lfd::eval(args),
+        Command::Serve(args) => cli::serve::run(args),
     }
 }

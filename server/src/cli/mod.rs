@@ -1,5 +1,9 @@
 //! One module per `suture` subcommand family. Each exposes a clap `Command` (or `Args`) type and
 //! a `run` function returning the process exit code.
 
+pub mod export;
 pub mod kinematics;
+pub mod lfd;
 pub mod plan;
+pub mod recordings;
+pub mod serve;

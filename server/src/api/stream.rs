@@ -1,0 +1,97 @@
+//! `WS /api/v1/stream`: telemetry at 100 Hz and every server event, as JSON text messages
+//! `{"type": "telemetry", ...}` and `{"type": "event", ...}`. The first message is
+//! `{"type": "hello", "task": ...}`.
+
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::response::Response;
+use serde_json::{Value, json};
+use tokio::sync::broadcast::error::RecvError;
+
+use crate::app::AppState;
+use crate::control::Telemetry;
+use crate::sim::ARMS;
+
+/// Telemetry rate of the stream.
+pub const STREAM_HZ: u64 = 100;
+
+/// Upgrades to the stream.
+pub async fn stream(State(st): State<AppState>, ws: WebSocketUpgrade) -> Response {
+    ws.on_upgrade(move |socket| run(st, socket))
+}
+
+/// A telemetry frame as JSON.
+pub fn telemetry_json(t: &Telemetry) -> Value {
+    let mut arms = serde_json::Map::new();
+    for a in 0..ARMS {
+        let s = &t.arms[a];
+        arms.insert(
+            suture_planner::Arm::ALL[a].as_str().to_owned(),
+            json!({
+                "q": s.q(),
+                "dq": &s.dq[..s.dof],
+                "tau": &s.tau[..s.dof],
+                "jaw": s.jaw,
+                "tip": s.tip,
+                "tool_motors": s.tool_motors,
+                "wrench_estimated": s.wrench_estimated,
+                "wrench_sensor": s.wrench_sensor,
+            }),
+        );
+    }
+    json!({
+        "type": "telemetry",
+        "seq": t.seq,
+        "sim_time_s": t.sim_time_s,
+        "braked": t.braked,
+        "executing": t.executing,
+        "progress": t.progress,
+        "held": t.held,
+        "arms": arms,
+    })
+}
+
+async fn send(socket: &mut WebSocket, v: &Value) -> bool {
+    socket
+        .send(Message::Text(v.to_string().into()))
+        .await
+        .is_ok()
+}
+
+async fn run(st: AppState, mut socket: WebSocket) {
+    let mut events = st.supervisor.events.subscribe();
+    let hello =
+        json!({"type": "hello", "task": *st.supervisor.status.borrow(), "stream_hz": STREAM_HZ});
+    if !send(&mut socket, &hello).await {
+        return;
+    }
+    let mut tick = tokio::time::interval(Duration::from_micros(1_000_000 / STREAM_HZ));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut telemetry = st.telemetry.clone();
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                let frame = *telemetry.borrow_and_update();
+                if !send(&mut socket, &telemetry_json(&frame)).await {
+                    break;
+                }
+            }
+            ev = events.recv() => {
+                let msg = match ev {
+                    Ok(ev) => json!({"type": "event", "event": ev}),
+                    Err(RecvError::Lagged(n)) => json!({"type": "lagged", "missed_events": n}),
+                    Err(RecvError::Closed) => break,
+                };
+                if !send(&mut socket, &msg).await {
+                    break;
+                }
+            }
+            msg = socket.recv() => match msg {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                Some(Ok(_)) => {}
+            },
+        }
+    }
+}

@@ -1,0 +1,353 @@
+//! `suture serve`: the orchestration server with the simulated dual-arm cell.
+//!
+//! Defaults work at once: `127.0.0.1:8080`, the `sim` backend (two panda-wrist arms laid out as
+//! the default plan's cell), `./models`, `./suture-data`. The token comes from `--token`, else
+//! `SUTURE_TOKEN`, else the data dir's `token` file (created 0600 with a random token on first
+//! start). The first stdout line is the UI URL with `?token=`.
+//!
+//! The data dir holds `suture.db` (SQLite: runs, recordings, audit log), `recordings/*.mcap`
+//! and `exports/`. At start, recordings that were still open when the server died are
+//! recovered (`suture_recordings::recover`) and their runs marked `interrupted`. The web UI is
+//! served from `--web-dir` (default `web/dist`) when it exists.
+//!
+//! Exit codes: 0 after a clean shutdown (Ctrl-C / SIGTERM), 2 on bad flags or when the address
+//! cannot be bound.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use suture_lfd::{Limits, Registry};
+use suture_planner::{MotionSettings, Plan};
+
+use crate::app::{AppState, app};
+use crate::control::{self, Command, ControlConfig};
+use crate::recorder;
+use crate::sim::{SimCell, SimParams};
+use crate::store::Store;
+use crate::supervisor;
+
+/// `suture serve` flags.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Address to listen on (HOST:PORT; port 0 picks a free one).
+    #[arg(long, default_value = "127.0.0.1:8080", value_name = "HOST:PORT")]
+    pub addr: String,
+    /// API token (default: env SUTURE_TOKEN, else generated into the data dir).
+    #[arg(long, value_name = "T")]
+    pub token: Option<String>,
+    /// Data directory (recordings, database, token).
+    #[arg(long, default_value = "suture-data", value_name = "DIR")]
+    pub data_dir: PathBuf,
+    /// Model directory (learned trajectory models).
+    #[arg(long, default_value = "models", value_name = "DIR")]
+    pub models: PathBuf,
+    /// Simulated time per real time (e.g. 50 runs the cell 50x faster than real time).
+    #[arg(long, default_value_t = 1.0, value_name = "X")]
+    pub sim_speed: f64,
+    /// The built web UI to serve at `/` (when the folder exists).
+    #[arg(long, default_value = "web/dist", value_name = "DIR")]
+    pub web_dir: PathBuf,
+}
+
+/// What [`start_cell`] needs.
+#[derive(Debug, Clone)]
+pub struct CellOptions {
+    /// The plan loaded at start.
+    pub plan: Plan,
+    /// Simulated time per real time.
+    pub sim_speed: f64,
+    /// The API token.
+    pub token: String,
+    /// Data directory (created when missing).
+    pub data_dir: PathBuf,
+    /// Model directory.
+    pub models: PathBuf,
+    /// The web UI folder, if it exists.
+    pub web_dir: Option<PathBuf>,
+}
+
+/// A started cell: the state for [`app`] and the threads behind it.
+#[derive(Debug)]
+pub struct Running {
+    /// The application state.
+    pub state: AppState,
+    /// The control thread.
+    pub control_thread: std::thread::JoinHandle<()>,
+    /// The telemetry bridge thread.
+    pub bridge_thread: std::thread::JoinHandle<()>,
+    /// The recording thread.
+    pub recorder_thread: std::thread::JoinHandle<()>,
+}
+
+impl Running {
+    /// Stops the control loop, finishes any open recording and waits for the threads.
+    pub fn shutdown(self) {
+        let _ = self.state.control.send(Command::Shutdown);
+        let _ = self.control_thread.join();
+        let _ = self.bridge_thread.join();
+        self.state.recorder.shutdown();
+        let _ = self.recorder_thread.join();
+    }
+}
+
+/// Recovers recordings left open by a crash: each is rewritten by
+/// [`suture_recordings::recover`] next to the original (`*.recovered.mcap`) and marked
+/// `recovered` (or `failed`, when nothing could be read).
+fn recover_open_recordings(store: &Store, dir: &Path) -> anyhow::Result<()> {
+    for r in store.unfinished_recordings()? {
+        let input = dir.join(&r.file);
+        let stem = r.file.trim_end_matches(".mcap");
+        let file = format!("{stem}.recovered.mcap");
+        let output = dir.join(&file);
+        match suture_recordings::recover(&input, &output) {
+            Ok(report) => {
+                let bytes = std::fs::metadata(&output).map(|m| m.len()).unwrap_or(0);
+                tracing::warn!(
+                    id = r.id,
+                    messages = report.messages,
+                    "recovered a recording cut by a crash"
+                );
+                store.recording_recovered(r.id, &file, "recovered", bytes)?;
+            }
+            Err(e) => {
+                tracing::error!(id = r.id, error = %e, "a recording cut by a crash could not be recovered");
+                store.recording_recovered(r.id, &r.file, "failed", 0)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Starts the simulated cell, its control loop and the supervisor (inside a tokio runtime).
+///
+/// # Errors
+/// Bad simulation parameters, an unusable data dir or database, or the OS refusing a thread.
+pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
+    let CellOptions {
+        plan,
+        sim_speed,
+        token,
+        data_dir,
+        models,
+        web_dir,
+    } = opts;
+    let recordings_dir = data_dir.join("recordings");
+    std::fs::create_dir_all(&recordings_dir)
+        .with_context(|| format!("creating {}", recordings_dir.display()))?;
+    let db = data_dir.join("suture.db");
+    let store = Arc::new(
+        Store::open(&db).with_context(|| format!("opening the database {}", db.display()))?,
+    );
+    recover_open_recordings(&store, &recordings_dir).context("recovering recordings")?;
+    let sim = SimCell::new(&plan, SimParams::default()).context("building the simulated cell")?;
+    let cfg = ControlConfig {
+        sim_speed,
+        ..ControlConfig::default()
+    };
+    let (handle, outputs, control_thread) =
+        control::spawn(Box::new(sim), cfg).context("starting the control thread")?;
+    // The first frame: read once, before anything moves.
+    let first = outputs
+        .telemetry
+        .recv_timeout(std::time::Duration::from_secs(5))
+        .context("the control loop did not start")?;
+    let (tel_tx, tel_rx) = tokio::sync::watch::channel(first);
+    let (ev_tx, ev_rx) = tokio::sync::mpsc::unbounded_channel();
+    let (frames_tx, frames_rx) = std::sync::mpsc::sync_channel(4096);
+    let joint_names: Vec<String> = handle.robot.joint_names().map(str::to_owned).collect();
+    let (recorder, recorder_thread) =
+        recorder::spawn(frames_rx, joint_names).context("starting the recording thread")?;
+    let bridge_thread = control::spawn_bridge(outputs, tel_tx, ev_tx, Some(frames_tx))
+        .context("starting the telemetry thread")?;
+    let registry = Arc::new(Registry::open(
+        models.clone(),
+        Some(Limits::of_robot(&handle.robot)),
+    ));
+    // Hot reload: changed, new and removed model folders are picked up every 2 s (the thread
+    // ends with the registry).
+    Registry::watch(&registry, std::time::Duration::from_secs(2), |r| {
+        tracing::info!(loaded = ?r.loaded, failed = ?r.failed, removed = ?r.removed, "models reloaded");
+    })
+    .context("starting the model watcher")?;
+    let supervisor = supervisor::spawn(
+        plan,
+        MotionSettings::default(),
+        handle.clone(),
+        tel_rx.clone(),
+        ev_rx,
+        supervisor::Deps {
+            store: store.clone(),
+            recorder: recorder.clone(),
+            registry: registry.clone(),
+            recordings_dir: recordings_dir.clone(),
+        },
+    )
+    .context("starting the supervisor")?;
+    Ok(Running {
+        state: AppState {
+            control: handle,
+            supervisor,
+            telemetry: tel_rx,
+            token: Arc::from(token),
+            started: Instant::now(),
+            ik_mode: Arc::new(std::sync::atomic::AtomicU8::new(0)),
+            store,
+            recorder,
+            registry,
+            data_dir: Arc::from(data_dir.as_path()),
+            demo: Arc::new(tokio::sync::Mutex::new(None)),
+            web_dir: web_dir.map(|p| Arc::from(p.as_path())),
+        },
+        control_thread,
+        bridge_thread,
+        recorder_thread,
+    })
+}
+
+fn random_token() -> anyhow::Result<String> {
+    let mut bytes = [0u8; 24];
+    getrandom::fill(&mut bytes).map_err(|e| anyhow::anyhow!("no randomness for a token: {e}"))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// The token: `--token`, else `SUTURE_TOKEN`, else `DATA_DIR/token` (created 0600 when missing).
+///
+/// # Errors
+/// The token file cannot be read or written.
+pub fn resolve_token(flag: Option<String>, data_dir: &Path) -> anyhow::Result<String> {
+    let given = flag.or_else(|| std::env::var("SUTURE_TOKEN").ok());
+    if let Some(t) = given.map(|t| t.trim().to_owned()) {
+        if t.is_empty() {
+            bail!("the token must not be empty");
+        }
+        return Ok(t);
+    }
+    let path = data_dir.join("token");
+    if path.exists() {
+        let t = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let t = t.trim();
+        if !t.is_empty() {
+            return Ok(t.to_owned());
+        }
+    }
+    let token = random_token()?;
+    let mut opts = std::fs::OpenOptions::new();
+    opts.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        opts.mode(0o600);
+    }
+    let mut f = opts
+        .open(&path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    writeln!(f, "{token}").with_context(|| format!("writing {}", path.display()))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("restricting {}", path.display()))?;
+    }
+    Ok(token)
+}
+
+/// Runs `suture serve`.
+///
+/// # Errors
+/// Bad flags, an unusable data dir, an address that cannot be bound.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    if !(args.sim_speed.is_finite() && args.sim_speed > 0.0 && args.sim_speed <= 1000.0) {
+        bail!("--sim-speed must be in (0, 1000], got {}", args.sim_speed);
+    }
+    std::fs::create_dir_all(&args.data_dir)
+        .with_context(|| format!("creating the data dir {}", args.data_dir.display()))?;
+    let token = resolve_token(args.token.clone(), &args.data_dir)?;
+    if !args.models.is_dir() {
+        tracing::info!(models = %args.models.display(), "no model directory: the planner's geometric motions are used");
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("suture-async")
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(serve(args, token))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+async fn serve(args: Args, token: String) -> anyhow::Result<()> {
+    let listener = tokio::net::TcpListener::bind(&args.addr)
+        .await
+        .with_context(|| format!("binding {}", args.addr))?;
+    let addr = listener.local_addr().context("reading the bound address")?;
+    let web_dir = args.web_dir.is_dir().then(|| args.web_dir.clone());
+    let running = tokio::task::block_in_place(|| {
+        start_cell(CellOptions {
+            plan: Plan::default_plan(),
+            sim_speed: args.sim_speed,
+            token: token.clone(),
+            data_dir: args.data_dir.clone(),
+            models: args.models.clone(),
+            web_dir,
+        })
+    })?;
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "suture: UI at http://{addr}/?token={token}")?;
+        writeln!(
+            out,
+            "suture: API at http://{addr}/api/v1 (sim backend, sim speed {}x, data dir {}, models {})",
+            args.sim_speed,
+            args.data_dir.display(),
+            args.models.display()
+        )?;
+        out.flush()?;
+    }
+    tracing::info!(%addr, "serving");
+    axum::serve(
+        listener,
+        app(running.state.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown_signal())
+    .await
+    .context("serving HTTP")?;
+    tracing::info!("shutting down");
+    tokio::task::spawn_blocking(move || running.shutdown())
+        .await
+        .context("stopping the control loop")?;
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => {
+                    let _ = ctrl_c.await;
+                    return;
+                }
+            };
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+    }
+}

@@ -1,0 +1,359 @@
+//! Joint trajectories the control loop executes: sample times and, per arm, joint angles and
+//! the jaw, linearly interpolated between samples. Built and validated outside the loop; the
+//! loop only samples them (no allocation).
+//!
+//! A trajectory is a *reference* (the planner's geometric motion, `q_ref`) and, per arm,
+//! optionally a learned trajectory `q_LfD` on the same sample times. With one, the loop blends
+//! them every period by (32)-(33) ([`suture_lfd::blend`]): `q = w q_LfD + (1 - w) q_ref`,
+//! `w = -1 + 2 / (1 + exp(-k exp(d)))`, `d = ||q_current - q_ref(t)||`.
+
+use suture_kinematics::Robot;
+use suture_planner::{Arm, MotionPlan};
+
+use crate::sim::{ARMS, MAX_DOF};
+
+/// Why a trajectory was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrajectoryError {
+    /// Fewer than one sample, or arrays of the wrong length.
+    #[error("malformed trajectory: {what}")]
+    Malformed {
+        /// What is wrong.
+        what: &'static str,
+    },
+    /// Sample times not finite or not strictly increasing.
+    #[error("sample {index}: times must be finite and strictly increasing")]
+    Time {
+        /// Sample index.
+        index: usize,
+    },
+    /// A sample outside the joint limits (or not finite).
+    #[error("{arm} arm, sample {index}: {source}")]
+    Limits {
+        /// Which arm.
+        arm: &'static str,
+        /// Sample index.
+        index: usize,
+        /// The kinematics check that failed.
+        source: suture_kinematics::Error,
+    },
+    /// A segment faster than the velocity limits.
+    #[error("{arm} arm, segment {index}: {source}")]
+    Velocity {
+        /// Which arm.
+        arm: &'static str,
+        /// Index of the segment's end sample.
+        index: usize,
+        /// The kinematics check that failed.
+        source: suture_kinematics::Error,
+    },
+    /// A learned sample outside the joint limits (or not finite).
+    #[error("{arm} arm, learned sample {index}: {source}")]
+    LearnedLimits {
+        /// Which arm.
+        arm: &'static str,
+        /// Sample index.
+        index: usize,
+        /// The kinematics check that failed.
+        source: suture_kinematics::Error,
+    },
+    /// A learned segment faster than the velocity limits.
+    #[error("{arm} arm, learned segment {index}: {source}")]
+    LearnedVelocity {
+        /// Which arm.
+        arm: &'static str,
+        /// Index of the segment's end sample.
+        index: usize,
+        /// The kinematics check that failed.
+        source: suture_kinematics::Error,
+    },
+    /// A jaw value outside [0, 1] rad.
+    #[error("{arm} arm, sample {index}: jaw {value} outside [0, 1] rad")]
+    Jaw {
+        /// Which arm.
+        arm: &'static str,
+        /// Sample index.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+}
+
+/// A precomputed joint trajectory of both arms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    /// Joints per arm.
+    pub dof: usize,
+    /// Sample times from 0 (s).
+    pub t_s: Vec<f64>,
+    /// Per arm, `dof` joint angles per sample (row-major).
+    pub q: [Vec<f64>; ARMS],
+    /// Per arm, the jaw opening per sample (rad).
+    pub jaw: [Vec<f64>; ARMS],
+    /// Per arm, an optional learned trajectory `q_LfD` (same layout as `q`), blended with the
+    /// reference by (32)-(33).
+    pub lfd: [Option<Vec<f64>>; ARMS],
+    /// `k` of (33).
+    pub blend_k: f64,
+}
+
+impl Trajectory {
+    /// From the planner's motion plan.
+    pub fn from_motion_plan(plan: &MotionPlan) -> Self {
+        Self::new(
+            plan.dof,
+            plan.t_s.clone(),
+            [plan.primary_q.clone(), plan.secondary_q.clone()],
+            [plan.primary_jaw.clone(), plan.secondary_jaw.clone()],
+        )
+    }
+
+    /// A reference-only trajectory.
+    pub fn new(dof: usize, t_s: Vec<f64>, q: [Vec<f64>; ARMS], jaw: [Vec<f64>; ARMS]) -> Self {
+        Self {
+            dof,
+            t_s,
+            q,
+            jaw,
+            lfd: [None, None],
+            blend_k: 0.0,
+        }
+    }
+
+    /// Learned joint angles of an arm at sample `k`, if the arm has a learned trajectory.
+    pub fn lfd_at(&self, arm: usize, k: usize) -> Option<&[f64]> {
+        self.lfd[arm]
+            .as_deref()
+            .map(|q| &q[k * self.dof..(k + 1) * self.dof])
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.t_s.len()
+    }
+
+    /// No samples.
+    pub fn is_empty(&self) -> bool {
+        self.t_s.is_empty()
+    }
+
+    /// Duration (s).
+    pub fn duration_s(&self) -> f64 {
+        self.t_s.last().copied().unwrap_or(0.0)
+    }
+
+    /// Joint angles of an arm at sample `k`.
+    pub fn q_at(&self, arm: usize, k: usize) -> &[f64] {
+        &self.q[arm][k * self.dof..(k + 1) * self.dof]
+    }
+
+    /// Checks every sample against the position limits, every segment against the velocity
+    /// limits and the jaw range. Nothing is clamped: a bad trajectory is refused whole.
+    ///
+    /// # Errors
+    /// The first [`TrajectoryError`] found.
+    pub fn validate(&self, robot: &Robot) -> Result<(), TrajectoryError> {
+        let n = self.len();
+        if n == 0 {
+            return Err(TrajectoryError::Malformed { what: "no samples" });
+        }
+        if self.dof != robot.dof() || self.dof > MAX_DOF {
+            return Err(TrajectoryError::Malformed {
+                what: "joint count differs from the robot's",
+            });
+        }
+        for a in 0..ARMS {
+            if self.q[a].len() != n * self.dof || self.jaw[a].len() != n {
+                return Err(TrajectoryError::Malformed {
+                    what: "array lengths differ from the sample count",
+                });
+            }
+        }
+        for a in 0..ARMS {
+            if self.lfd[a]
+                .as_ref()
+                .is_some_and(|l| l.len() != n * self.dof)
+            {
+                return Err(TrajectoryError::Malformed {
+                    what: "the learned trajectory's length differs from the reference's",
+                });
+            }
+        }
+        if !(self.blend_k.is_finite() && self.blend_k >= 0.0) {
+            return Err(TrajectoryError::Malformed {
+                what: "the blend constant k must be finite and >= 0",
+            });
+        }
+        if !self.t_s[0].is_finite() {
+            return Err(TrajectoryError::Time { index: 0 });
+        }
+        let mut dq = vec![0.0; self.dof];
+        for k in 0..n {
+            if k > 0 && !(self.t_s[k].is_finite() && self.t_s[k] > self.t_s[k - 1]) {
+                return Err(TrajectoryError::Time { index: k });
+            }
+            for (a, arm) in Arm::ALL.iter().enumerate() {
+                let arm = arm.as_str();
+                robot
+                    .check_limits(self.q_at(a, k))
+                    .map_err(|source| TrajectoryError::Limits {
+                        arm,
+                        index: k,
+                        source,
+                    })?;
+                if let Some(l) = self.lfd_at(a, k) {
+                    robot
+                        .check_limits(l)
+                        .map_err(|source| TrajectoryError::LearnedLimits {
+                            arm,
+                            index: k,
+                            source,
+                        })?;
+                }
+                let jaw = self.jaw[a][k];
+                if !(0.0..=1.0).contains(&jaw) {
+                    return Err(TrajectoryError::Jaw {
+                        arm,
+                        index: k,
+                        value: jaw,
+                    });
+                }
+                if k > 0 {
+                    let dt = self.t_s[k] - self.t_s[k - 1];
+                    for ((v, x), y) in dq.iter_mut().zip(self.q_at(a, k - 1)).zip(self.q_at(a, k)) {
+                        *v = (y - x) / dt;
+                    }
+                    robot
+                        .check_velocity(&dq)
+                        .map_err(|source| TrajectoryError::Velocity {
+                            arm,
+                            index: k,
+                            source,
+                        })?;
+                    if let (Some(l0), Some(l1)) = (self.lfd_at(a, k - 1), self.lfd_at(a, k)) {
+                        for ((v, x), y) in dq.iter_mut().zip(l0).zip(l1) {
+                            *v = (y - x) / dt;
+                        }
+                        robot.check_velocity(&dq).map_err(|source| {
+                            TrajectoryError::LearnedVelocity {
+                                arm,
+                                index: k,
+                                source,
+                            }
+                        })?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The segment at time `t` (clamped to the trajectory's span): samples `k`, `k1` and the
+    /// fraction `s` between them. `cursor` is the segment index of the previous call (time only
+    /// moves forward, so this is O(1) amortised). Does not allocate.
+    pub fn segment(&self, t: f64, cursor: &mut usize) -> (usize, usize, f64) {
+        let n = self.len();
+        let last = n.saturating_sub(1);
+        while *cursor + 1 < last && self.t_s[*cursor + 1] <= t {
+            *cursor += 1;
+        }
+        let k = (*cursor).min(last);
+        if k >= last {
+            (last, last, 0.0)
+        } else {
+            let (t0, t1) = (self.t_s[k], self.t_s[k + 1]);
+            (k, k + 1, ((t - t0) / (t1 - t0)).clamp(0.0, 1.0))
+        }
+    }
+
+    /// Interpolates at time `t` into `q_out` (per arm, first `dof` entries; the reference) and
+    /// `jaw_out`; see [`Trajectory::segment`]. Does not allocate.
+    pub fn sample(
+        &self,
+        t: f64,
+        cursor: &mut usize,
+        q_out: &mut [[f64; MAX_DOF]; ARMS],
+        jaw_out: &mut [f64; ARMS],
+    ) {
+        let (k, k1, s) = self.segment(t, cursor);
+        let d = self.dof;
+        for a in 0..ARMS {
+            let q0 = self.q_at(a, k);
+            let q1 = self.q_at(a, k1);
+            for i in 0..d {
+                q_out[a][i] = q0[i] + (q1[i] - q0[i]) * s;
+            }
+            jaw_out[a] = self.jaw[a][k] + (self.jaw[a][k1] - self.jaw[a][k]) * s;
+        }
+    }
+
+    /// Interpolates the learned trajectory of `arm` on the segment `(k, k1, s)` into `out`;
+    /// `false` when the arm has none. Does not allocate.
+    pub fn sample_lfd(&self, arm: usize, seg: (usize, usize, f64), out: &mut [f64]) -> bool {
+        let (k, k1, s) = seg;
+        let (Some(l0), Some(l1)) = (self.lfd_at(arm, k), self.lfd_at(arm, k1)) else {
+            return false;
+        };
+        for ((o, x), y) in out.iter_mut().zip(l0).zip(l1) {
+            *o = x + (y - x) * s;
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn simple(robot: &Robot, dq: f64, dt: f64) -> Trajectory {
+        let home = robot.home().to_vec();
+        let mut end = home.clone();
+        end[0] += dq;
+        Trajectory::new(
+            robot.dof(),
+            vec![0.0, dt],
+            [
+                [home.clone(), end.clone()].concat(),
+                [home.clone(), home].concat(),
+            ],
+            [vec![0.0, 0.5], vec![0.0, 0.0]],
+        )
+    }
+
+    #[test]
+    fn validation_refuses_fast_and_out_of_limit_trajectories() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        assert!(simple(&robot, 0.1, 1.0).validate(&robot).is_ok());
+        // 0.1 rad in 10 ms = 10 rad/s > 2.175 rad/s.
+        assert!(matches!(
+            simple(&robot, 0.1, 0.01).validate(&robot),
+            Err(TrajectoryError::Velocity { index: 1, .. })
+        ));
+        assert!(matches!(
+            simple(&robot, 10.0, 100.0).validate(&robot),
+            Err(TrajectoryError::Limits { index: 1, .. })
+        ));
+        let mut t = simple(&robot, 0.1, 1.0);
+        t.t_s[1] = 0.0;
+        assert!(matches!(
+            t.validate(&robot),
+            Err(TrajectoryError::Time { index: 1 })
+        ));
+    }
+
+    #[test]
+    fn sampling_interpolates_and_holds_the_end() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let t = simple(&robot, 0.2, 2.0);
+        let mut q = [[0.0; MAX_DOF]; ARMS];
+        let mut jaw = [0.0; ARMS];
+        let mut cursor = 0;
+        t.sample(1.0, &mut cursor, &mut q, &mut jaw);
+        assert!((q[0][0] - (robot.home()[0] + 0.1)).abs() < 1e-12);
+        assert!((jaw[0] - 0.25).abs() < 1e-12);
+        t.sample(5.0, &mut cursor, &mut q, &mut jaw);
+        assert!((q[0][0] - (robot.home()[0] + 0.2)).abs() < 1e-12);
+        assert_eq!(jaw[0], 0.5);
+    }
+}

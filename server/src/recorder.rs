@@ -1,0 +1,405 @@
+//! The recording thread (`suture-recorder`): writes the telemetry of both arms, task
+//! transitions, primitive segment events, teleop input and force cues into one MCAP file at a
+//! time through [`suture_recordings::Recorder`].
+//!
+//! It is fed by two channels and never by the control thread directly: telemetry frames come
+//! from the telemetry bridge (a bounded channel the bridge `try_send`s into), everything else
+//! from async code through [`RecorderHandle`]. Frames are decimated to [`RECORD_HZ`] of
+//! simulated time. Every message is stamped on one clock: the wall-clock time when the server
+//! started plus the simulated time of the latest frame, so a run sped up 100x is recorded in
+//! simulated time and events line up with frames.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
+use std::time::Duration;
+
+use suture_recordings::{
+    Arm, Frame, Pose, PrimitiveEvent, Recorder, RecorderOptions, RecordingInfo, TaskTransition,
+    TeleopInput,
+};
+use tokio::sync::oneshot;
+
+use crate::control::Telemetry;
+use crate::sim::{ARMS, PoseXyzw};
+
+/// Recorded frames per second of simulated time.
+pub const RECORD_HZ: f64 = 100.0;
+
+/// What a finished recording holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RecordingStats {
+    /// Frames per arm.
+    pub frames: u64,
+    /// Completed primitive segments (end events).
+    pub segments: u64,
+    /// File size (bytes).
+    pub bytes: u64,
+}
+
+/// Why a recording request failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecorderError {
+    /// Another recording is active.
+    #[error("recording {0} is already active")]
+    Busy(i64),
+    /// No recording with that id is active.
+    #[error("recording {0} is not active")]
+    NotActive(i64),
+    /// Writing failed.
+    #[error("recording failed: {0}")]
+    Write(String),
+    /// The recording thread has stopped.
+    #[error("the recording thread has stopped")]
+    Gone,
+}
+
+enum Msg {
+    Start {
+        id: i64,
+        path: PathBuf,
+        info: Box<RecordingInfo>,
+        reply: oneshot::Sender<Result<(), RecorderError>>,
+    },
+    Stop {
+        id: i64,
+        reply: oneshot::Sender<Result<RecordingStats, RecorderError>>,
+    },
+    Primitive(PrimitiveEvent),
+    Task(TaskTransition),
+    Teleop {
+        input: TeleopInput,
+        force_cue: [f64; 6],
+    },
+    Shutdown,
+}
+
+/// The async side's handle (cheap to clone).
+#[derive(Debug, Clone)]
+pub struct RecorderHandle {
+    tx: Sender<Msg>,
+}
+
+impl std::fmt::Debug for Msg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("recorder message")
+    }
+}
+
+impl RecorderHandle {
+    /// Starts recording into `path` under the id `id`.
+    ///
+    /// # Errors
+    /// [`RecorderError::Busy`] while another recording is active, [`RecorderError::Write`]
+    /// when the file cannot be created, [`RecorderError::Gone`].
+    pub async fn start(
+        &self,
+        id: i64,
+        path: PathBuf,
+        info: RecordingInfo,
+    ) -> Result<(), RecorderError> {
+        self.begin(id, path, info)
+            .await
+            .map_err(|_| RecorderError::Gone)?
+    }
+
+    /// Queues the start of a recording without waiting: messages sent after this call land in
+    /// the new recording. The receiver yields the outcome.
+    pub fn begin(
+        &self,
+        id: i64,
+        path: PathBuf,
+        info: RecordingInfo,
+    ) -> oneshot::Receiver<Result<(), RecorderError>> {
+        let (reply, rx) = oneshot::channel();
+        // A send error drops `reply`, so the receiver reports the thread as gone.
+        let _ = self.tx.send(Msg::Start {
+            id,
+            path,
+            info: Box::new(info),
+            reply,
+        });
+        rx
+    }
+
+    /// Finishes recording `id` (writes the MCAP summary).
+    ///
+    /// # Errors
+    /// [`RecorderError::NotActive`], [`RecorderError::Write`], [`RecorderError::Gone`].
+    pub async fn stop(&self, id: i64) -> Result<RecordingStats, RecorderError> {
+        self.end(id).await.map_err(|_| RecorderError::Gone)?
+    }
+
+    /// Queues the end of recording `id` without waiting.
+    pub fn end(&self, id: i64) -> oneshot::Receiver<Result<RecordingStats, RecorderError>> {
+        let (reply, rx) = oneshot::channel();
+        let _ = self.tx.send(Msg::Stop { id, reply });
+        rx
+    }
+
+    /// Records a primitive segment event (dropped when nothing is recording). Its `t_ns` is
+    /// replaced by the recording clock.
+    pub fn primitive(&self, ev: PrimitiveEvent) {
+        let _ = self.tx.send(Msg::Primitive(ev));
+    }
+
+    /// Records a task transition (dropped when nothing is recording).
+    pub fn task(&self, tr: TaskTransition) {
+        let _ = self.tx.send(Msg::Task(tr));
+    }
+
+    /// Records operator input and the force cue sent back (dropped when nothing is recording).
+    pub fn teleop(&self, input: TeleopInput, force_cue: [f64; 6]) {
+        let _ = self.tx.send(Msg::Teleop { input, force_cue });
+    }
+
+    /// Ends the thread (an active recording is finished first).
+    pub fn shutdown(&self) {
+        let _ = self.tx.send(Msg::Shutdown);
+    }
+}
+
+struct Active {
+    id: i64,
+    path: PathBuf,
+    rec: Recorder,
+    last_frame_s: Option<f64>,
+    frames: u64,
+    segments: u64,
+}
+
+struct Worker {
+    frames: Receiver<Telemetry>,
+    msgs: Receiver<Msg>,
+    joint_names: Vec<String>,
+    epoch_ns: u64,
+    latest_sim_s: f64,
+    active: Option<Active>,
+}
+
+/// Starts the recording thread. `frames` receives every telemetry frame from the bridge.
+///
+/// # Errors
+/// The OS refused the thread.
+pub fn spawn(
+    frames: Receiver<Telemetry>,
+    joint_names: Vec<String>,
+) -> std::io::Result<(RecorderHandle, std::thread::JoinHandle<()>)> {
+    let (tx, msgs) = std::sync::mpsc::channel();
+    let epoch_ns = crate::store::now_ms().max(0) as u64 * 1_000_000;
+    let mut w = Worker {
+        frames,
+        msgs,
+        joint_names,
+        epoch_ns,
+        latest_sim_s: 0.0,
+        active: None,
+    };
+    let join = std::thread::Builder::new()
+        .name("suture-recorder".to_owned())
+        .spawn(move || w.run())?;
+    Ok((RecorderHandle { tx }, join))
+}
+
+fn pose(p: &PoseXyzw) -> Pose {
+    Pose {
+        position: p.position_m,
+        orientation: p.quaternion_xyzw,
+    }
+}
+
+impl Worker {
+    fn now_ns(&self) -> u64 {
+        self.epoch_ns + (self.latest_sim_s.max(0.0) * 1e9) as u64
+    }
+
+    fn run(&mut self) {
+        loop {
+            match self.frames.recv_timeout(Duration::from_millis(5)) {
+                Ok(f) => self.frame(&f),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
+                    // The loop has ended: finish what is open, then serve messages until told.
+                    self.finish_active();
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            // Drain whatever else arrived with the frames.
+            while let Ok(f) = self.frames.try_recv() {
+                self.frame(&f);
+            }
+            loop {
+                match self.msgs.try_recv() {
+                    Ok(Msg::Shutdown) | Err(TryRecvError::Disconnected) => {
+                        self.finish_active();
+                        return;
+                    }
+                    Ok(m) => self.message(m),
+                    Err(TryRecvError::Empty) => break,
+                }
+            }
+            if let Some(a) = &mut self.active
+                && let Err(e) = a.rec.flush_if_due()
+            {
+                tracing::error!(id = a.id, error = %e, "recording flush failed");
+            }
+        }
+    }
+
+    fn finish_active(&mut self) {
+        if let Some(a) = self.active.take() {
+            let id = a.id;
+            if let Err(e) = finish(a) {
+                tracing::error!(id, error = %e, "finishing the recording failed");
+            }
+        }
+    }
+
+    fn frame(&mut self, f: &Telemetry) {
+        self.latest_sim_s = f.sim_time_s;
+        let t_ns = self.now_ns();
+        let Some(a) = &mut self.active else { return };
+        if let Some(last) = a.last_frame_s
+            && f.sim_time_s - last < 1.0 / RECORD_HZ
+        {
+            return;
+        }
+        a.last_frame_s = Some(f.sim_time_s);
+        for (k, arm) in [Arm::Primary, Arm::Secondary]
+            .into_iter()
+            .enumerate()
+            .take(ARMS)
+        {
+            let s = &f.arms[k];
+            let n = s.dof;
+            let frame = Frame {
+                arm,
+                t_ns,
+                joint_names: &self.joint_names,
+                q: &s.q[..n],
+                dq: &s.dq[..n],
+                tau: &s.tau[..n],
+                flange: pose(&s.flange),
+                tip: pose(&s.tip),
+                wrench_estimated: s.wrench_estimated,
+                wrench_sensor: s.wrench_sensor,
+                jaw: s.jaw,
+                tool_motors: &s.tool_motors,
+            };
+            if let Err(e) = a.rec.write_frame(&frame) {
+                tracing::error!(id = a.id, error = %e, "writing a frame failed");
+            }
+        }
+        a.frames += 1;
+    }
+
+    fn message(&mut self, m: Msg) {
+        let t_ns = self.now_ns();
+        match m {
+            Msg::Start {
+                id,
+                path,
+                info,
+                reply,
+            } => {
+                if let Some(a) = &self.active {
+                    let _ = reply.send(Err(RecorderError::Busy(a.id)));
+                    return;
+                }
+                let out = start(&path, &info, t_ns).map(|rec| {
+                    self.active = Some(Active {
+                        id,
+                        path,
+                        rec,
+                        last_frame_s: None,
+                        frames: 0,
+                        segments: 0,
+                    });
+                });
+                let _ = reply.send(out);
+            }
+            Msg::Stop { id, reply } => {
+                let out = match self.active.take() {
+                    Some(a) if a.id == id => finish(a),
+                    other => {
+                        self.active = other;
+                        Err(RecorderError::NotActive(id))
+                    }
+                };
+                let _ = reply.send(out);
+            }
+            Msg::Primitive(mut ev) => {
+                if let Some(a) = &mut self.active {
+                    ev.t_ns = t_ns;
+                    if ev.kind == suture_recordings::PrimitiveEventKind::End {
+                        a.segments += 1;
+                    }
+                    if let Err(e) = a.rec.write_primitive_event(&ev) {
+                        tracing::error!(id = a.id, error = %e, "writing a primitive event failed");
+                    }
+                }
+            }
+            Msg::Task(mut tr) => {
+                if let Some(a) = &mut self.active {
+                    tr.t_ns = t_ns;
+                    if let Err(e) = a.rec.write_task_transition(&tr) {
+                        tracing::error!(id = a.id, error = %e, "writing a transition failed");
+                    }
+                }
+            }
+            Msg::Teleop {
+                mut input,
+                force_cue,
+            } => {
+                if let Some(a) = &mut self.active {
+                    input.t_ns = t_ns;
+                    let r = a
+                        .rec
+                        .write_teleop_input(&input)
+                        .and_then(|()| a.rec.write_force_cue(input.arm, t_ns, &force_cue));
+                    if let Err(e) = r {
+                        tracing::error!(id = a.id, error = %e, "writing teleop input failed");
+                    }
+                }
+            }
+            Msg::Shutdown => {}
+        }
+    }
+}
+
+fn start(path: &Path, info: &RecordingInfo, t_ns: u64) -> Result<Recorder, RecorderError> {
+    let mut rec = Recorder::create(path, RecorderOptions::default())
+        .map_err(|e| RecorderError::Write(e.to_string()))?;
+    rec.write_info(info, t_ns)
+        .map_err(|e| RecorderError::Write(e.to_string()))?;
+    Ok(rec)
+}
+
+fn finish(a: Active) -> Result<RecordingStats, RecorderError> {
+    a.rec
+        .finish()
+        .map_err(|e| RecorderError::Write(e.to_string()))?;
+    let bytes = std::fs::metadata(&a.path).map(|m| m.len()).unwrap_or(0);
+    Ok(RecordingStats {
+        frames: a.frames,
+        segments: a.segments,
+        bytes,
+    })
+}
+
+/// Recording metadata for this server.
+pub fn info(robot: &str, ik_mode: &str, plan_json: Option<String>, kind: &str) -> RecordingInfo {
+    let mut extra = BTreeMap::new();
+    extra.insert("kind".to_owned(), kind.to_owned());
+    extra.insert("record_hz".to_owned(), RECORD_HZ.to_string());
+    RecordingInfo {
+        robot_model: robot.to_owned(),
+        ik_mode: ik_mode.to_owned(),
+        gains: BTreeMap::new(),
+        software_version: env!("CARGO_PKG_VERSION").to_owned(),
+        plan_json,
+        urdf: suture_kinematics::Robot::builtin_urdf(robot).map(str::to_owned),
+        extra,
+    }
+}

@@ -1,0 +1,540 @@
+//! The simulated dual-arm cell, the embedded default [`RobotBackend`].
+//!
+//! Two arms (`primary`, `secondary`) of one robot model (panda-wrist by default), with the base
+//! poses of the plan's cell layout ([`suture_planner::Cell`]). Per arm and per control period:
+//!
+//! 1. the raw joint target passes the first-order target filter (2) ([`JointTargetFilter`]);
+//! 2. joint impedance (3)-(6) ([`JointImpedance`]) turns the filtered target into joint torques,
+//!    saturated around `tau_Jd = 0` (gravity is assumed compensated) at the joints' effort limits;
+//! 3. second-order joint dynamics `I_i ddq_i = tau_i + tau_ext_i - b_i dq_i` (diagonal inertia,
+//!    viscous friction) are integrated with semi-implicit Euler. The joints' mechanical end stops
+//!    are part of the physics (a joint that reaches one stops there); commanded targets never
+//!    rely on them, the control loop refuses out-of-limit targets before they get here.
+//!
+//! Once per real control tick, [`RobotBackend::sense`] runs forward kinematics and the Jacobian:
+//! the tip pose (world frame), the tissue contact (a spring below the flat tissue surface, the
+//! only external force of this first version), the joint torques it causes (`J^T F`), the
+//! *estimated* external wrench (from the joint-torque residual with a 5 % inertia model error,
+//! `F = (J J^T + l^2 I)^-1 J tau_res`) and the F/T sensor reading (the true wrench plus small
+//! deterministic noise). The jaw moves towards its target at a bounded rate; the instrument's
+//! four motor angles follow the wrist joints through the coupling (8) ([`InstrumentCoupling`]).
+//!
+//! Brakes: [`RobotBackend::set_brakes`] stops every joint at once and freezes it (the e-stop).
+//!
+//! Nothing here allocates after [`SimCell::new`]: every buffer is a fixed-size array.
+
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use suture_kinematics::{InstrumentCoupling, JointImpedance, JointTargetFilter, Robot, Workspace};
+use suture_planner::{Arm, Plan};
+
+/// The largest number of joints per arm the fixed-size buffers hold.
+pub const MAX_DOF: usize = 10;
+/// Arms in the cell: primary (0), secondary (1).
+pub const ARMS: usize = 2;
+
+/// Errors of a robot backend (hot path: no allocation when built).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum BackendError {
+    /// The robot model has more joints than the fixed buffers hold.
+    #[error("the robot has {dof} joints, at most {max} are supported")]
+    TooManyJoints {
+        /// Joints of the model.
+        dof: usize,
+        /// [`MAX_DOF`].
+        max: usize,
+    },
+    /// An arm index other than 0 or 1.
+    #[error("no arm {0}")]
+    NoSuchArm(usize),
+    /// A kinematics error (limits, lengths, non-finite values, bad gains).
+    #[error(transparent)]
+    Kinematics(#[from] suture_kinematics::Error),
+}
+
+/// A rigid pose for the wire: position (m) and unit quaternion `[x, y, z, w]`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PoseXyzw {
+    /// Position (m).
+    pub position_m: [f64; 3],
+    /// Orientation as a unit quaternion `[x, y, z, w]`.
+    pub quaternion_xyzw: [f64; 4],
+}
+
+impl PoseXyzw {
+    /// The identity pose.
+    pub const IDENTITY: PoseXyzw = PoseXyzw {
+        position_m: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
+
+    /// From an isometry.
+    pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
+        let t = iso.translation.vector;
+        let q = iso.rotation.coords;
+        Self {
+            position_m: [t.x, t.y, t.z],
+            quaternion_xyzw: [q.x, q.y, q.z, q.w],
+        }
+    }
+}
+
+/// What one arm reports each tick (fixed-size, `Copy`; the first `dof` entries are valid).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmState {
+    /// Joints in use.
+    pub dof: usize,
+    /// Joint angles (rad).
+    pub q: [f64; MAX_DOF],
+    /// Joint velocities (rad/s).
+    pub dq: [f64; MAX_DOF],
+    /// Measured joint torques, the impedance output (N m).
+    pub tau: [f64; MAX_DOF],
+    /// The joint target after the filter (2) (rad).
+    pub q_filtered: [f64; MAX_DOF],
+    /// Jaw opening (rad, 0 closed).
+    pub jaw: f64,
+    /// Instrument motor angles M1..M4 of (8) (rad).
+    pub tool_motors: [f64; 4],
+    /// `world_from_flange` (7-DOF arm end-effector).
+    pub flange: PoseXyzw,
+    /// `world_from_tip` (10-DOF end-effector).
+    pub tip: PoseXyzw,
+    /// Estimated external wrench at the tip, `[fx fy fz tx ty tz]`, world axes (N, N m).
+    pub wrench_estimated: [f64; 6],
+    /// Simulated F/T sensor reading, world axes (N, N m).
+    pub wrench_sensor: [f64; 6],
+}
+
+impl ArmState {
+    fn new(dof: usize, q: &[f64]) -> Self {
+        let mut s = Self {
+            dof,
+            q: [0.0; MAX_DOF],
+            dq: [0.0; MAX_DOF],
+            tau: [0.0; MAX_DOF],
+            q_filtered: [0.0; MAX_DOF],
+            jaw: 0.0,
+            tool_motors: [0.0; 4],
+            flange: PoseXyzw::IDENTITY,
+            tip: PoseXyzw::IDENTITY,
+            wrench_estimated: [0.0; 6],
+            wrench_sensor: [0.0; 6],
+        };
+        s.q[..dof].copy_from_slice(q);
+        s.q_filtered[..dof].copy_from_slice(q);
+        s
+    }
+
+    /// The joint angles in use.
+    pub fn q(&self) -> &[f64] {
+        &self.q[..self.dof]
+    }
+}
+
+/// A robot driver as the control loop sees it. The loop owns it (one thread); every method is
+/// called from inside a tick and must not allocate, block or lock.
+pub trait RobotBackend: Send + std::fmt::Debug {
+    /// A short name (`"sim"`).
+    fn name(&self) -> &'static str;
+    /// The robot model of both arms.
+    fn robot(&self) -> &Arc<Robot>;
+    /// The latest state of arm `arm` (0 primary, 1 secondary).
+    fn state(&self, arm: usize) -> &ArmState;
+    /// Sets the raw joint target and jaw target of an arm. The caller has checked them
+    /// (limits, velocity); the backend checks the position limits again.
+    ///
+    /// # Errors
+    /// [`BackendError::Kinematics`] for an out-of-limit or non-finite target (nothing changes).
+    fn set_target(&mut self, arm: usize, q: &[f64], jaw: f64) -> Result<(), BackendError>;
+    /// Holds an arm where it is now (target = measured angles).
+    fn hold(&mut self, arm: usize);
+    /// Engages (true) or releases (false) the brakes of both arms. Engaging stops every joint
+    /// at once; while engaged nothing moves.
+    fn set_brakes(&mut self, on: bool);
+    /// Whether the brakes are engaged.
+    fn brakes(&self) -> bool;
+    /// Advances one control period of `dt_s` seconds (simulated time for the simulator).
+    ///
+    /// # Errors
+    /// Kinematics input errors (a bug: the inputs are checked before).
+    fn step(&mut self, dt_s: f64) -> Result<(), BackendError>;
+    /// Updates the sensed quantities (poses, wrenches). Called once per real tick.
+    ///
+    /// # Errors
+    /// Kinematics input errors.
+    fn sense(&mut self) -> Result<(), BackendError>;
+}
+
+/// Physical and control parameters of the simulated arms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimParams {
+    /// Filter constant of (2) per tick, in (0, 1].
+    pub filter_alpha: f64,
+    /// Joint stiffness K (N m/rad), first `dof` entries used.
+    pub stiffness: [f64; MAX_DOF],
+    /// Joint damping D (N m s/rad).
+    pub damping: [f64; MAX_DOF],
+    /// Link inertia about each joint (kg m^2).
+    pub inertia: [f64; MAX_DOF],
+    /// Viscous friction (N m s/rad).
+    pub friction: [f64; MAX_DOF],
+    /// Jaw speed (rad/s).
+    pub jaw_speed_rad_s: f64,
+    /// Tissue stiffness under the surface (N/m).
+    pub tissue_stiffness_n_m: f64,
+    /// Standard deviation-like amplitude of the F/T sensor noise (N).
+    pub sensor_noise_n: f64,
+}
+
+impl Default for SimParams {
+    /// Well-damped joints (about 30 rad/s bandwidth, damping ratio near 1).
+    fn default() -> Self {
+        let inertia: [f64; MAX_DOF] = [0.6, 0.6, 0.4, 0.4, 0.1, 0.1, 0.05, 0.004, 0.002, 0.002];
+        let mut stiffness = [0.0; MAX_DOF];
+        let mut damping = [0.0; MAX_DOF];
+        for i in 0..MAX_DOF {
+            // omega = 30 rad/s, zeta ~ 1 (with friction helping).
+            stiffness[i] = inertia[i] * 900.0;
+            damping[i] = 2.0 * 0.9 * (stiffness[i] * inertia[i]).sqrt();
+        }
+        let friction = inertia.map(|i| 0.1 * 30.0 * i);
+        Self {
+            filter_alpha: 0.2,
+            stiffness,
+            damping,
+            inertia,
+            friction,
+            jaw_speed_rad_s: 2.0,
+            tissue_stiffness_n_m: 300.0,
+            sensor_noise_n: 0.02,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct SimArm {
+    world_from_base: Isometry3<f64>,
+    filter: JointTargetFilter,
+    impedance: JointImpedance,
+    target: [f64; MAX_DOF],
+    jaw_target: f64,
+    tau_ext: [f64; MAX_DOF],
+    ddq: [f64; MAX_DOF],
+    state: ArmState,
+    ws: Workspace,
+}
+
+/// The simulated dual-arm cell.
+#[derive(Debug)]
+pub struct SimCell {
+    robot: Arc<Robot>,
+    params: SimParams,
+    arms: [SimArm; ARMS],
+    coupling: InstrumentCoupling,
+    surface_z_m: f64,
+    brakes: bool,
+    tau_jd: [f64; MAX_DOF],
+    noise: u64,
+    dof: usize,
+}
+
+impl SimCell {
+    /// A cell laid out as `plan.cell` says, both arms at the robot's home, jaws closed.
+    ///
+    /// # Errors
+    /// Unknown robot, too many joints, or bad gains.
+    pub fn new(plan: &Plan, params: SimParams) -> Result<Self, BackendError> {
+        let robot = Arc::new(Robot::builtin(&plan.cell.robot)?);
+        let dof = robot.dof();
+        if dof > MAX_DOF {
+            return Err(BackendError::TooManyJoints { dof, max: MAX_DOF });
+        }
+        let home = robot.home().to_vec();
+        let tau_max: Vec<f64> = robot.limits().iter().map(|l| l.effort).collect();
+        let make = |arm: Arm| -> Result<SimArm, BackendError> {
+            let mut target = [0.0; MAX_DOF];
+            target[..dof].copy_from_slice(&home);
+            Ok(SimArm {
+                world_from_base: plan.cell.base(arm).to_isometry(),
+                filter: JointTargetFilter::new(&home, params.filter_alpha)?,
+                impedance: JointImpedance::new(
+                    &params.stiffness[..dof],
+                    &params.damping[..dof],
+                    &tau_max,
+                )?,
+                target,
+                jaw_target: 0.0,
+                tau_ext: [0.0; MAX_DOF],
+                ddq: [0.0; MAX_DOF],
+                state: ArmState::new(dof, &home),
+                ws: robot.workspace(),
+            })
+        };
+        let arms = [make(Arm::Primary)?, make(Arm::Secondary)?];
+        let mut cell = Self {
+            robot,
+            params,
+            arms,
+            coupling: InstrumentCoupling::default(),
+            surface_z_m: plan.calibration.surface_z_m(),
+            brakes: false,
+            tau_jd: [0.0; MAX_DOF],
+            noise: 0x9E37_79B9_7F4A_7C15,
+            dof,
+        };
+        cell.sense()?;
+        Ok(cell)
+    }
+
+    /// A small deterministic noise sample in [-1, 1] (xorshift64*).
+    fn noise(&mut self) -> f64 {
+        let mut x = self.noise;
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        self.noise = x;
+        let v = x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11;
+        (v as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+impl RobotBackend for SimCell {
+    fn name(&self) -> &'static str {
+        "sim"
+    }
+
+    fn robot(&self) -> &Arc<Robot> {
+        &self.robot
+    }
+
+    fn state(&self, arm: usize) -> &ArmState {
+        &self.arms[arm.min(ARMS - 1)].state
+    }
+
+    fn set_target(&mut self, arm: usize, q: &[f64], jaw: f64) -> Result<(), BackendError> {
+        let a = self.arms.get_mut(arm).ok_or(BackendError::NoSuchArm(arm))?;
+        self.robot.check_limits(q)?;
+        if !(0.0..=1.0).contains(&jaw) {
+            return Err(BackendError::Kinematics(
+                suture_kinematics::Error::InvalidParameter {
+                    what: "jaw",
+                    value: jaw,
+                    reason: "the jaw opening must be in [0, 1] rad",
+                },
+            ));
+        }
+        a.target[..self.dof].copy_from_slice(q);
+        a.jaw_target = jaw;
+        Ok(())
+    }
+
+    fn hold(&mut self, arm: usize) {
+        if let Some(a) = self.arms.get_mut(arm) {
+            let n = a.state.dof;
+            a.target[..n].copy_from_slice(&a.state.q[..n]);
+            a.jaw_target = a.state.jaw;
+        }
+    }
+
+    fn set_brakes(&mut self, on: bool) {
+        self.brakes = on;
+        let n = self.dof;
+        for a in &mut self.arms {
+            a.state.dq = [0.0; MAX_DOF];
+            a.state.tau = [0.0; MAX_DOF];
+            a.ddq = [0.0; MAX_DOF];
+            a.target[..n].copy_from_slice(&a.state.q[..n]);
+            a.jaw_target = a.state.jaw;
+            a.state.q_filtered = a.state.q;
+            // Cannot fail: q has the model's length and is finite.
+            let _ = a.filter.reset(&a.state.q[..n]);
+            a.impedance.reset();
+        }
+    }
+
+    fn brakes(&self) -> bool {
+        self.brakes
+    }
+
+    fn step(&mut self, dt_s: f64) -> Result<(), BackendError> {
+        if self.brakes {
+            return Ok(());
+        }
+        let n = self.dof;
+        let limits = self.robot.limits();
+        let p = &self.params;
+        for a in &mut self.arms {
+            let filtered = a.filter.update(&a.target[..n])?;
+            a.state.q_filtered[..n].copy_from_slice(filtered);
+            let mut tau = [0.0; MAX_DOF];
+            a.impedance.update(
+                &a.state.q_filtered[..n],
+                &a.state.q[..n],
+                &self.tau_jd[..n],
+                dt_s,
+                &mut tau[..n],
+            )?;
+            for i in 0..n {
+                let s = &mut a.state;
+                let ddq = (tau[i] + a.tau_ext[i] - p.friction[i] * s.dq[i]) / p.inertia[i];
+                a.ddq[i] = ddq;
+                s.dq[i] += ddq * dt_s;
+                s.q[i] += s.dq[i] * dt_s;
+                // Mechanical end stops (physics, not a command clamp).
+                let l = &limits[i];
+                if s.q[i] < l.lower {
+                    s.q[i] = l.lower;
+                    s.dq[i] = s.dq[i].max(0.0);
+                } else if s.q[i] > l.upper {
+                    s.q[i] = l.upper;
+                    s.dq[i] = s.dq[i].min(0.0);
+                }
+            }
+            a.state.tau = tau;
+            let step = p.jaw_speed_rad_s * dt_s;
+            let d = a.jaw_target - a.state.jaw;
+            a.state.jaw += d.clamp(-step, step);
+        }
+        Ok(())
+    }
+
+    fn sense(&mut self) -> Result<(), BackendError> {
+        let n = self.dof;
+        let wrist = self.robot.wrist_start();
+        let mut noise = [0.0; 2 * 6];
+        for v in &mut noise {
+            *v = self.noise();
+        }
+        let p = &self.params;
+        for (k, a) in self.arms.iter_mut().enumerate() {
+            let q = &a.state.q[..n];
+            self.robot.jacobian(q, &mut a.ws)?;
+            let base_from_tip = *a.ws.tip();
+            let world_from_tip = a.world_from_base * iso(&base_from_tip);
+            a.state.tip = PoseXyzw::from_isometry(&world_from_tip);
+            // The flange: frame of the last arm joint (before the instrument), when known.
+            let flange = match wrist {
+                Some(w) if w > 0 => a.ws.joint_frames()[w - 1],
+                _ => base_from_tip,
+            };
+            a.state.flange = PoseXyzw::from_isometry(&(a.world_from_base * iso(&flange)));
+            // Tissue contact: a spring pushing the tip up out of the surface.
+            let z = world_from_tip.translation.vector.z;
+            let pen = self.surface_z_m - z;
+            let mut f_world = Vector6::zeros();
+            if pen > 0.0 {
+                f_world[2] = p.tissue_stiffness_n_m * pen;
+            }
+            // Into base axes, then tau_ext = J^T F.
+            let r = a.world_from_base.rotation.inverse();
+            let f_lin = r * Vector3::new(f_world[0], f_world[1], f_world[2]);
+            let f_ang = r * Vector3::new(f_world[3], f_world[4], f_world[5]);
+            let f_base = [f_lin.x, f_lin.y, f_lin.z, f_ang.x, f_ang.y, f_ang.z];
+            let jac = a.ws.jacobian();
+            let mut tau_res = [0.0; MAX_DOF];
+            for i in 0..n {
+                let col = &jac[i];
+                a.tau_ext[i] = (0..6).map(|r| col[r] * f_base[r]).sum();
+                // Residual with a 5 % inertia error: what a momentum observer would see.
+                let s = &a.state;
+                tau_res[i] = 1.05 * p.inertia[i] * a.ddq[i] + p.friction[i] * s.dq[i] - s.tau[i];
+            }
+            // F_est = (J J^T + l^2 I)^-1 J tau_res (base axes).
+            let mut jjt = Matrix6::<f64>::identity() * 1e-6;
+            let mut jt = Vector6::<f64>::zeros();
+            for i in 0..n {
+                let c = Vector6::from_row_slice(&jac[i]);
+                jjt += c * c.transpose();
+                jt += c * tau_res[i];
+            }
+            let est = jjt
+                .cholesky()
+                .map(|c| c.solve(&jt))
+                .unwrap_or_else(Vector6::zeros);
+            let wr = a.world_from_base.rotation;
+            let el = wr * Vector3::new(est[0], est[1], est[2]);
+            let ea = wr * Vector3::new(est[3], est[4], est[5]);
+            a.state.wrench_estimated = [el.x, el.y, el.z, ea.x, ea.y, ea.z];
+            for r in 0..6 {
+                a.state.wrench_sensor[r] = f_world[r] + p.sensor_noise_n * noise[k * 6 + r];
+            }
+            if let Some(w) = wrist
+                && w + 3 <= n
+            {
+                a.state.tool_motors = self.coupling.motors(&[q[w], q[w + 1], q[w + 2]]);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn iso(t: &suture_kinematics::Transform) -> Isometry3<f64> {
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(t.rotation);
+    Isometry3::from_parts(
+        Translation3::from(t.translation),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[allow(clippy::needless_range_loop)]
+    fn a_step_target_is_reached_and_held_and_out_of_limit_targets_are_refused() {
+        let plan = Plan::default_plan();
+        let mut sim = SimCell::new(&plan, SimParams::default()).unwrap();
+        let mut q = sim.state(0).q().to_vec();
+        q[0] += 0.2;
+        q[8] -= 0.3;
+        sim.set_target(0, &q, 0.5).unwrap();
+        for _ in 0..2000 {
+            sim.step(1e-3).unwrap();
+        }
+        sim.sense().unwrap();
+        let s = *sim.state(0);
+        for i in 0..s.dof {
+            assert!(
+                (s.q[i] - q[i]).abs() < 1e-3,
+                "joint {i}: {} vs {}",
+                s.q[i],
+                q[i]
+            );
+            assert!(s.dq[i].abs() < 1e-2);
+        }
+        assert!((s.jaw - 0.5).abs() < 1e-9);
+        // The secondary did not move.
+        let home = sim.robot().home().to_vec();
+        assert_eq!(sim.state(1).q(), &home[..]);
+        // Out of limits: refused, the target stays.
+        let mut bad = q.clone();
+        bad[3] = 0.5;
+        assert!(sim.set_target(0, &bad, 0.0).is_err());
+        // The wrist motors follow (8).
+        let m = InstrumentCoupling::default().motors(&[q[7], q[8], q[9]]);
+        assert_eq!(s.tool_motors, m);
+    }
+
+    #[test]
+    fn brakes_freeze_the_arm() {
+        let plan = Plan::default_plan();
+        let mut sim = SimCell::new(&plan, SimParams::default()).unwrap();
+        let mut q = sim.state(1).q().to_vec();
+        q[1] += 0.3;
+        sim.set_target(1, &q, 0.0).unwrap();
+        for _ in 0..50 {
+            sim.step(1e-3).unwrap();
+        }
+        assert!(sim.state(1).dq[1].abs() > 0.01);
+        sim.set_brakes(true);
+        let frozen = sim.state(1).q;
+        for _ in 0..500 {
+            sim.step(1e-3).unwrap();
+        }
+        assert_eq!(sim.state(1).q, frozen);
+    }
+}

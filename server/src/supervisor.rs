@@ -1,0 +1,962 @@
+//! The supervisor: one tokio task that owns the planner's task state machine
+//! ([`suture_planner::Task`]), the current plan and its [`MotionPlanner`], and turns the
+//! machine's commands into control-loop commands.
+//!
+//! - Handlers send it [`Request`]s (an event, or a plan to load) and await the outcome.
+//! - A `StartHoming`/`StartPrimitive` command plans the motion on a blocking worker (IK is too
+//!   slow for an async task), validates the trajectory (limits, velocity) and hands it to the
+//!   loop; the loop's `Completed`/`Failed` events come back as `home_reached`,
+//!   `primitive_succeeded` or `primitive_failed`, so `go` runs every stitch of the plan.
+//! - Status snapshots go out through a `watch` (read by `GET /api/v1/task` without waiting on
+//!   this task); transitions and loop events through a `broadcast` (the WebSocket stream).
+//!
+//! The e-stop does not wait for this task: the handler sets the loop's atomic flag first
+//! ([`ControlHandle::estop`]) and then tells the state machine.
+//!
+//! Executing a primitive: the planner's geometric motion is the reference `q_ref`; when the
+//! model registry holds a model for the primitive and an arm, it generates `q_LfD` on the
+//! reference's normalised times for the stitch's condition (insertion and exit points). The
+//! learned trajectory is validated (finite, limits, velocity) and blended with the reference
+//! by (32)-(33) in the loop; a model that fails validation is dropped for the geometric
+//! fallback. After the loop reports completion, the success check compares where the arms
+//! settled with the reference's end before the state machine hears `primitive_succeeded`.
+//!
+//! Persistence: every `go` run is a row in the [`Store`] (plan, outcome) and is recorded to
+//! MCAP by the recorder thread (a run started while a demonstration records goes into that
+//! recording); task transitions and primitive start/end/abort events go to the recorder.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use serde::Serialize;
+use suture_lfd::{Registry, TrajectoryModel};
+use suture_planner::{
+    Activity, Arm, ArmsState, Command as TaskCommand, Event, MetaState, MotionPlanner,
+    MotionSettings, Phase, Plan, PrimitiveKind, Rejected, Status, Task, Transition,
+};
+use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TaskTransition};
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+
+use crate::control::{Command, ControlHandle, LoopEvent, Telemetry, Trajectory};
+use crate::recorder::RecorderHandle;
+use crate::sim::ARMS;
+use crate::store::Store;
+
+/// `k` of the (33) blend weight for learned trajectories (w(0) = tanh(k/2) = 0.05).
+pub const BLEND_K: f64 = 0.1;
+/// Success check: largest joint distance (rad) of a settled arm from the reference's end.
+pub const SUCCESS_TOLERANCE_RAD: f64 = 0.05;
+
+/// Where an arm's motion came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// The planner's geometric motion only.
+    Geometric,
+    /// A learned model blended with the geometric reference.
+    Model,
+}
+
+/// What the API shows for the task (`GET /api/v1/task`): the machine's status plus the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskView {
+    /// The state machine's snapshot.
+    #[serde(flatten)]
+    pub status: Status,
+    /// The current (or last) `go` run.
+    pub run_id: Option<u64>,
+    /// How the last run ended (`completed`, `failed`, `aborted`), `null` while running.
+    pub run_outcome: Option<&'static str>,
+    /// The last planning or execution error, if any.
+    pub last_error: Option<String>,
+}
+
+/// Events for the WebSocket stream.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ServerEvent {
+    /// The state machine accepted an event.
+    Transition {
+        /// The transition.
+        transition: Transition,
+    },
+    /// The control loop reported something.
+    Loop {
+        /// The loop event.
+        event: LoopEvent,
+    },
+    /// Planning a motion failed.
+    PlanningFailed {
+        /// What was being planned.
+        activity: Activity,
+        /// Why.
+        message: String,
+    },
+    /// A `go` run ended.
+    RunFinished {
+        /// The run.
+        run_id: u64,
+        /// `completed`, `failed` or `aborted`.
+        outcome: &'static str,
+    },
+    /// A new plan was loaded.
+    PlanLoaded {
+        /// Its stitches.
+        stitches: usize,
+    },
+    /// A motion was handed to the control loop.
+    Executing {
+        /// What.
+        activity: Activity,
+        /// Per arm (primary, secondary): geometric or model.
+        sources: [Source; ARMS],
+        /// Models that were available but refused (validation), with the reason.
+        refused_models: Vec<String>,
+    },
+    /// A run's or demonstration's recording finished.
+    RecordingFinished {
+        /// Recording id.
+        recording_id: i64,
+        /// `complete` or `failed`.
+        status: &'static str,
+    },
+}
+
+/// What the supervisor needs besides the plan and the loop.
+#[derive(Debug, Clone)]
+pub struct Deps {
+    /// The database.
+    pub store: Arc<Store>,
+    /// The recording thread.
+    pub recorder: RecorderHandle,
+    /// Learned models.
+    pub registry: Arc<Registry>,
+    /// Where recordings go.
+    pub recordings_dir: PathBuf,
+}
+
+/// An accepted request.
+#[derive(Debug, Clone)]
+pub struct Accepted {
+    /// The transition.
+    pub transition: Transition,
+    /// The run started by `go`.
+    pub run_id: Option<u64>,
+}
+
+/// A refused request: the machine's refusal and the status it was refused in.
+#[derive(Debug, Clone)]
+pub struct Refusal {
+    /// What the machine said.
+    pub rejected: Rejected,
+    /// The status at the time.
+    pub status: Box<Status>,
+}
+
+/// A request to the supervisor.
+#[derive(Debug)]
+pub enum Request {
+    /// Feed an event to the state machine.
+    Event {
+        /// The event.
+        event: Event,
+        /// The outcome.
+        reply: oneshot::Sender<Result<Accepted, Refusal>>,
+    },
+    /// Load a (validated) plan.
+    Load {
+        /// The plan.
+        plan: Box<Plan>,
+        /// The outcome.
+        reply: oneshot::Sender<Result<Accepted, Refusal>>,
+    },
+}
+
+/// The supervisor is gone (server shutting down).
+#[derive(Debug, Clone, Copy, thiserror::Error)]
+#[error("the supervisor has stopped")]
+pub struct Gone;
+
+/// The handlers' side of the supervisor.
+#[derive(Debug, Clone)]
+pub struct SupervisorHandle {
+    tx: mpsc::Sender<Request>,
+    /// Latest task view.
+    pub status: watch::Receiver<TaskView>,
+    /// The current plan.
+    pub plan: watch::Receiver<Arc<Plan>>,
+    /// Transitions and loop events.
+    pub events: broadcast::Sender<ServerEvent>,
+}
+
+impl SupervisorHandle {
+    /// Feeds one event and waits for the outcome.
+    ///
+    /// # Errors
+    /// [`Gone`] when the supervisor has stopped.
+    pub async fn event(&self, event: Event) -> Result<Result<Accepted, Refusal>, Gone> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(Request::Event { event, reply })
+            .await
+            .map_err(|_| Gone)?;
+        rx.await.map_err(|_| Gone)
+    }
+
+    /// Loads a plan and waits for the outcome.
+    ///
+    /// # Errors
+    /// [`Gone`] when the supervisor has stopped.
+    pub async fn load(&self, plan: Plan) -> Result<Result<Accepted, Refusal>, Gone> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(Request::Load {
+                plan: Box::new(plan),
+                reply,
+            })
+            .await
+            .map_err(|_| Gone)?;
+        rx.await.map_err(|_| Gone)
+    }
+}
+
+struct Prepared {
+    trajectory: Box<Trajectory>,
+    sources: [Source; ARMS],
+    refused_models: Vec<String>,
+}
+
+enum Internal {
+    Planned {
+        token: u64,
+        generation: u64,
+        planner: Box<MotionPlanner>,
+        result: Result<Prepared, String>,
+    },
+}
+
+struct Current {
+    id: u64,
+    activity: Activity,
+}
+
+struct Supervisor {
+    task: Task,
+    plan: Arc<Plan>,
+    planner: Option<Box<MotionPlanner>>,
+    generation: u64,
+    settings: MotionSettings,
+    control: ControlHandle,
+    telemetry: watch::Receiver<Telemetry>,
+    status_tx: watch::Sender<TaskView>,
+    plan_tx: watch::Sender<Arc<Plan>>,
+    events: broadcast::Sender<ServerEvent>,
+    internal_tx: mpsc::UnboundedSender<Internal>,
+    pending: Option<(u64, Activity)>,
+    current: Option<Current>,
+    deferred: Option<Event>,
+    next_token: u64,
+    next_exec: u64,
+    next_run: u64,
+    run: Option<u64>,
+    run_outcome: Option<&'static str>,
+    run_recording: Option<i64>,
+    last_error: Option<String>,
+    deps: Deps,
+}
+
+/// Starts the supervisor for `plan`, enables the robot, and returns its handle.
+///
+/// # Errors
+/// The plan's robot model is unknown.
+pub fn spawn(
+    plan: Plan,
+    settings: MotionSettings,
+    control: ControlHandle,
+    telemetry: watch::Receiver<Telemetry>,
+    loop_events: mpsc::UnboundedReceiver<LoopEvent>,
+    deps: Deps,
+) -> Result<SupervisorHandle, suture_planner::Error> {
+    let planner = MotionPlanner::new(&plan, settings)?;
+    let next_run = match deps.store.next_run_id() {
+        Ok(id) => id.max(1) as u64,
+        Err(e) => {
+            tracing::error!(error = %e, "reading the last run id");
+            1
+        }
+    };
+    let mut task = Task::new(plan.stitches.len());
+    // The simulated cell is powered on at start: enabled, not homed.
+    let _ = task.handle(Event::Enable);
+    task.clear_log();
+    let view = TaskView {
+        status: task.status(),
+        run_id: None,
+        run_outcome: None,
+        last_error: None,
+    };
+    let (status_tx, status_rx) = watch::channel(view);
+    let plan = Arc::new(plan);
+    let (plan_tx, plan_rx) = watch::channel(plan.clone());
+    let (events, _) = broadcast::channel(1024);
+    let (tx, rx) = mpsc::channel(64);
+    let (internal_tx, internal_rx) = mpsc::unbounded_channel();
+    let sup = Supervisor {
+        task,
+        plan,
+        planner: Some(Box::new(planner)),
+        generation: 0,
+        settings,
+        control,
+        telemetry,
+        status_tx,
+        plan_tx,
+        events: events.clone(),
+        internal_tx,
+        pending: None,
+        current: None,
+        deferred: None,
+        next_token: 1,
+        next_exec: 1,
+        next_run,
+        run: None,
+        run_outcome: None,
+        run_recording: None,
+        last_error: None,
+        deps,
+    };
+    tokio::spawn(sup.run(rx, loop_events, internal_rx));
+    Ok(SupervisorHandle {
+        tx,
+        status: status_rx,
+        plan: plan_rx,
+        events,
+    })
+}
+
+impl Supervisor {
+    async fn run(
+        mut self,
+        mut requests: mpsc::Receiver<Request>,
+        mut loop_events: mpsc::UnboundedReceiver<LoopEvent>,
+        mut internal: mpsc::UnboundedReceiver<Internal>,
+    ) {
+        loop {
+            tokio::select! {
+                req = requests.recv() => match req {
+                    Some(req) => self.on_request(req),
+                    None => break,
+                },
+                Some(ev) = loop_events.recv() => self.on_loop_event(ev),
+                Some(msg) = internal.recv() => self.on_internal(msg),
+            }
+        }
+    }
+
+    fn publish(&self) {
+        self.status_tx.send_replace(TaskView {
+            status: self.task.status(),
+            run_id: self.run,
+            run_outcome: self.run_outcome,
+            last_error: self.last_error.clone(),
+        });
+    }
+
+    fn refusal(&self, rejected: Rejected) -> Refusal {
+        Refusal {
+            rejected,
+            status: Box::new(self.task.status()),
+        }
+    }
+
+    fn on_request(&mut self, req: Request) {
+        match req {
+            Request::Event { event, reply } => {
+                let out = self.feed(event);
+                let out = match out {
+                    Ok(transition) => {
+                        let run_id = if event == Event::Go {
+                            // `go` was accepted (and auto mode entered) by `feed`; the run's
+                            // bookkeeping starts now.
+                            let id = self.next_run;
+                            self.next_run += 1;
+                            self.run = Some(id);
+                            self.run_outcome = None;
+                            self.begin_run(id);
+                            self.publish();
+                            Some(id)
+                        } else {
+                            None
+                        };
+                        Ok(Accepted { transition, run_id })
+                    }
+                    Err(r) => Err(self.refusal(r)),
+                };
+                let _ = reply.send(out);
+            }
+            Request::Load { plan, reply } => {
+                let out = self.load(*plan);
+                let _ = reply.send(out);
+            }
+        }
+    }
+
+    fn load(&mut self, plan: Plan) -> Result<Accepted, Refusal> {
+        let planner = match MotionPlanner::new(&plan, self.settings) {
+            Ok(p) => p,
+            Err(e) => {
+                let rejected = Rejected {
+                    expected: self.task.allowed(),
+                    got: Event::Load {
+                        total_stitches: plan.stitches.len(),
+                    },
+                    reason: "the plan's robot model is unknown",
+                };
+                self.last_error = Some(e.to_string());
+                return Err(self.refusal(rejected));
+            }
+        };
+        let transition = self
+            .feed(Event::Load {
+                total_stitches: plan.stitches.len(),
+            })
+            .map_err(|r| self.refusal(r))?;
+        self.generation += 1;
+        self.planner = Some(Box::new(planner));
+        let _ = self.events.send(ServerEvent::PlanLoaded {
+            stitches: plan.stitches.len(),
+        });
+        self.plan = Arc::new(plan);
+        self.plan_tx.send_replace(self.plan.clone());
+        Ok(Accepted {
+            transition,
+            run_id: None,
+        })
+    }
+
+    /// Feeds the machine, dispatches the command, tracks the run, publishes.
+    fn feed(&mut self, event: Event) -> Result<Transition, Rejected> {
+        let out = self.task.handle(event);
+        self.task.clear_log();
+        if let Ok(t) = &out {
+            // The new state first, so a client reacting to the event reads it.
+            self.publish();
+            let _ = self.events.send(ServerEvent::Transition { transition: *t });
+            self.record_transition(t);
+            match event {
+                Event::EStopRelease => self.control.clear_estop(),
+                Event::Reset => {
+                    let _ = self.control.send(Command::ReleaseBrakes);
+                    self.last_error = None;
+                }
+                _ => {}
+            }
+            self.dispatch(t.command);
+            if event == Event::Resume
+                && let Some(deferred) = self.deferred.take()
+            {
+                let _ = self.feed(deferred);
+            }
+            self.track_run();
+        }
+        self.publish();
+        out
+    }
+
+    fn track_run(&mut self) {
+        let Some(run) = self.run else { return };
+        if self.run_outcome.is_some() {
+            return;
+        }
+        let s = self.task.state();
+        if s.auto() {
+            return;
+        }
+        let outcome = if s.phase() == Phase::Done {
+            "completed"
+        } else if s.meta_state() == MetaState::Fault {
+            "failed"
+        } else {
+            "aborted"
+        };
+        self.run_outcome = Some(outcome);
+        self.publish();
+        let _ = self.events.send(ServerEvent::RunFinished {
+            run_id: run,
+            outcome,
+        });
+        let completed = self.task.status().completed_stitches;
+        if let Err(e) =
+            self.deps
+                .store
+                .run_finished(run as i64, outcome, completed, self.last_error.as_deref())
+        {
+            tracing::error!(run, error = %e, "recording the run's outcome");
+        }
+        if let Some(rec) = self.run_recording.take() {
+            let rx = self.deps.recorder.end(rec);
+            let store = self.deps.store.clone();
+            let events = self.events.clone();
+            tokio::spawn(async move {
+                finish_recording(rec, rx, &store, &events).await;
+            });
+        }
+    }
+
+    /// Persists a started run and starts its recording.
+    fn begin_run(&mut self, id: u64) {
+        let plan_json = serde_json::to_string(&*self.plan).unwrap_or_default();
+        let store = &self.deps.store;
+        if let Err(e) = store.run_started(id as i64, self.plan.stitches.len(), &plan_json) {
+            tracing::error!(run = id, error = %e, "recording the run start");
+        }
+        let name = format!("run-{id}");
+        let file = format!("{name}-{}.mcap", crate::store::now_ms());
+        let rec = match store.recording_started("run", &name, &file, Some(id as i64)) {
+            Ok(rec) => rec,
+            Err(e) => {
+                tracing::error!(run = id, error = %e, "registering the run's recording");
+                return;
+            }
+        };
+        let info = crate::recorder::info(
+            self.control.robot.name(),
+            "conventional",
+            Some(plan_json),
+            "run",
+        );
+        let rx = self
+            .deps
+            .recorder
+            .begin(rec, self.deps.recordings_dir.join(&file), info);
+        self.run_recording = Some(rec);
+        let store = store.clone();
+        tokio::spawn(async move {
+            let linked = match rx.await {
+                Ok(Ok(())) => Some(rec),
+                // A demonstration is recording: the run goes into it.
+                Ok(Err(crate::recorder::RecorderError::Busy(active))) => {
+                    let _ = store.recording_finished(rec, "merged", 0, 0, 0);
+                    Some(active)
+                }
+                Ok(Err(e)) => {
+                    tracing::error!(run = id, error = %e, "starting the run's recording");
+                    let _ = store.recording_finished(rec, "failed", 0, 0, 0);
+                    None
+                }
+                Err(_) => None,
+            };
+            if let Some(r) = linked
+                && let Err(e) = store.set_run_recording(id as i64, r)
+            {
+                tracing::error!(run = id, error = %e, "linking the run's recording");
+            }
+        });
+    }
+
+    fn record_transition(&self, t: &Transition) {
+        let name = |v: serde_json::Value| v.as_str().unwrap_or("?").to_owned();
+        let state = |p: Phase, m: MetaState| {
+            format!(
+                "{}/{}",
+                name(serde_json::to_value(p).unwrap_or_default()),
+                name(serde_json::to_value(m).unwrap_or_default())
+            )
+        };
+        let event = serde_json::to_value(t.event)
+            .ok()
+            .and_then(|v| v.get("event").and_then(|e| e.as_str()).map(str::to_owned))
+            .unwrap_or_else(|| "?".to_owned());
+        self.deps.recorder.task(TaskTransition {
+            t_ns: 0,
+            from_state: state(t.from_phase, t.from_meta),
+            to_state: state(t.to_phase, t.to_meta),
+            event,
+            stitch_index: self.task.status().stitch.map_or(-1, |s| s as i32),
+        });
+    }
+
+    fn record_primitive(&self, activity: Activity, kind: PrimitiveEventKind) {
+        let Activity::Primitive { kind: p, stitch } = activity else {
+            return;
+        };
+        let condition = condition_json(&self.plan, stitch);
+        for arm in arms_of(p) {
+            self.deps.recorder.primitive(PrimitiveEvent {
+                t_ns: 0,
+                primitive: p.as_str().to_owned(),
+                arm: match arm {
+                    Arm::Primary => suture_recordings::Arm::Primary,
+                    Arm::Secondary => suture_recordings::Arm::Secondary,
+                },
+                kind,
+                stitch_index: stitch as i32,
+                condition_json: condition.clone(),
+            });
+        }
+    }
+
+    fn dispatch(&mut self, cmd: TaskCommand) {
+        match cmd {
+            TaskCommand::None => {}
+            TaskCommand::StartHoming => self.start(Activity::Homing),
+            TaskCommand::StartPrimitive { kind, stitch } => {
+                self.start(Activity::Primitive { kind, stitch })
+            }
+            TaskCommand::Hold => self.send(Command::Hold),
+            TaskCommand::Resume => self.send(Command::Resume),
+            TaskCommand::Stop => {
+                self.pending = None;
+                if let Some(c) = self.current.take() {
+                    self.record_primitive(c.activity, PrimitiveEventKind::Abort);
+                }
+                self.deferred = None;
+                self.send(Command::Stop);
+            }
+        }
+    }
+
+    fn send(&self, cmd: Command) {
+        let stop = matches!(cmd, Command::Stop | Command::Hold);
+        if let Err(e) = self.control.send(cmd) {
+            tracing::error!(error = %e, "control command not delivered");
+            if stop {
+                // A stop that cannot be queued becomes an e-stop: never keep moving.
+                self.control.estop();
+            }
+        }
+    }
+
+    fn arms_state(&self) -> ArmsState {
+        let t = self.telemetry.borrow();
+        ArmsState {
+            q: [t.arms[0].q().to_vec(), t.arms[1].q().to_vec()],
+            jaw: [t.arms[0].jaw, t.arms[1].jaw],
+        }
+    }
+
+    fn start(&mut self, activity: Activity) {
+        let Some(mut planner) = self.planner.take() else {
+            self.planning_failed(activity, "the motion planner is busy".to_owned());
+            return;
+        };
+        let start = self.arms_state();
+        let token = self.next_token;
+        self.next_token += 1;
+        self.pending = Some((token, activity));
+        let generation = self.generation;
+        let robot = self.control.robot.clone();
+        let tx = self.internal_tx.clone();
+        let registry = self.deps.registry.clone();
+        let plan_now = self.plan.clone();
+        tokio::task::spawn_blocking(move || {
+            let plan = match activity {
+                Activity::Homing => Ok(planner.home(&start)),
+                Activity::Primitive { kind, stitch } => planner.plan(kind, stitch, &start),
+            };
+            let result = plan.map_err(|e| e.to_string()).and_then(|m| {
+                let t = Trajectory::from_motion_plan(&m);
+                t.validate(&robot)
+                    .map_err(|e| format!("the planned trajectory was refused: {e}"))?;
+                Ok(prepare(t, activity, &plan_now, &registry, &robot, &start))
+            });
+            let _ = tx.send(Internal::Planned {
+                token,
+                generation,
+                planner,
+                result,
+            });
+        });
+    }
+
+    fn planning_failed(&mut self, activity: Activity, message: String) {
+        tracing::warn!(?activity, %message, "planning failed");
+        let _ = self.events.send(ServerEvent::PlanningFailed {
+            activity,
+            message: message.clone(),
+        });
+        self.last_error = Some(message);
+        let _ = self.feed(Event::PrimitiveFailed);
+    }
+
+    fn on_internal(&mut self, msg: Internal) {
+        match msg {
+            Internal::Planned {
+                token,
+                generation,
+                planner,
+                result,
+            } => {
+                if generation == self.generation {
+                    self.planner = Some(planner);
+                }
+                let Some((want, activity)) = self.pending else {
+                    return;
+                };
+                if want != token {
+                    return;
+                }
+                self.pending = None;
+                match result {
+                    Ok(p) => {
+                        let id = self.next_exec;
+                        self.next_exec += 1;
+                        self.current = Some(Current { id, activity });
+                        let _ = self.events.send(ServerEvent::Executing {
+                            activity,
+                            sources: p.sources,
+                            refused_models: p.refused_models,
+                        });
+                        self.record_primitive(activity, PrimitiveEventKind::Start);
+                        self.send(Command::Execute {
+                            id,
+                            trajectory: p.trajectory,
+                        });
+                        if self.task.state().meta_state() == MetaState::Paused {
+                            self.send(Command::Hold);
+                        }
+                    }
+                    Err(message) => self.planning_failed(activity, message),
+                }
+            }
+        }
+    }
+
+    /// The success check: both arms settled within [`SUCCESS_TOLERANCE_RAD`] of the
+    /// reference's end (measured by the loop in the tick it settled). `Err` names the arm.
+    fn success_check(errors: &[f64; ARMS]) -> Result<(), String> {
+        for (a, d) in errors.iter().enumerate() {
+            if d.is_nan() || *d > SUCCESS_TOLERANCE_RAD {
+                return Err(format!(
+                    "success check failed: the {} arm settled {d:.4} rad from the reference's end (tolerance {SUCCESS_TOLERANCE_RAD})",
+                    Arm::ALL[a].as_str()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn on_loop_event(&mut self, ev: LoopEvent) {
+        let _ = self.events.send(ServerEvent::Loop { event: ev });
+        let current_id = self.current.as_ref().map(|c| c.id);
+        match ev {
+            LoopEvent::Completed {
+                id,
+                reference_error_rad,
+                ..
+            } => {
+                if current_id == Some(id)
+                    && let Some(c) = self.current.take()
+                {
+                    let activity = c.activity;
+                    if let Err(message) = Self::success_check(&reference_error_rad) {
+                        tracing::warn!(%message, "primitive failed its success check");
+                        self.record_primitive(activity, PrimitiveEventKind::Abort);
+                        self.last_error = Some(message);
+                        let _ = self.feed(Event::PrimitiveFailed);
+                        return;
+                    }
+                    self.record_primitive(activity, PrimitiveEventKind::End);
+                    let event = match activity {
+                        Activity::Homing => Event::HomeReached,
+                        Activity::Primitive { .. } => Event::PrimitiveSucceeded,
+                    };
+                    if self.feed(event).is_err()
+                        && self.task.state().meta_state() == MetaState::Paused
+                    {
+                        self.deferred = Some(event);
+                    }
+                }
+            }
+            LoopEvent::Failed { id, why } | LoopEvent::Refused { id, why } => {
+                if current_id == Some(id)
+                    && let Some(c) = self.current.take()
+                {
+                    let activity = c.activity;
+                    self.record_primitive(activity, PrimitiveEventKind::Abort);
+                    let message = format!(
+                        "{activity:?} stopped by the control loop: {}",
+                        serde_json::to_string(&why).unwrap_or_default()
+                    );
+                    tracing::warn!(%message, "execution failed");
+                    self.last_error = Some(message);
+                    let _ = self.feed(Event::PrimitiveFailed);
+                }
+            }
+            LoopEvent::EStopped { .. } => {
+                if let Some(c) = self.current.take() {
+                    self.record_primitive(c.activity, PrimitiveEventKind::Abort);
+                }
+            }
+            LoopEvent::Started { .. }
+            | LoopEvent::BrakesReleased
+            | LoopEvent::TeleopEngaged { .. }
+            | LoopEvent::TeleopHeld { .. }
+            | LoopEvent::TeleopRefused { .. } => {}
+        }
+    }
+}
+
+async fn finish_recording(
+    rec: i64,
+    rx: oneshot::Receiver<Result<crate::recorder::RecordingStats, crate::recorder::RecorderError>>,
+    store: &Store,
+    events: &broadcast::Sender<ServerEvent>,
+) {
+    let status = match rx.await {
+        Ok(Ok(stats)) => {
+            if let Err(e) =
+                store.recording_finished(rec, "complete", stats.bytes, stats.frames, stats.segments)
+            {
+                tracing::error!(rec, error = %e, "recording the recording's end");
+            }
+            "complete"
+        }
+        // Not active: the run went into a demonstration's recording, which goes on.
+        Ok(Err(crate::recorder::RecorderError::NotActive(_))) => return,
+        Ok(Err(e)) => {
+            tracing::error!(rec, error = %e, "finishing the recording");
+            let _ = store.recording_finished(rec, "failed", 0, 0, 0);
+            "failed"
+        }
+        Err(_) => return,
+    };
+    let _ = events.send(ServerEvent::RecordingFinished {
+        recording_id: rec,
+        status,
+    });
+}
+
+/// The arms a primitive's segment belongs to (for recordings and models).
+pub fn arms_of(kind: PrimitiveKind) -> &'static [Arm] {
+    match kind {
+        PrimitiveKind::Approach
+        | PrimitiveKind::Grasp
+        | PrimitiveKind::Insert
+        | PrimitiveKind::LocalizeTip => &[Arm::Primary],
+        PrimitiveKind::PullOut => &[Arm::Secondary],
+        PrimitiveKind::Handover | PrimitiveKind::Knot => &[Arm::Primary, Arm::Secondary],
+    }
+}
+
+/// The task parameters of a stitch by name (metres, world frame): `insertion_x|y|z`,
+/// `exit_x|y|z`, `stitch`.
+pub fn condition_values(plan: &Plan, stitch: usize) -> Vec<(&'static str, f64)> {
+    let Some(s) = plan.stitches.get(stitch) else {
+        return Vec::new();
+    };
+    let i = plan.to_world(s.insertion_cm);
+    let e = plan.to_world(s.exit_cm);
+    vec![
+        ("insertion_x", i.x),
+        ("insertion_y", i.y),
+        ("insertion_z", i.z),
+        ("exit_x", e.x),
+        ("exit_y", e.y),
+        ("exit_z", e.z),
+        ("stitch", stitch as f64),
+    ]
+}
+
+fn condition_json(plan: &Plan, stitch: usize) -> String {
+    let map: serde_json::Map<String, serde_json::Value> = condition_values(plan, stitch)
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
+        .collect();
+    serde_json::Value::Object(map).to_string()
+}
+
+/// The model's condition vector for a stitch: fields known by name, start joints as
+/// `q_start_<i>` (or `q0_<i>`), anything else at the model's training mean.
+fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[f64]) -> Vec<f64> {
+    let known = condition_values(plan, stitch);
+    let m = model.manifest();
+    m.condition
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            if let Some((_, v)) = known.iter().find(|(k, _)| *k == f.name) {
+                return *v;
+            }
+            let joint = f
+                .name
+                .strip_prefix("q_start_")
+                .or_else(|| f.name.strip_prefix("q0_"))
+                .and_then(|j| j.parse::<usize>().ok());
+            if let Some(j) = joint
+                && let Some(v) = q0.get(j)
+            {
+                return *v;
+            }
+            m.normalization
+                .condition_mean
+                .get(i)
+                .copied()
+                .unwrap_or(0.0)
+        })
+        .collect()
+}
+
+/// Adds learned trajectories to a validated reference where the registry has a model, keeping
+/// each only if the result still validates.
+fn prepare(
+    mut t: Trajectory,
+    activity: Activity,
+    plan: &Plan,
+    registry: &Registry,
+    robot: &suture_kinematics::Robot,
+    start: &ArmsState,
+) -> Prepared {
+    let n = t.len();
+    let mut sources = [Source::Geometric; ARMS];
+    let mut refused_models = Vec::new();
+    if let Activity::Primitive { kind, stitch } = activity {
+        let duration = t.duration_s().max(1e-9);
+        let times: Vec<f64> = t
+            .t_s
+            .iter()
+            .map(|x| (x / duration).clamp(0.0, 1.0))
+            .collect();
+        for (a, arm) in Arm::ALL.iter().enumerate() {
+            let Ok(model) = registry.get(kind.as_str(), arm.as_str()) else {
+                continue;
+            };
+            let m = model.manifest();
+            let name = format!("{}/{}", kind.as_str(), arm.as_str());
+            if m.dof != t.dof {
+                refused_models.push(format!(
+                    "{name}: the model has {} joints, the robot {}",
+                    m.dof, t.dof
+                ));
+                continue;
+            }
+            let c = condition_for(model.as_ref(), plan, stitch, &start.q[a]);
+            let mut ws = model.workspace();
+            let mut q = vec![0.0; n * t.dof];
+            if let Err(e) = model.generate_into(&c, &times, &mut ws, &mut q, None) {
+                refused_models.push(format!("{name}: {e}"));
+                continue;
+            }
+            t.lfd[a] = Some(q);
+            t.blend_k = BLEND_K;
+            match t.validate(robot) {
+                Ok(()) => sources[a] = Source::Model,
+                Err(e) => {
+                    refused_models.push(format!("{name}: {e}"));
+                    t.lfd[a] = None;
+                }
+            }
+        }
+    }
+    if !refused_models.is_empty() {
+        tracing::warn!(
+            ?refused_models,
+            "learned models refused; the geometric motion is used"
+        );
+    }
+    Prepared {
+        trajectory: Box::new(t),
+        sources,
+        refused_models,
+    }
+}

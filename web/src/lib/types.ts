@@ -1,0 +1,181 @@
+// JSON shapes of the suture server (server/src/api, planner/src/plan.rs, planner/src/task.rs).
+// Fields the UI does not use are still typed where known, so that drift shows in one place.
+
+export type Vec2 = [number, number];
+export type Vec3 = [number, number, number];
+
+export interface Pose {
+  position_m: Vec3;
+  rpy_rad: Vec3;
+}
+
+export interface Grasp {
+  angle_rad: number;
+  tilt_rad: number;
+}
+
+export interface Stitch {
+  insertion_cm: Vec2;
+  exit_cm: Vec2;
+}
+
+export interface Calibration {
+  /** World position of the image's top-left corner (m); z is the tissue surface height. */
+  origin_m: Vec3;
+  /** Angle from world x to image x about world z (rad). */
+  yaw_rad: number;
+  /** Image scale (pixels per centimetre). */
+  px_per_cm: number;
+}
+
+/** The plan file format, version 1 (planner/src/plan.rs). */
+export interface Plan {
+  version: number;
+  cell: { robot: string; primary_base: Pose; secondary_base: Pose };
+  tissue: { width_cm: number; height_cm: number; thickness_mm: number };
+  calibration: Calibration;
+  incision: { start_cm: Vec2; end_cm: Vec2 };
+  needle: {
+    radius_m: number;
+    stand: Pose;
+    primary_grasp: Grasp;
+    secondary_grasp: Grasp;
+    overshoot_rad: number;
+  };
+  assignment: { driver: ArmName; receiver: ArmName };
+  grid_cm: number;
+  /** Distance of insertion and exit from the incision, each side (cm). */
+  bite_cm: number;
+  insert_on_left: boolean;
+  stitches: Stitch[];
+}
+
+export type PointKind = "insertion" | "exit";
+export type ArmName = "primary" | "secondary";
+export const ARMS: ArmName[] = ["primary", "secondary"];
+
+/** One validation finding (planner/src/validate.rs). */
+export interface Diagnostic {
+  stitch: number | null;
+  field: string;
+  code: string;
+  message: string;
+}
+
+export interface Report {
+  valid: boolean;
+  diagnostics: Diagnostic[];
+}
+
+export type Phase =
+  | "idle"
+  | "homing"
+  | "approach"
+  | "grasp"
+  | "insert"
+  | "localize_tip"
+  | "pull_out"
+  | "handover"
+  | "knot"
+  | "done";
+
+export const PHASES: Phase[] = [
+  "idle",
+  "homing",
+  "approach",
+  "grasp",
+  "insert",
+  "localize_tip",
+  "pull_out",
+  "handover",
+  "knot",
+  "done",
+];
+
+export type MetaState = "disabled" | "enabled" | "paused" | "fault";
+
+export type Activity =
+  | { activity: "homing" }
+  | { activity: "primitive"; kind: string; stitch: number };
+
+/** `GET /api/v1/task` (the machine's status plus the run). */
+export interface TaskView {
+  phase: Phase;
+  meta_state: MetaState;
+  stitch: number | null;
+  completed_stitches: number;
+  total_stitches: number;
+  needle_holder: "none" | ArmName;
+  allowed: string[];
+  expected_primitive?: Activity | null;
+  running?: Activity | null;
+  auto?: boolean;
+  homed?: boolean;
+  estop_latched?: boolean;
+  run_id?: number | null;
+  run_outcome?: string | null;
+  last_error?: string | null;
+}
+
+export interface PoseXyzw {
+  position_m: Vec3;
+  quaternion_xyzw: [number, number, number, number];
+}
+
+/** One arm of a telemetry frame (`WS /api/v1/stream`, type `telemetry`). */
+export interface ArmFrame {
+  q: number[];
+  dq: number[];
+  tau: number[];
+  jaw: number;
+  tip: PoseXyzw;
+  flange?: PoseXyzw;
+  tool_motors?: number[];
+  wrench_estimated?: number[];
+  wrench_sensor?: number[];
+  /** Optional extras a newer server may stream: manipulability, cost, force cue, link frames. */
+  mu?: number;
+  H?: number;
+  force_cue?: number[];
+  frames?: PoseXyzw[] | Vec3[];
+}
+
+export interface Telemetry {
+  type: "telemetry";
+  seq: number;
+  sim_time_s: number;
+  braked: boolean;
+  executing: number | null;
+  progress: number;
+  held: boolean;
+  arms: Record<ArmName, ArmFrame>;
+  needle?: PoseXyzw | null;
+}
+
+/** `GET /api/v1/robot`. */
+export interface RobotView {
+  backend: string;
+  robot: string;
+  joint_names: string[];
+  sim_time_s: number;
+  seq: number;
+  braked: boolean;
+  arms: Record<ArmName, ArmFrame & { mu: number; H: number; ik_mode: string }>;
+}
+
+/** Messages of `WS /api/v1/stream`. */
+export type StreamMessage =
+  | { type: "hello"; task: TaskView; stream_hz?: number }
+  | Telemetry
+  | { type: "event"; event: ServerEvent }
+  | { type: "lagged"; missed_events: number };
+
+export interface ServerEvent {
+  kind: string;
+  [k: string]: unknown;
+}
+
+/** Error body of every API error. */
+export interface ErrorBody {
+  error: { code: string; message: string; details: unknown };
+}
