@@ -31,7 +31,7 @@ SUTURE_ADDR ?= 127.0.0.1:8080
 SUTURE_MODELS ?= models
 SUTURE_DATA ?= suture-data
 run: build web-build
-	./target/release/suture serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
+	"$${CARGO_TARGET_DIR:-target}/release/suture" serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
 
 ## test: formatting, clippy -D warnings, and every test suite.
 test: setup-recordings-venv lint test-rust test-web
@@ -118,4 +118,4 @@ web/dist/index.html: $(WEB_STAMP) $(WEB_SRC)
 test-web: setup-web web-build setup-rust setup-libtorch
 	nice $(CARGO) build -p suture-server --bin suture $(TORCH_FEATURES)
 	cd web && $(NPM) test
-	cd web && SUTURE_BIN=../target/debug/suture CHROMIUM=$(CHROMIUM) node tests/e2e.mjs
+	cd web && SUTURE_BIN="$${CARGO_TARGET_DIR:-$(CURDIR)/target}/debug/suture" CHROMIUM=$(CHROMIUM) node tests/e2e.mjs
