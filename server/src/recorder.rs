@@ -8,9 +8,15 @@
 //! simulated time. Every message is stamped on one clock: the wall-clock time when the server
 //! started plus the simulated time of the latest frame, so a run sped up 100x is recorded in
 //! simulated time and events line up with frames.
+//!
+//! The thread sees every telemetry frame (one per tick, numbered by `seq`), so it counts the
+//! frames that never reached it while a recording was active ([`RecorderCounters::frames_lost`]):
+//! with that at 0 and the file's per-arm sequence numbers continuous, no frame was lost.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::time::Duration;
 
@@ -75,10 +81,42 @@ enum Msg {
     Shutdown,
 }
 
+/// Counters of the recording thread (`GET /api/v1/diagnostics`), over the server's lifetime.
+#[derive(Debug, Default)]
+pub struct RecorderCounters {
+    frames_in: AtomicU64,
+    frames_lost: AtomicU64,
+    frames_written: AtomicU64,
+}
+
+/// A snapshot of [`RecorderCounters`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct RecorderSnapshot {
+    /// Telemetry frames that reached the thread.
+    pub frames_in: u64,
+    /// Frames missing from the telemetry sequence (`seq` gaps) while a recording was active.
+    pub frames_lost: u64,
+    /// Frames written (per arm, after decimation to [`RECORD_HZ`]).
+    pub frames_written: u64,
+}
+
+impl RecorderCounters {
+    /// Reads the counters.
+    pub fn snapshot(&self) -> RecorderSnapshot {
+        RecorderSnapshot {
+            frames_in: self.frames_in.load(Ordering::Relaxed),
+            frames_lost: self.frames_lost.load(Ordering::Relaxed),
+            frames_written: self.frames_written.load(Ordering::Relaxed),
+        }
+    }
+}
+
 /// The async side's handle (cheap to clone).
 #[derive(Debug, Clone)]
 pub struct RecorderHandle {
     tx: Sender<Msg>,
+    /// The thread's counters.
+    pub counters: Arc<RecorderCounters>,
 }
 
 impl std::fmt::Debug for Msg {
@@ -176,6 +214,8 @@ struct Worker {
     epoch_ns: u64,
     latest_sim_s: f64,
     active: Option<Active>,
+    last_seq: Option<u64>,
+    counters: Arc<RecorderCounters>,
 }
 
 /// Starts the recording thread. `frames` receives every telemetry frame from the bridge.
@@ -188,6 +228,7 @@ pub fn spawn(
 ) -> std::io::Result<(RecorderHandle, std::thread::JoinHandle<()>)> {
     let (tx, msgs) = std::sync::mpsc::channel();
     let epoch_ns = crate::store::now_ms().max(0) as u64 * 1_000_000;
+    let counters = Arc::new(RecorderCounters::default());
     let mut w = Worker {
         frames,
         msgs,
@@ -195,11 +236,13 @@ pub fn spawn(
         epoch_ns,
         latest_sim_s: 0.0,
         active: None,
+        last_seq: None,
+        counters: counters.clone(),
     };
     let join = std::thread::Builder::new()
         .name("suture-recorder".to_owned())
         .spawn(move || w.run())?;
-    Ok((RecorderHandle { tx }, join))
+    Ok((RecorderHandle { tx, counters }, join))
 }
 
 fn pose(p: &PoseXyzw) -> Pose {
@@ -259,7 +302,15 @@ impl Worker {
     fn frame(&mut self, f: &Telemetry) {
         self.latest_sim_s = f.sim_time_s;
         let t_ns = self.now_ns();
+        self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
+        let gap = self
+            .last_seq
+            .map_or(0, |last| f.seq.saturating_sub(last).saturating_sub(1));
+        self.last_seq = Some(f.seq);
         let Some(a) = &mut self.active else { return };
+        if gap > 0 {
+            self.counters.frames_lost.fetch_add(gap, Ordering::Relaxed);
+        }
         if let Some(last) = a.last_frame_s
             && f.sim_time_s - last < 1.0 / RECORD_HZ
         {
@@ -292,6 +343,7 @@ impl Worker {
             }
         }
         a.frames += 1;
+        self.counters.frames_written.fetch_add(1, Ordering::Relaxed);
     }
 
     fn message(&mut self, m: Msg) {

@@ -415,6 +415,15 @@ async fn estop_in_the_middle_of_an_insert_faults_and_stops_motion() {
     let (_, robot) = srv.get("/robot").await;
     assert_eq!(robot["braked"], true);
     assert!(robot["executing"].is_null());
+    // Honoured within one tick, measured by the loop itself; no telemetry frame reached the
+    // recorder out of sequence while the run recorded.
+    let (_, d) = srv.get("/diagnostics").await;
+    let cl = &d["control_loop"];
+    let latency = cl["estop_latency_ticks"].as_u64().unwrap_or(u64::MAX);
+    assert!(latency <= 1, "e-stop latency {latency} ticks: {cl}");
+    assert!(cl["estop_braked_tick"].as_u64() >= cl["estop_requested_tick"].as_u64());
+    assert_eq!(d["recorder"]["frames_lost"], 0, "{d}");
+    assert!(d["recorder"]["frames_written"].as_u64().unwrap() > 0, "{d}");
     // The run ended as failed and its recording holds the aborted insert.
     let (_, runs) = srv.get("/runs").await;
     assert_eq!(runs["runs"][0]["outcome"], "failed", "{runs}");

@@ -93,7 +93,8 @@ pub async fn task(State(st): State<AppState>) -> Json<Value> {
     Json(serde_json::to_value(view).unwrap_or(Value::Null))
 }
 
-/// `GET /api/v1/diagnostics`: control-loop deadline statistics.
+/// `GET /api/v1/diagnostics`: control-loop deadline statistics (with the e-stop latency in
+/// ticks) and the recorder's frame counters.
 pub async fn diagnostics(State(st): State<AppState>) -> Json<Value> {
     let cfg = st.control.config;
     let snap = st
@@ -104,6 +105,7 @@ pub async fn diagnostics(State(st): State<AppState>) -> Json<Value> {
     let t = *st.telemetry.borrow();
     Json(json!({
         "control_loop": snap,
+        "recorder": st.recorder.counters.snapshot(),
         "telemetry_seq": t.seq,
         "sim_time_s": t.sim_time_s,
         "estop_requested": st.control.estopped(),
@@ -195,6 +197,10 @@ pub async fn task_action(
 
 /// `POST /api/v1/estop`: the loop's flag first (honoured within one tick), then the machine.
 pub async fn estop(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
+    if !st.control.estopped() {
+        // The tick now running, for the latency in `GET /diagnostics`.
+        st.control.shared.stats.estop_requested();
+    }
     st.control.estop();
     let a = feed(&st, Event::EStop).await?;
     Ok(Json(json!({"transition": a.transition, "task": view(&st)})))

@@ -453,9 +453,11 @@ impl Loop {
 
     fn tick(&mut self) {
         // 1. The e-stop first, whatever else is queued.
+        self.shared.stats.tick_started(self.seq);
         if self.shared.estop.load(Ordering::SeqCst) && !self.braked {
             self.backend.set_brakes(true);
             self.braked = true;
+            self.shared.stats.estop_braked(self.seq);
             let interrupted = self.exec.take().map(|e| {
                 let id = e.id;
                 self.retire(e);

@@ -1,6 +1,6 @@
 //! Deadline statistics of the control loop: tick period, jitter (|period - nominal|) and
-//! execution time in fixed 1 us histograms, overruns, and a lock-free published snapshot
-//! (atomics) that the API reads.
+//! execution time in fixed 1 us histograms, overruns, the e-stop latency in ticks, and a
+//! lock-free published snapshot (atomics) that the API reads.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -51,7 +51,7 @@ impl Histogram {
 }
 
 /// Published numbers (f64 stored as bits). Written by the control thread only.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct SharedStats {
     ticks: AtomicU64,
     overruns: AtomicU64,
@@ -67,7 +67,16 @@ pub struct SharedStats {
     events_dropped: AtomicU64,
     commands_received: AtomicU64,
     refused_targets: AtomicU64,
+    /// The tick (telemetry `seq`) that started last.
+    current_tick: AtomicU64,
+    /// [`current_tick`](Self::current_tick) when the latest e-stop was requested (`NONE`: never).
+    estop_requested_tick: AtomicU64,
+    /// The tick in which the loop braked for it (`NONE`: not yet).
+    estop_braked_tick: AtomicU64,
 }
+
+/// "No tick" in the e-stop fields.
+const NONE: u64 = u64::MAX;
 
 fn f(a: &AtomicU64) -> f64 {
     f64::from_bits(a.load(Ordering::Relaxed))
@@ -112,9 +121,58 @@ pub struct Snapshot {
     pub commands_received: u64,
     /// Joint targets refused by the limit or velocity checks.
     pub refused_targets: u64,
+    /// The tick that was running when the latest e-stop was requested.
+    pub estop_requested_tick: Option<u64>,
+    /// The tick in which the loop engaged the brakes for it.
+    pub estop_braked_tick: Option<u64>,
+    /// `estop_braked_tick - estop_requested_tick`: 0 when the running tick saw the request, 1
+    /// when the next one did ("within one tick"); `None` until both are known.
+    pub estop_latency_ticks: Option<u64>,
+}
+
+impl Default for SharedStats {
+    fn default() -> Self {
+        Self {
+            ticks: AtomicU64::new(0),
+            overruns: AtomicU64::new(0),
+            period_mean_us: AtomicU64::new(0),
+            jitter_p50_us: AtomicU64::new(0),
+            jitter_p99_us: AtomicU64::new(0),
+            jitter_max_us: AtomicU64::new(0),
+            exec_p50_us: AtomicU64::new(0),
+            exec_p99_us: AtomicU64::new(0),
+            exec_max_us: AtomicU64::new(0),
+            sim_steps: AtomicU64::new(0),
+            telemetry_dropped: AtomicU64::new(0),
+            events_dropped: AtomicU64::new(0),
+            commands_received: AtomicU64::new(0),
+            refused_targets: AtomicU64::new(0),
+            current_tick: AtomicU64::new(0),
+            estop_requested_tick: AtomicU64::new(NONE),
+            estop_braked_tick: AtomicU64::new(NONE),
+        }
+    }
 }
 
 impl SharedStats {
+    /// The loop: tick `seq` starts (before it reads the e-stop flag).
+    pub(crate) fn tick_started(&self, seq: u64) {
+        self.current_tick.store(seq, Ordering::SeqCst);
+    }
+
+    /// The loop: tick `seq` engaged the brakes for an e-stop.
+    pub(crate) fn estop_braked(&self, seq: u64) {
+        self.estop_braked_tick.store(seq, Ordering::SeqCst);
+    }
+
+    /// The API, just before it raises the e-stop flag: notes the running tick (and forgets the
+    /// previous e-stop's braking tick).
+    pub fn estop_requested(&self) {
+        self.estop_braked_tick.store(NONE, Ordering::SeqCst);
+        let tick = self.current_tick.load(Ordering::SeqCst);
+        self.estop_requested_tick.store(tick, Ordering::SeqCst);
+    }
+
     pub(crate) fn inc_telemetry_dropped(&self) {
         self.telemetry_dropped.fetch_add(1, Ordering::Relaxed);
     }
@@ -155,6 +213,9 @@ impl SharedStats {
     /// Reads a snapshot.
     pub fn snapshot(&self, period_nominal_us: f64, sim_speed: f64) -> Snapshot {
         let u = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        let tick = |a: &AtomicU64| Some(a.load(Ordering::SeqCst)).filter(|t| *t != NONE);
+        let requested = tick(&self.estop_requested_tick);
+        let braked = tick(&self.estop_braked_tick);
         Snapshot {
             period_nominal_us,
             period_mean_us: f(&self.period_mean_us),
@@ -172,6 +233,12 @@ impl SharedStats {
             events_dropped: u(&self.events_dropped),
             commands_received: u(&self.commands_received),
             refused_targets: u(&self.refused_targets),
+            estop_requested_tick: requested,
+            estop_braked_tick: braked,
+            estop_latency_ticks: match (requested, braked) {
+                (Some(r), Some(b)) => b.checked_sub(r),
+                _ => None,
+            },
         }
     }
 }
@@ -189,5 +256,26 @@ mod tests {
         assert_eq!(h.quantile(0.5), 50.0);
         assert_eq!(h.quantile(0.99), 99.0);
         assert_eq!(h.max_us, 99.5);
+    }
+
+    #[test]
+    fn estop_latency_counts_ticks_from_the_request_to_the_brakes() {
+        let s = SharedStats::default();
+        let snap = s.snapshot(1000.0, 1.0);
+        assert_eq!(snap.estop_requested_tick, None);
+        assert_eq!(snap.estop_latency_ticks, None);
+        s.tick_started(41);
+        s.estop_requested();
+        assert_eq!(s.snapshot(1000.0, 1.0).estop_latency_ticks, None);
+        s.tick_started(42);
+        s.estop_braked(42);
+        let snap = s.snapshot(1000.0, 1.0);
+        assert_eq!(snap.estop_requested_tick, Some(41));
+        assert_eq!(snap.estop_braked_tick, Some(42));
+        assert_eq!(snap.estop_latency_ticks, Some(1));
+        // A second request forgets the first braking tick.
+        s.tick_started(100);
+        s.estop_requested();
+        assert_eq!(s.snapshot(1000.0, 1.0).estop_latency_ticks, None);
     }
 }
