@@ -92,6 +92,28 @@ $(RECORDINGS_VENV)/.complete:
 	nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
 	touch "$@"
 
+# ---- API conformance: schemathesis (PyPI, pinned) against the debug server's own OpenAPI
+# document; server/tests/schemathesis.sh starts and always stops the server.
+SCHEMATHESIS_VERSION := 4.32.5
+SCHEMATHESIS_VENV := $(SUTURE_CACHE)/venv-schemathesis
+SCHEMATHESIS_STAMP := $(SCHEMATHESIS_VENV)/.complete-$(SCHEMATHESIS_VERSION)
+
+.PHONY: test-api-schema setup-schemathesis-venv
+
+## test-api-schema: schemathesis against `suture serve` (no 5xx, documented statuses, every body
+## matching its schema); ST_MAX_EXAMPLES and ST_SEED tune it.
+test-api-schema: setup-rust setup-schemathesis-venv
+	nice $(CARGO) build -p suture-server --bin suture
+	SUTURE_BIN="$${CARGO_TARGET_DIR:-$(CURDIR)/target}/debug/suture" \
+	SCHEMATHESIS="$(SCHEMATHESIS_VENV)/bin/st" server/tests/schemathesis.sh
+
+setup-schemathesis-venv: $(SCHEMATHESIS_STAMP)
+$(SCHEMATHESIS_STAMP):
+	rm -rf "$(SCHEMATHESIS_VENV)"
+	$(PYTHON) -m venv "$(SCHEMATHESIS_VENV)"
+	nice "$(SCHEMATHESIS_VENV)/bin/python" -m pip install --quiet schemathesis==$(SCHEMATHESIS_VERSION)
+	touch "$@"
+
 # ---- web UI (web/): TypeScript + Vite from npm; browser tests drive Debian's Chromium through
 # playwright-core (never a downloaded browser).
 NPM ?= npm

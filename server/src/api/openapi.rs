@@ -1,10 +1,14 @@
 //! `GET /api/v1/openapi.json`: the OpenAPI 3.0 description of the REST API, written by hand
-//! from one table (path, method, summary, request body, success status) so it stays next to
-//! the router. Schemas are deliberately permissive objects where a response is large (robot,
-//! task, plan); every error response uses the shared `Error` schema.
+//! from one table (path, method, summary, request body, success status and schema) so it stays
+//! next to the router. Every success response names its schema in `components.schemas`, with
+//! the properties the handler really returns (`make test-api-schema` runs schemathesis against
+//! the live server to keep the two in step); every error response uses the shared `Error`
+//! schema.
 
 use axum::Json;
 use serde_json::{Map, Value, json};
+
+use super::records::{MAX_EXPORT_LENGTH, MAX_EXPORT_RATE_HZ};
 
 /// One operation of the table.
 struct Op {
@@ -15,6 +19,10 @@ struct Op {
     body: Option<&'static str>,
     /// Success status.
     ok: &'static str,
+    /// Success schema name in `components.schemas` (JSON responses).
+    schema: &'static str,
+    /// Integer query parameters (name, minimum).
+    query: &'static [(&'static str, i64)],
     /// Extra error statuses.
     errors: &'static [&'static str],
     /// Path parameters.
@@ -27,12 +35,14 @@ struct Op {
 
 const JSON: &str = "application/json";
 
+#[expect(clippy::too_many_arguments, reason = "one positional row of the table")]
 const fn op(
     path: &'static str,
     method: &'static str,
     summary: &'static str,
     body: Option<&'static str>,
     ok: &'static str,
+    schema: &'static str,
     errors: &'static [&'static str],
     params: &'static [&'static str],
 ) -> Op {
@@ -42,6 +52,8 @@ const fn op(
         summary,
         body,
         ok,
+        schema,
+        query: &[],
         errors,
         params,
         auth: true,
@@ -61,6 +73,7 @@ fn table() -> Vec<Op> {
                 "Liveness (no token)",
                 None,
                 "200",
+                "Health",
                 &[],
                 &[],
             )
@@ -71,6 +84,7 @@ fn table() -> Vec<Op> {
             "Both arms: q, dq, tau, tip pose, jaw, mu, H, IK mode",
             None,
             "200",
+            "Robot",
             &[],
             &[],
         ),
@@ -80,6 +94,7 @@ fn table() -> Vec<Op> {
             "Task phase, meta-state, stitch, needle holder, allowed events",
             None,
             "200",
+            "TaskView",
             &[],
             &[],
         ),
@@ -89,6 +104,7 @@ fn table() -> Vec<Op> {
             "home | pause | resume | abort | reset | enable | disable",
             None,
             "200",
+            "TaskCommand",
             &["404", "409", "503"],
             &["action"],
         ),
@@ -98,6 +114,7 @@ fn table() -> Vec<Op> {
             "Control-loop deadline statistics",
             None,
             "200",
+            "Diagnostics",
             &[],
             &[],
         ),
@@ -107,6 +124,7 @@ fn table() -> Vec<Op> {
             "Emergency stop (honoured within one control tick)",
             None,
             "200",
+            "TaskCommand",
             &["409"],
             &[],
         ),
@@ -116,6 +134,7 @@ fn table() -> Vec<Op> {
             "Unlatch the e-stop (a reset follows)",
             None,
             "200",
+            "TaskCommand",
             &["409"],
             &[],
         ),
@@ -125,6 +144,7 @@ fn table() -> Vec<Op> {
             "Run one primitive: approach | grasp | insert | localize_tip | pull_out | handover | knot",
             Some("PrimitiveRequest"),
             "202",
+            "PrimitiveAccepted",
             &["400", "404", "409", "503"],
             &["kind"],
         ),
@@ -134,6 +154,7 @@ fn table() -> Vec<Op> {
             "The current suture plan",
             None,
             "200",
+            "Plan",
             &[],
             &[],
         ),
@@ -143,6 +164,7 @@ fn table() -> Vec<Op> {
             "Validate and load a plan (422 with per-stitch diagnostics)",
             Some("Plan"),
             "200",
+            "PlanLoaded",
             &["400", "409", "422"],
             &[],
         ),
@@ -152,6 +174,7 @@ fn table() -> Vec<Op> {
             "Validate a plan (empty body: the current one)",
             Some("Plan"),
             "200",
+            "Report",
             &["400"],
             &[],
         ),
@@ -161,6 +184,7 @@ fn table() -> Vec<Op> {
             "Optimise a plan for lower haptic cost (not loaded)",
             Some("Plan"),
             "200",
+            "Optimized",
             &["400", "422"],
             &[],
         ),
@@ -170,6 +194,7 @@ fn table() -> Vec<Op> {
             "Run every remaining stitch of the plan",
             None,
             "202",
+            "GoAccepted",
             MOTION,
             &[],
         ),
@@ -179,6 +204,7 @@ fn table() -> Vec<Op> {
             "Model folders models/<primitive>/<arm>/ and their state",
             None,
             "200",
+            "Models",
             &[],
             &[],
         ),
@@ -188,6 +214,7 @@ fn table() -> Vec<Op> {
             "Rescan the model folder",
             None,
             "200",
+            "ModelsReloaded",
             &[],
             &[],
         ),
@@ -197,6 +224,7 @@ fn table() -> Vec<Op> {
             "Every run, newest first",
             None,
             "200",
+            "Runs",
             &[],
             &[],
         ),
@@ -206,6 +234,7 @@ fn table() -> Vec<Op> {
             "One run with its plan",
             None,
             "200",
+            "RunDetail",
             &["404"],
             &["id"],
         ),
@@ -215,6 +244,7 @@ fn table() -> Vec<Op> {
             "Every recording (MCAP), newest first",
             None,
             "200",
+            "Recordings",
             &[],
             &[],
         ),
@@ -224,6 +254,7 @@ fn table() -> Vec<Op> {
             "One recording with its topics and segments",
             None,
             "200",
+            "RecordingDetail",
             &["404"],
             &["id"],
         ),
@@ -235,6 +266,7 @@ fn table() -> Vec<Op> {
                 "The MCAP file",
                 None,
                 "200",
+                "",
                 &["404", "409"],
                 &["id"],
             )
@@ -245,6 +277,7 @@ fn table() -> Vec<Op> {
             "Export training data (parquet | npz | csv | lerobot)",
             Some("ExportRequest"),
             "200",
+            "Exported",
             &["400", "404", "409", "422"],
             &["id"],
         ),
@@ -254,6 +287,7 @@ fn table() -> Vec<Op> {
             "Start recording a teleoperated demonstration",
             Some("DemoRequest"),
             "201",
+            "DemoRecording",
             &["400", "409"],
             &[],
         ),
@@ -263,24 +297,30 @@ fn table() -> Vec<Op> {
             "Stop the demonstration's recording",
             None,
             "200",
+            "DemoRecording",
             &["409"],
             &[],
         ),
-        op(
-            "/audit",
-            "get",
-            "Audit log of commands",
-            None,
-            "200",
-            &[],
-            &[],
-        ),
+        Op {
+            query: &[("limit", 0)],
+            ..op(
+                "/audit",
+                "get",
+                "Audit log of commands, newest first (?limit=N, default 100, at most 10000)",
+                None,
+                "200",
+                "Audit",
+                &["400"],
+                &[],
+            )
+        },
         op(
             "/openapi.json",
             "get",
             "This document",
             None,
             "200",
+            "OpenApi",
             &[],
             &[],
         ),
@@ -309,12 +349,35 @@ fn error_response(code: &str) -> Value {
     })
 }
 
+/// The schema of a path parameter.
+fn param_schema(name: &str) -> Value {
+    match name {
+        "id" => json!({"type": "integer", "format": "int64"}),
+        "action" => json!({"type": "string", "enum": TASK_ACTIONS}),
+        "kind" => json!({"type": "string", "enum": PRIMITIVES}),
+        _ => json!({"type": "string"}),
+    }
+}
+
+const TASK_ACTIONS: &[&str] = &[
+    "home", "pause", "resume", "abort", "reset", "enable", "disable",
+];
+const PRIMITIVES: &[&str] = &[
+    "approach",
+    "grasp",
+    "insert",
+    "localize_tip",
+    "pull_out",
+    "handover",
+    "knot",
+];
+
 fn document() -> Value {
     let mut paths = Map::new();
     for o in table() {
         let mut responses = Map::new();
         let schema = if o.content == JSON {
-            json!({"type": "object"})
+            json!({"$ref": format!("#/components/schemas/{}", o.schema)})
         } else {
             json!({"type": "string", "format": "binary"})
         };
@@ -336,12 +399,17 @@ fn document() -> Value {
         if !o.auth {
             operation["security"] = json!([]);
         }
-        if !o.params.is_empty() {
-            operation["parameters"] = o
-                .params
-                .iter()
-                .map(|p| json!({"name": p, "in": "path", "required": true, "schema": {"type": "string"}}))
-                .collect();
+        let mut parameters: Vec<Value> = o
+            .params
+            .iter()
+            .map(|p| json!({"name": p, "in": "path", "required": true, "schema": param_schema(p)}))
+            .collect();
+        parameters.extend(o.query.iter().map(|(name, min)| {
+            json!({"name": name, "in": "query", "required": false,
+                   "schema": {"type": "integer", "minimum": min}})
+        }));
+        if !parameters.is_empty() {
+            operation["parameters"] = Value::Array(parameters);
         }
         if let Some(b) = o.body {
             operation["requestBody"] = json!({
@@ -366,46 +434,383 @@ fn document() -> Value {
         "paths": paths,
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
-            "schemas": {
-                "Error": {
-                    "type": "object",
-                    "required": ["error"],
-                    "properties": {"error": {
-                        "type": "object",
-                        "required": ["code", "message", "details"],
-                        "properties": {
-                            "code": {"type": "string"},
-                            "message": {"type": "string"},
-                            "details": {"nullable": true}
-                        }
-                    }}
-                },
-                "PrimitiveRequest": {
-                    "type": "object",
-                    "properties": {"stitch": {"type": "integer", "minimum": 0}},
-                    "additionalProperties": false
-                },
-                "Plan": {"type": "object", "description": "The suture plan JSON of suture-planner (GET /plan for an example)."},
-                "ExportRequest": {
-                    "type": "object",
-                    "additionalProperties": false,
-                    "properties": {
-                        "format": {"type": "string", "enum": ["parquet", "npz", "csv", "lerobot"]},
-                        "rate_hz": {"type": "number", "exclusiveMinimum": true, "minimum": 0},
-                        "length": {"type": "integer", "minimum": 2},
-                        "primitive": {"type": "string"},
-                        "arm": {"type": "string"},
-                        "stitch": {"type": "integer"}
-                    }
-                },
-                "DemoRequest": {
-                    "type": "object",
-                    "additionalProperties": false,
-                    "properties": {"name": {"type": "string"}}
-                }
-            }
+            "schemas": schemas(),
         }
     })
+}
+
+/// A closed object: every property listed is present (`required`), no others.
+fn obj(props: Value) -> Value {
+    let required: Vec<Value> = props
+        .as_object()
+        .map(|m| m.keys().map(|k| Value::String(k.clone())).collect())
+        .unwrap_or_default();
+    json!({"type": "object", "required": required, "properties": props, "additionalProperties": false})
+}
+
+fn r(name: &str) -> Value {
+    json!({"$ref": format!("#/components/schemas/{name}")})
+}
+
+fn nullable(mut schema: Value) -> Value {
+    if schema.get("$ref").is_some() {
+        return json!({"nullable": true, "allOf": [schema]});
+    }
+    schema["nullable"] = json!(true);
+    schema
+}
+
+fn array(items: Value) -> Value {
+    json!({"type": "array", "items": items})
+}
+
+fn numbers(n: Option<usize>) -> Value {
+    match n {
+        Some(n) => {
+            json!({"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n})
+        }
+        None => array(json!({"type": "number"})),
+    }
+}
+
+fn enumeration(values: &[&str]) -> Value {
+    json!({"type": "string", "enum": values})
+}
+
+const PHASES: &[&str] = &[
+    "idle",
+    "homing",
+    "approach",
+    "grasp",
+    "insert",
+    "localize_tip",
+    "pull_out",
+    "handover",
+    "knot",
+    "done",
+];
+const META: &[&str] = &["disabled", "enabled", "paused", "fault"];
+
+/// `components.schemas`: the shapes the handlers return, property by property.
+fn schemas() -> Value {
+    let int = json!({"type": "integer"});
+    let num = json!({"type": "number"});
+    let string = json!({"type": "string"});
+    let boolean = json!({"type": "boolean"});
+    let opt_int = nullable(int.clone());
+    let opt_num = nullable(num.clone());
+    let opt_string = nullable(string.clone());
+    // Tagged enums of the planner: the tag is always there, the variant's fields are optional.
+    let tagged = |tag: &str| {
+        json!({"type": "object", "required": [tag], "properties": {
+            tag: {"type": "string"},
+            "kind": {"type": "string", "enum": PRIMITIVES},
+            "stitch": {"type": "integer", "minimum": 0},
+        }})
+    };
+    let pose = obj(json!({"position_m": numbers(Some(3)), "quaternion_xyzw": numbers(Some(4))}));
+    let placement = obj(json!({"position_m": numbers(Some(3)), "rpy_rad": numbers(Some(3))}));
+    let grasp = obj(json!({"angle_rad": num, "tilt_rad": num}));
+    let point = numbers(Some(2));
+    let run = obj(json!({
+        "id": int, "started_ms": int, "finished_ms": opt_int, "outcome": opt_string,
+        "total_stitches": int, "completed_stitches": opt_int, "recording_id": opt_int,
+        "error": opt_string,
+    }));
+    let mut run_detail = run.clone();
+    run_detail["properties"]["plan"] = nullable(r("Plan"));
+    if let Some(a) = run_detail["required"].as_array_mut() {
+        a.push(json!("plan"));
+    }
+    let recording = obj(json!({
+        "id": int, "kind": enumeration(&["run", "demo"]), "name": string, "file": string,
+        "started_ms": int, "finished_ms": opt_int, "status": string, "run_id": opt_int,
+        "bytes": int, "frames": int, "segments": int,
+    }));
+    let mut recording_detail = recording.clone();
+    for (k, v) in [
+        ("duration_s", num.clone()),
+        (
+            "segments_detail",
+            array(obj(json!({
+                "primitive": string, "arm": string, "stitch": int, "start_s": num, "end_s": num,
+            }))),
+        ),
+        (
+            "topics",
+            array(json!({
+                "type": "object",
+                "required": ["topic", "type", "encoding", "count", "rate_hz", "skipped"],
+                "additionalProperties": false,
+                "properties": {
+                    "topic": string, "type": string, "encoding": string, "count": int,
+                    "rate_hz": opt_num, "skipped": int, "skip_reason": string,
+                },
+            })),
+        ),
+        ("inspect_error", string.clone()),
+    ] {
+        recording_detail["properties"][k] = v;
+    }
+    let model = obj(json!({
+        "primitive": string, "arm": string, "dir": string, "backend": opt_string,
+        "available": boolean, "error": opt_string,
+        "manifest": nullable(json!({"type": "object", "required": ["dof", "duration_s", "condition", "output", "provenance"], "properties": {
+            "dof": int, "duration_s": num,
+            "condition": array(obj(json!({"name": string, "unit": string}))),
+        }})),
+    }));
+    let models = obj(json!({"root": string, "models": array(r("Model"))}));
+    let mut models_reloaded = models.clone();
+    models_reloaded["properties"]["reload"] = obj(json!({
+        "loaded": array(array(string.clone())),
+        "failed": array(array(string.clone())),
+        "removed": array(array(string.clone())),
+    }));
+    if let Some(a) = models_reloaded["required"].as_array_mut() {
+        a.push(json!("reload"));
+    }
+    let arm = obj(json!({
+        "q": numbers(None), "dq": numbers(None), "tau": numbers(None),
+        "tip": r("Pose"), "flange": r("Pose"), "jaw": num, "tool_motors": numbers(None),
+        "wrench_estimated": numbers(Some(6)), "wrench_sensor": numbers(Some(6)),
+        "mu": num, "H": num,
+        "ik_mode": enumeration(&["conventional", "manipulability_max", "adaptive"]),
+    }));
+    let snapshot = obj(json!({
+        "period_nominal_us": num, "period_mean_us": num,
+        "jitter_p50_us": num, "jitter_p99_us": num, "jitter_max_us": num,
+        "exec_p50_us": num, "exec_p99_us": num, "exec_max_us": num,
+        "overruns": int, "ticks": int, "sim_steps": int, "sim_speed": num,
+        "telemetry_dropped": int, "events_dropped": int, "commands_received": int,
+        "refused_targets": int,
+        "estop_requested_tick": opt_int, "estop_braked_tick": opt_int,
+        "estop_latency_ticks": opt_int,
+    }));
+    let entries: Vec<(&str, Value)> = vec![
+        (
+            "Error",
+            json!({
+                "type": "object",
+                "required": ["error"],
+                "additionalProperties": false,
+                "properties": {"error": {
+                    "type": "object",
+                    "required": ["code", "message", "details"],
+                    "additionalProperties": false,
+                    "properties": {
+                        "code": enumeration(&["bad_request", "unauthorized", "not_found", "conflict", "invalid", "fault", "internal"]),
+                        "message": {"type": "string"},
+                        "details": {"nullable": true}
+                    }
+                }}
+            }),
+        ),
+        (
+            "PrimitiveRequest",
+            json!({
+                "type": "object",
+                "properties": {"stitch": {"type": "integer", "minimum": 0}},
+                "additionalProperties": false
+            }),
+        ),
+        (
+            "ExportRequest",
+            json!({
+                "type": "object",
+                "additionalProperties": false,
+                "properties": {
+                    "format": {"type": "string", "enum": ["parquet", "npz", "csv", "lerobot"]},
+                    "rate_hz": {"type": "number", "exclusiveMinimum": true, "minimum": 0, "maximum": MAX_EXPORT_RATE_HZ},
+                    "length": {"type": "integer", "minimum": 2, "maximum": MAX_EXPORT_LENGTH},
+                    "primitive": {"type": "string"},
+                    "arm": {"type": "string"},
+                    "stitch": {"type": "integer"}
+                }
+            }),
+        ),
+        (
+            "DemoRequest",
+            json!({
+                "type": "object",
+                "additionalProperties": false,
+                "properties": {"name": {"type": "string"}}
+            }),
+        ),
+        (
+            "Plan",
+            json!({
+                "description": "The suture plan JSON of suture-planner (GET /plan for an example).",
+                "type": "object",
+                "required": ["version", "cell", "tissue", "calibration", "incision", "needle", "assignment", "grid_cm", "bite_cm", "insert_on_left", "stitches"],
+                "properties": {
+                    "version": {"type": "integer", "minimum": 0},
+                    "cell": {"type": "object", "required": ["robot", "primary_base", "secondary_base"], "properties": {
+                        "robot": string, "primary_base": placement, "secondary_base": placement,
+                    }},
+                    "tissue": {"type": "object", "required": ["width_cm", "height_cm", "thickness_mm"], "properties": {
+                        "width_cm": num, "height_cm": num, "thickness_mm": num,
+                    }},
+                    "calibration": {"type": "object", "required": ["origin_m", "px_per_cm", "yaw_rad"], "properties": {
+                        "origin_m": numbers(Some(3)), "px_per_cm": num, "yaw_rad": num,
+                    }},
+                    "incision": {"type": "object", "required": ["start_cm", "end_cm"], "properties": {
+                        "start_cm": point, "end_cm": point,
+                    }},
+                    "needle": {"type": "object", "required": ["radius_m", "overshoot_rad", "stand", "primary_grasp", "secondary_grasp"], "properties": {
+                        "radius_m": num, "overshoot_rad": num, "stand": placement,
+                        "primary_grasp": grasp, "secondary_grasp": grasp,
+                    }},
+                    "assignment": {"type": "object", "required": ["driver", "receiver"], "properties": {
+                        "driver": enumeration(&["primary", "secondary"]),
+                        "receiver": enumeration(&["primary", "secondary"]),
+                    }},
+                    "grid_cm": num,
+                    "bite_cm": num,
+                    "insert_on_left": boolean,
+                    "stitches": array(json!({"type": "object", "required": ["insertion_cm", "exit_cm"], "properties": {
+                        "insertion_cm": point, "exit_cm": point,
+                    }})),
+                }
+            }),
+        ),
+        (
+            "Health",
+            obj(json!({
+                "status": enumeration(&["ok"]), "version": string, "backend": string, "uptime_s": num,
+            })),
+        ),
+        ("Pose", pose),
+        ("Arm", arm),
+        (
+            "Robot",
+            obj(json!({
+                "backend": string, "robot": string, "joint_names": array(string.clone()),
+                "sim_time_s": num, "seq": int, "braked": boolean, "executing": opt_int,
+                "progress": num,
+                "arms": obj(json!({"primary": r("Arm"), "secondary": r("Arm")})),
+            })),
+        ),
+        ("Activity", tagged("activity")),
+        (
+            "TaskView",
+            obj(json!({
+                "phase": enumeration(PHASES), "meta_state": enumeration(META),
+                "stitch": opt_int, "completed_stitches": int, "total_stitches": int,
+                "needle_holder": enumeration(&["none", "primary", "secondary"]),
+                "allowed": array(string.clone()),
+                "expected_primitive": nullable(r("Activity")),
+                "running": nullable(r("Activity")),
+                "auto": boolean, "homed": boolean, "estop_latched": boolean,
+                "run_id": opt_int, "run_outcome": opt_string, "last_error": opt_string,
+            })),
+        ),
+        (
+            "Transition",
+            obj(json!({
+                "event": tagged("event"), "command": tagged("command"),
+                "from_phase": enumeration(PHASES), "from_meta": enumeration(META),
+                "to_phase": enumeration(PHASES), "to_meta": enumeration(META),
+            })),
+        ),
+        (
+            "TaskCommand",
+            obj(json!({"transition": r("Transition"), "task": r("TaskView")})),
+        ),
+        (
+            "PrimitiveAccepted",
+            obj(json!({
+                "primitive": enumeration(PRIMITIVES), "stitch": int, "transition": r("Transition"),
+            })),
+        ),
+        (
+            "GoAccepted",
+            obj(json!({"run_id": opt_int, "transition": r("Transition")})),
+        ),
+        ("ControlLoop", snapshot),
+        (
+            "Diagnostics",
+            obj(json!({
+                "control_loop": r("ControlLoop"),
+                "recorder": obj(json!({"frames_in": int, "frames_lost": int, "frames_written": int})),
+                "telemetry_seq": int, "sim_time_s": num,
+                "estop_requested": boolean,
+            })),
+        ),
+        (
+            "Diagnostic",
+            obj(json!({
+                "stitch": opt_int, "field": string, "code": string, "message": string,
+            })),
+        ),
+        (
+            "Report",
+            obj(json!({"valid": boolean, "diagnostics": array(r("Diagnostic"))})),
+        ),
+        (
+            "PlanLoaded",
+            obj(json!({"plan": r("Plan"), "report": r("Report")})),
+        ),
+        (
+            "Optimized",
+            obj(json!({
+                "plan": r("Plan"),
+                "costs": array(obj(json!({
+                    "stitch": int, "before": opt_num, "after": opt_num, "shift_cm": num,
+                    "turn_rad": num,
+                }))),
+                "before_total": opt_num, "after_total": opt_num, "improvement": opt_num,
+            })),
+        ),
+        ("Model", model),
+        ("Models", models),
+        ("ModelsReloaded", models_reloaded),
+        ("Run", run),
+        ("Runs", obj(json!({"runs": array(r("Run"))}))),
+        ("RunDetail", run_detail),
+        ("Recording", recording),
+        (
+            "Recordings",
+            obj(json!({"recordings": array(r("Recording"))})),
+        ),
+        ("RecordingDetail", recording_detail),
+        (
+            "Exported",
+            obj(json!({
+                "recording_id": int, "format": string, "out_dir": string,
+                "outputs": array(string.clone()),
+                "episodes": array(obj(json!({
+                    "episode_index": int, "primitive": string, "arm": string,
+                    "stitch_index": int, "frames": int, "source_frames": int,
+                }))),
+                "dropped_aborted": int, "frames": int,
+            })),
+        ),
+        (
+            "DemoRecording",
+            obj(json!({"recording_id": int, "recording": nullable(r("Recording"))})),
+        ),
+        (
+            "Audit",
+            obj(json!({"audit": array(obj(json!({
+                "id": int, "at_ms": int, "client": string, "command": string, "status": int,
+            })))})),
+        ),
+        (
+            "OpenApi",
+            json!({
+                "type": "object",
+                "required": ["openapi", "info", "paths", "components"],
+                "properties": {"openapi": string, "info": {"type": "object"}, "paths": {"type": "object"}},
+            }),
+        ),
+    ];
+    Value::Object(
+        entries
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect(),
+    )
 }
 
 /// `GET /api/v1/openapi.json`.
@@ -433,5 +838,63 @@ mod tests {
             d["paths"]["/plan/go"]["post"]["responses"]["202"]["description"],
             "Accepted"
         );
+    }
+
+    #[test]
+    fn every_route_of_the_router_is_described() {
+        let d = document();
+        let router = include_str!("../app.rs");
+        let mut routes = 0;
+        for line in router.lines() {
+            let Some(rest) = line.trim().strip_prefix(".route(\"") else {
+                continue;
+            };
+            let path = rest.split('"').next().unwrap();
+            if matches!(path, "/" | "/teleop" | "/stream") {
+                continue; // the page and the WebSockets are not REST operations
+            }
+            routes += 1;
+            assert!(
+                d["paths"][path].is_object(),
+                "{path} is not in the document"
+            );
+        }
+        assert!(routes >= 24, "{routes}");
+    }
+
+    #[test]
+    fn every_response_schema_reference_resolves_and_success_bodies_are_closed_objects() {
+        let d = document();
+        let schemas = d["components"]["schemas"].as_object().unwrap();
+        let mut refs = Vec::new();
+        fn collect(v: &Value, out: &mut Vec<String>) {
+            match v {
+                Value::Object(m) => {
+                    if let Some(Value::String(r)) = m.get("$ref") {
+                        out.push(r.clone());
+                    }
+                    m.values().for_each(|x| collect(x, out));
+                }
+                Value::Array(a) => a.iter().for_each(|x| collect(x, out)),
+                _ => {}
+            }
+        }
+        collect(&d, &mut refs);
+        for r in &refs {
+            let name = r.strip_prefix("#/components/schemas/").unwrap();
+            assert!(schemas.contains_key(name), "{r} does not resolve");
+        }
+        for o in table() {
+            if o.content != JSON || o.schema == "OpenApi" || o.schema == "Plan" {
+                continue;
+            }
+            let s = &schemas[o.schema];
+            assert_eq!(s["additionalProperties"], false, "{}", o.schema);
+            assert!(
+                !s["required"].as_array().unwrap().is_empty(),
+                "{}",
+                o.schema
+            );
+        }
     }
 }

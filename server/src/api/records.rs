@@ -142,6 +142,13 @@ pub async fn recording_file(
     Ok(resp)
 }
 
+/// Largest `rate_hz` of an export (the control rate; recordings hold 100 Hz): episodes are built
+/// in memory, so an unbounded rate (or length) would let one request exhaust it.
+pub const MAX_EXPORT_RATE_HZ: f64 = 1_000.0;
+
+/// Largest `length` (samples per episode) of an export.
+pub const MAX_EXPORT_LENGTH: usize = 10_000;
+
 /// Body of `POST /api/v1/recordings/{id}/export`.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -184,11 +191,17 @@ pub async fn export_recording(
         (Some(_), Some(_)) => {
             return Err(ApiError::bad_request("give rate_hz or length, not both"));
         }
-        (Some(hz), None) if !(hz.is_finite() && hz > 0.0) => {
-            return Err(ApiError::bad_request("rate_hz must be a positive number"));
+        (Some(hz), None) if !(hz.is_finite() && hz > 0.0 && hz <= MAX_EXPORT_RATE_HZ) => {
+            return Err(ApiError::bad_request(format!(
+                "rate_hz must be a number in (0, {MAX_EXPORT_RATE_HZ}]"
+            )));
         }
         (Some(hz), None) => Resample::Rate { hz },
-        (None, Some(n)) if n < 2 => return Err(ApiError::bad_request("length must be >= 2")),
+        (None, Some(n)) if !(2..=MAX_EXPORT_LENGTH).contains(&n) => {
+            return Err(ApiError::bad_request(format!(
+                "length must be in 2..={MAX_EXPORT_LENGTH}"
+            )));
+        }
         (None, Some(n)) => Resample::Length { n },
         (None, None) => Resample::None,
     };
