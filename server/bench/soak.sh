@@ -66,11 +66,11 @@ api() { curl -fsS -X "$1" -H "Authorization: Bearer $token" "$base/api/v1$2"; }
 
 # Checks the per-arm frame continuity of a recording file.
 frames() {
-    local file="$1" title="$2"
+    local file="$1" title="$2"; shift 2
     for arm in primary secondary; do
         "$suture" recordings echo --topic "/$arm/joint_states" "$file" >"$tmp/$arm.jsonl"
     done
-    "$soak" frames --record-hz 100 --title "$title" "$tmp/primary.jsonl" "$tmp/secondary.jsonl"
+    "$soak" frames --record-hz 100 --title "$title" "$@" "$tmp/primary.jsonl" "$tmp/secondary.jsonl"
 }
 
 failed=0
@@ -111,7 +111,8 @@ else
     printf '| %-48s | %28s | FAIL |\n' "suture recordings inspect --json (recovered)" "error"
     failed=1
 fi
-frames "$recovered" "Recorded frames of the interrupted run $run2 ($RECORDING_FILE)" || failed=1
+frames "$recovered" "Recorded frames of the interrupted run $run2 ($RECORDING_FILE)" \
+    --torn-tail allowed || failed=1
 
 echo
 if [[ $failed == 0 ]]; then echo "soak: every criterion held"; else echo "soak: a criterion FAILED"; fi

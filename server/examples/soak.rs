@@ -498,11 +498,32 @@ async fn load(args: &Args) -> Result<bool> {
         latency.map_or("none".to_owned(), |t| t.to_string()),
         latency.is_some_and(|t| t <= 1),
     );
-    let robot = api.get("/robot").await?;
+    // GET /robot reads the telemetry the bridge republishes every 2 ms: wait for the braked
+    // frame, then check that nothing moves any more.
+    let t_brake = Instant::now();
+    let robot = poll(Duration::from_secs(1), || async {
+        let r = api.get("/robot").await?;
+        Ok((r["braked"] == true).then_some(r))
+    })
+    .await?;
+    let seen_ms = t_brake.elapsed().as_secs_f64() * 1e3;
+    let robot = robot.unwrap_or(Value::Null);
     ok &= check(
-        "brakes engaged, nothing executing",
-        format!("{} / {}", robot["braked"], robot["executing"]),
+        "braked frame in GET /robot (ms after the tick)",
+        format!("{seen_ms:.1}"),
         robot["braked"] == true && robot["executing"].is_null(),
+    );
+    let q = |r: &Value| r["arms"]["primary"]["q"].clone();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let later = api.get("/robot").await?;
+    ok &= check(
+        "no motion 300 ms after the e-stop",
+        if q(&robot) == q(&later) {
+            "q unchanged"
+        } else {
+            "q changed"
+        },
+        !robot.is_null() && q(&robot) == q(&later),
     );
 
     // The run's recording, once the recorder has closed it.
@@ -640,10 +661,18 @@ fn frames(args: &Args) -> Result<bool> {
             c.max_dt_ms <= limit,
         );
     }
+    // A file recovered after a kill -9 may end inside a frame: the primary arm's messages of the
+    // last tick written, the secondary's not.
+    let torn_ok = args.flags.get("torn-tail") == Some(&"allowed".to_owned());
+    let diff = a.count.abs_diff(b.count);
     ok &= check(
-        "both arms hold the same number of frames",
+        if torn_ok {
+            "both arms' frame counts (a torn last frame allowed)"
+        } else {
+            "both arms hold the same number of frames"
+        },
         format!("{} / {}", a.count, b.count),
-        a.count == b.count,
+        diff == 0 || (torn_ok && diff == 1 && a.count > b.count),
     );
     Ok(ok)
 }
