@@ -93,8 +93,8 @@ api POST /task/reset >/dev/null
 run2="$(api POST /plan/go | grep -o '"run_id":[0-9]*' | cut -d: -f2)"
 sleep 5
 api GET /recordings | grep -q '"status":"recording"' || { echo "run $run2 is not recording" >&2; failed=1; }
-kill -9 "$pid"
-wait "$pid" 2>/dev/null || true
+# (Braces: bash reports a child killed by a signal on the enclosing command's stderr.)
+{ kill -9 "$pid"; wait "$pid"; } 2>/dev/null || true
 echo
 echo "killed the server (kill -9) 5 s into run $run2; restarting with the same data dir"
 serve 2
