@@ -309,11 +309,20 @@ impl TrajectoryModel for ProMp {
                 promp_basis(ti, self.params.width, &mut ws.basis[i * nb..(i + 1) * nb]);
             }
         }
-        for (row, phi) in q.chunks_exact_mut(dof).zip(ws.basis.chunks_exact(nb)) {
-            row.fill(0.0);
-            for (p, w) in phi.iter().zip(ws.a.chunks_exact(dof)) {
-                for (r, wv) in row.iter_mut().zip(w) {
-                    *r += p * wv;
+        // q (T x D) = basis (T x K) * a (K x D), row-major. The common joint counts get a kernel
+        // with the row in registers (D known at compile time), the rest the generic loop.
+        match dof {
+            10 => basis_times_weights::<10>(&ws.basis, &ws.a, nb, q),
+            7 => basis_times_weights::<7>(&ws.basis, &ws.a, nb, q),
+            9 => basis_times_weights::<9>(&ws.basis, &ws.a, nb, q),
+            _ => {
+                for (row, phi) in q.chunks_exact_mut(dof).zip(ws.basis.chunks_exact(nb)) {
+                    row.fill(0.0);
+                    for (p, w) in phi.iter().zip(ws.a.chunks_exact(dof)) {
+                        for (r, wv) in row.iter_mut().zip(w) {
+                            *r += p * wv;
+                        }
+                    }
                 }
             }
         }
@@ -336,6 +345,20 @@ impl TrajectoryModel for ProMp {
         };
         denormalize(&self.manifest, q, std);
         Ok(())
+    }
+}
+
+/// `q = basis * a` for `D` joints: `basis` is `T x nb`, `a` is `nb x D`, `q` is `T x D`, all
+/// row-major. Each output row is accumulated in a `[f64; D]` the compiler keeps in registers.
+fn basis_times_weights<const D: usize>(basis: &[f64], a: &[f64], nb: usize, q: &mut [f64]) {
+    for (row, phi) in q.chunks_exact_mut(D).zip(basis.chunks_exact(nb)) {
+        let mut acc = [0.0f64; D];
+        for (p, w) in phi.iter().zip(a.chunks_exact(D)) {
+            for (r, wv) in acc.iter_mut().zip(w) {
+                *r += p * wv;
+            }
+        }
+        row.copy_from_slice(&acc);
     }
 }
 

@@ -177,6 +177,12 @@ pub struct CnmpConfig {
     pub lr: f64,
     /// Seed of parameter initialisation and sampling.
     pub seed: u64,
+    /// Standard deviation of Gaussian noise added to the normalised condition of every training
+    /// sample: a smoothness prior over the condition, so a few dozen demonstrations generalise
+    /// to conditions between them instead of being memorised (0 turns it off).
+    pub condition_noise: f64,
+    /// Decoupled weight decay of AdamW.
+    pub weight_decay: f64,
 }
 
 impl Default for CnmpConfig {
@@ -189,6 +195,8 @@ impl Default for CnmpConfig {
             targets: 64,
             lr: 2e-3,
             seed: 0,
+            condition_noise: 0.0,
+            weight_decay: 1e-4,
         }
     }
 }
@@ -356,7 +364,11 @@ fn train_inner(
 
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = Cnmp::new(&vs.root(), c_dim, d, config.hidden, config.decoder_hidden);
-    let mut opt = nn::Adam::default().build(&vs, config.lr)?;
+    let mut opt = nn::AdamW {
+        wd: config.weight_decay,
+        ..Default::default()
+    }
+    .build(&vs, config.lr)?;
     let (b, nt) = (config.batch, config.targets);
     let (mut acc_loss, mut acc_mae, mut acc_n) = (0.0, 0.0, 0usize);
     for it in 0..config.iterations {
@@ -382,7 +394,19 @@ fn train_inner(
                 obs.push((start + ((rng.uniform() * len as f64) as usize).min(len - 1)) as i64);
             }
         }
-        let c = c_all.index_select(0, &Tensor::from_slice(&eps));
+        let mut c = c_all.index_select(0, &Tensor::from_slice(&eps));
+        if config.condition_noise > 0.0 {
+            // Box-Muller from our own sampler keeps training deterministic under the seed.
+            let noise: Vec<f32> = (0..b * c_dim as usize)
+                .map(|_| {
+                    let (u1, u2) = (rng.uniform().max(1e-12), rng.uniform());
+                    ((-2.0 * u1.ln()).sqrt()
+                        * (2.0 * std::f64::consts::PI * u2).cos()
+                        * config.condition_noise) as f32
+                })
+                .collect();
+            c += Tensor::from_slice(&noise).view([b as i64, c_dim]);
+        }
         let tgt = Tensor::from_slice(&tgt);
         let t_t = t_all.index_select(0, &tgt).view([b as i64, nt as i64, 1]);
         let q_t = q_all.index_select(0, &tgt).view([b as i64, nt as i64, d]);

@@ -79,6 +79,9 @@ pub struct TrainArgs {
     /// CNMP iterations (default 6000).
     #[arg(long)]
     iterations: Option<usize>,
+    /// CNMP: std of the noise added to the normalised condition while training (default 0).
+    #[arg(long)]
+    condition_noise: Option<f64>,
 }
 
 /// `suture eval` arguments.
@@ -250,6 +253,12 @@ fn train_cnmp(
     };
     if let Some(n) = args.iterations {
         config.iterations = n.max(1);
+    }
+    if let Some(x) = args.condition_noise {
+        if !(x.is_finite() && x >= 0.0) {
+            anyhow::bail!("--condition-noise must be a finite number >= 0, got {x}");
+        }
+        config.condition_noise = x;
     }
     let start = std::time::Instant::now();
     let manifest = suture_lfd::torch::train_cnmp(data, &config, dir, |p| {
