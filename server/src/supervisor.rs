@@ -19,7 +19,24 @@
 //! learned trajectory is validated (finite, limits, velocity) and blended with the reference
 //! by (32)-(33) in the loop; a model that fails validation is dropped for the geometric
 //! fallback. After the loop reports completion, the success check compares where the arms
-//! settled with the reference's end before the state machine hears `primitive_succeeded`.
+//! settled with the reference's end and then asks the simulated world
+//! ([`crate::sim::WorldCheck`], taken in the tick the arms settled) whether the primitive did
+//! its job before the state machine hears `primitive_succeeded`:
+//! - grasp: the needle is attached to the driver's jaw;
+//! - insert: the tip entered within [`ENTRY_TOLERANCE_M`] of the planned insertion point and
+//!   left within it of the planned exit point, the driver still holding the needle;
+//! - localize_tip: the tip was imaged (visible, i.e. out of the tissue), see
+//!   [`crate::control::Command::ImageTip`];
+//! - pull_out: the receiver holds the needle by its tip half and the needle is clear of the
+//!   tissue;
+//! - handover: the driver holds the needle, the receiver does not;
+//! - knot: the thread's head made at least `knot_loops - 0.25` loops around the receiver's jaw
+//!   and, after the receiver took the free end, the ends were pulled [`KNOT_PULL_M`] apart.
+//!
+//! A failed check is a `primitive_failed` with the reason in `last_error`. Each stitch's
+//! measured entry/exit points, their errors and the imaging error are kept in
+//! [`TaskView::stitch_results`]. A fresh needle is placed on the stand before every approach
+//! ([`crate::control::Command::LoadNeedle`]: interrupted sutures, one needle each).
 //!
 //! Persistence: every `go` run is a row in the [`Store`] (plan, outcome) and is recorded to
 //! MCAP by the recorder thread (a run started while a demonstration records goes into that
@@ -39,13 +56,46 @@ use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
 use crate::control::{Command, ControlHandle, LoopEvent, Telemetry, Trajectory};
 use crate::recorder::RecorderHandle;
-use crate::sim::ARMS;
+use crate::sim::{ARMS, TipImage, WorldCheck};
 use crate::store::Store;
 
 /// `k` of the (33) blend weight for learned trajectories (w(0) = tanh(k/2) = 0.05).
 pub const BLEND_K: f64 = 0.1;
 /// Success check: largest joint distance (rad) of a settled arm from the reference's end.
 pub const SUCCESS_TOLERANCE_RAD: f64 = 0.05;
+/// Insert check: largest distance of the measured entry (exit) point from the planned
+/// insertion (exit) point (m).
+pub const ENTRY_TOLERANCE_M: f64 = 2e-3;
+/// Insert: the largest tip speed (m/s). The planner times every motion by the joint velocity
+/// limits only, which lets a short Cartesian descent onto the insertion point run at 0.8 m/s
+/// and overshoot into the tissue by millimetres; the insert is re-timed so that neither tip
+/// moves faster than this ([`limit_tip_speed`]), a careful speed for entering tissue.
+pub const CONTACT_SPEED_M_S: f64 = 0.02;
+/// Insert: the largest tip rotation speed (rad/s), see [`CONTACT_SPEED_M_S`].
+pub const CONTACT_ANGULAR_SPEED_RAD_S: f64 = 0.5;
+/// Knot check: how far the thread ends must be pulled apart after the free end is taken (m).
+pub const KNOT_PULL_M: f64 = 0.01;
+
+/// What the world measured for one stitch (world frame, m).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StitchResult {
+    /// Where the tip entered the tissue.
+    pub entry_m: Option<[f64; 3]>,
+    /// Where it left it.
+    pub exit_m: Option<[f64; 3]>,
+    /// Distance of the entry from the planned insertion point.
+    pub entry_error_m: Option<f64>,
+    /// Distance of the exit from the planned exit point.
+    pub exit_error_m: Option<f64>,
+    /// The imaged tip (localize_tip).
+    pub imaged_tip_m: Option<[f64; 3]>,
+    /// Distance of the imaged tip from the true tip.
+    pub imaging_error_m: Option<f64>,
+    /// Loops of the knot around the other jaw.
+    pub knot_loops: Option<f64>,
+    /// How far the knot was pulled (m).
+    pub knot_pull_m: Option<f64>,
+}
 
 /// Where an arm's motion came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -69,6 +119,9 @@ pub struct TaskView {
     pub run_outcome: Option<&'static str>,
     /// The last planning or execution error, if any.
     pub last_error: Option<String>,
+    /// Per stitch of the current plan, what the world measured in the last run (or single
+    /// primitives) so far.
+    pub stitch_results: Vec<StitchResult>,
 }
 
 /// Events for the WebSocket stream.
@@ -262,6 +315,8 @@ struct Supervisor {
     run_outcome: Option<&'static str>,
     run_recording: Option<i64>,
     last_error: Option<String>,
+    results: Vec<StitchResult>,
+    image: Option<TipImage>,
     deps: Deps,
 }
 
@@ -289,11 +344,13 @@ pub fn spawn(
     // The simulated cell is powered on at start: enabled, not homed.
     let _ = task.handle(Event::Enable);
     task.clear_log();
+    let results = vec![StitchResult::default(); plan.stitches.len()];
     let view = TaskView {
         status: task.status(),
         run_id: None,
         run_outcome: None,
         last_error: None,
+        stitch_results: results.clone(),
     };
     let (status_tx, status_rx) = watch::channel(view);
     let plan = Arc::new(plan);
@@ -323,6 +380,8 @@ pub fn spawn(
         run_outcome: None,
         run_recording: None,
         last_error: None,
+        results,
+        image: None,
         deps,
     };
     tokio::spawn(sup.run(rx, loop_events, internal_rx));
@@ -359,6 +418,7 @@ impl Supervisor {
             run_id: self.run,
             run_outcome: self.run_outcome,
             last_error: self.last_error.clone(),
+            stitch_results: self.results.clone(),
         });
     }
 
@@ -382,6 +442,7 @@ impl Supervisor {
                             self.next_run += 1;
                             self.run = Some(id);
                             self.run_outcome = None;
+                            self.results = vec![StitchResult::default(); self.plan.stitches.len()];
                             self.begin_run(id);
                             self.publish();
                             Some(id)
@@ -426,6 +487,7 @@ impl Supervisor {
         let _ = self.events.send(ServerEvent::PlanLoaded {
             stitches: plan.stitches.len(),
         });
+        self.results = vec![StitchResult::default(); plan.stitches.len()];
         self.plan = Arc::new(plan);
         self.plan_tx.send_replace(self.plan.clone());
         Ok(Accepted {
@@ -655,7 +717,14 @@ impl Supervisor {
                 Activity::Primitive { kind, stitch } => planner.plan(kind, stitch, &start),
             };
             let result = plan.map_err(|e| e.to_string()).and_then(|m| {
-                let t = Trajectory::from_motion_plan(&m);
+                let mut t = Trajectory::from_motion_plan(&m);
+                if let Activity::Primitive {
+                    kind: PrimitiveKind::Insert,
+                    ..
+                } = activity
+                {
+                    limit_tip_speed(&mut planner, &mut t)?;
+                }
                 t.validate(&robot)
                     .map_err(|e| format!("the planned trajectory was refused: {e}"))?;
                 Ok(prepare(t, activity, &plan_now, &registry, &robot, &start))
@@ -708,10 +777,22 @@ impl Supervisor {
                             refused_models: p.refused_models,
                         });
                         self.record_primitive(activity, PrimitiveEventKind::Start);
+                        let kind = match activity {
+                            Activity::Primitive { kind, .. } => Some(kind),
+                            Activity::Homing => None,
+                        };
+                        if kind == Some(PrimitiveKind::Approach) {
+                            self.send(Command::LoadNeedle);
+                        }
                         self.send(Command::Execute {
                             id,
                             trajectory: p.trajectory,
                         });
+                        if kind == Some(PrimitiveKind::LocalizeTip) {
+                            // Imaged at the start of the hold (the loop runs commands in order).
+                            self.image = None;
+                            self.send(Command::ImageTip);
+                        }
                         if self.task.state().meta_state() == MetaState::Paused {
                             self.send(Command::Hold);
                         }
@@ -736,20 +817,161 @@ impl Supervisor {
         Ok(())
     }
 
+    /// The world part of the success check (see the module docs); records the stitch's
+    /// measurements. Backends without a world pass.
+    fn world_check(
+        &mut self,
+        activity: Activity,
+        world: Option<&WorldCheck>,
+    ) -> Result<(), String> {
+        let Activity::Primitive { kind, stitch } = activity else {
+            return Ok(());
+        };
+        let Some(w) = world else { return Ok(()) };
+        let driver = arm_index(self.plan.assignment.driver);
+        let receiver = arm_index(self.plan.assignment.receiver);
+        let name = |a: usize| Arm::ALL[a].as_str();
+        let holder = |w: &WorldCheck| w.holder.map_or("nothing", name);
+        let fail = |what: String| Err(format!("success check failed ({}): {what}", kind.as_str()));
+        let planned = self.plan.stitches.get(stitch).map(|s| {
+            (
+                self.plan.to_world(s.insertion_cm),
+                self.plan.to_world(s.exit_cm),
+            )
+        });
+        let result = self.results.get_mut(stitch);
+        let dist = |a: [f64; 3], b: &nalgebra::Point3<f64>| (nalgebra::Point3::from(a) - b).norm();
+        match kind {
+            PrimitiveKind::Approach => Ok(()),
+            PrimitiveKind::Grasp => {
+                if w.held_by[driver] {
+                    Ok(())
+                } else {
+                    fail(format!(
+                        "the {} jaw closed without the needle (the needle is held by {})",
+                        name(driver),
+                        holder(w)
+                    ))
+                }
+            }
+            PrimitiveKind::Insert => {
+                let Some((ins, exit)) = planned else {
+                    return Ok(());
+                };
+                let entry_err = w.entry_m.map(|e| dist(e, &ins));
+                let exit_err = w.exit_m.map(|e| dist(e, &exit));
+                if let Some(r) = result {
+                    r.entry_m = w.entry_m;
+                    r.exit_m = w.exit_m;
+                    r.entry_error_m = entry_err;
+                    r.exit_error_m = exit_err;
+                }
+                let mm =
+                    |e: Option<f64>| e.map_or("none".to_owned(), |e| format!("{:.2} mm", e * 1e3));
+                let tol = ENTRY_TOLERANCE_M * 1e3;
+                match (entry_err, exit_err) {
+                    _ if !w.held_by[driver] => fail(format!(
+                        "the {} jaw lost the needle (held by {})",
+                        name(driver),
+                        holder(w)
+                    )),
+                    (Some(e), Some(x)) if e <= ENTRY_TOLERANCE_M && x <= ENTRY_TOLERANCE_M => {
+                        Ok(())
+                    }
+                    (e, x) => fail(format!(
+                        "the tip entered {} and left {} from the planned points (tolerance {tol} mm)",
+                        mm(e),
+                        mm(x)
+                    )),
+                }
+            }
+            PrimitiveKind::LocalizeTip => match self.image {
+                Some(TipImage {
+                    measured_m: Some(m),
+                    true_m,
+                }) => {
+                    if let Some(r) = result {
+                        r.imaged_tip_m = Some(m);
+                        r.imaging_error_m = Some(dist(m, &nalgebra::Point3::from(true_m)));
+                    }
+                    Ok(())
+                }
+                Some(_) => fail("the needle tip is inside the tissue, not visible".to_owned()),
+                None => fail("no image of the needle tip".to_owned()),
+            },
+            PrimitiveKind::PullOut => {
+                if w.holder != Some(receiver) || w.held_by[driver] {
+                    fail(format!(
+                        "the needle is held by {}, not the {} alone",
+                        holder(w),
+                        name(receiver)
+                    ))
+                } else if w.grasp_angle_rad[receiver] < std::f64::consts::FRAC_PI_2 {
+                    fail(format!(
+                        "the {} holds the needle at {:.0} deg, not by its tip half",
+                        name(receiver),
+                        w.grasp_angle_rad[receiver].to_degrees()
+                    ))
+                } else if w.needle_in_tissue {
+                    fail("the needle is still in the tissue".to_owned())
+                } else {
+                    Ok(())
+                }
+            }
+            PrimitiveKind::Handover => {
+                if w.holder == Some(driver) && !w.held_by[receiver] {
+                    Ok(())
+                } else {
+                    fail(format!(
+                        "the needle is held by {}, not the {} alone",
+                        holder(w),
+                        name(driver)
+                    ))
+                }
+            }
+            PrimitiveKind::Knot => {
+                if let Some(r) = result {
+                    r.knot_loops = Some(w.thread_loops);
+                    r.knot_pull_m = Some(w.knot_pull_m);
+                }
+                let need = self.settings.knot_loops.max(1) as f64 - 0.25;
+                if w.thread_loops < need {
+                    fail(format!(
+                        "the thread made {:.2} loops around the {} jaw, {need} needed",
+                        w.thread_loops,
+                        name(receiver)
+                    ))
+                } else if w.knot_pull_m < KNOT_PULL_M {
+                    fail(format!(
+                        "the knot was pulled {:.1} mm, {} mm needed",
+                        w.knot_pull_m * 1e3,
+                        KNOT_PULL_M * 1e3
+                    ))
+                } else {
+                    Ok(())
+                }
+            }
+        }
+    }
+
     fn on_loop_event(&mut self, ev: LoopEvent) {
         let _ = self.events.send(ServerEvent::Loop { event: ev });
         let current_id = self.current.as_ref().map(|c| c.id);
         match ev {
+            LoopEvent::TipImaged { image } => self.image = image,
             LoopEvent::Completed {
                 id,
                 reference_error_rad,
+                world,
                 ..
             } => {
                 if current_id == Some(id)
                     && let Some(c) = self.current.take()
                 {
                     let activity = c.activity;
-                    if let Err(message) = Self::success_check(&reference_error_rad) {
+                    let checked = Self::success_check(&reference_error_rad)
+                        .and_then(|()| self.world_check(activity, world.as_ref()));
+                    if let Err(message) = checked {
                         tracing::warn!(%message, "primitive failed its success check");
                         self.record_primitive(activity, PrimitiveEventKind::Abort);
                         self.last_error = Some(message);
@@ -825,6 +1047,50 @@ async fn finish_recording(
         recording_id: rec,
         status,
     });
+}
+
+/// Stretches the intervals of `t` so that neither arm's tip moves faster than
+/// [`CONTACT_SPEED_M_S`] or turns faster than [`CONTACT_ANGULAR_SPEED_RAD_S`] between samples
+/// (the path is unchanged, joint velocities only drop).
+///
+/// # Errors
+/// Forward kinematics failed for a sample (a message).
+pub fn limit_tip_speed(planner: &mut MotionPlanner, t: &mut Trajectory) -> Result<(), String> {
+    let mut prev: Option<[nalgebra::Isometry3<f64>; ARMS]> = None;
+    let mut shift = 0.0;
+    let mut last_t = 0.0;
+    for k in 0..t.len() {
+        let mut tips = [nalgebra::Isometry3::identity(); ARMS];
+        for (a, arm) in Arm::ALL.iter().enumerate() {
+            tips[a] = planner
+                .tip(*arm, t.q_at(a, k))
+                .map_err(|e| format!("timing the insert: {e}"))?;
+        }
+        let raw = t.t_s[k];
+        if let Some(p) = prev {
+            let mut dt = raw - last_t;
+            for a in 0..ARMS {
+                let lin = (tips[a].translation.vector - p[a].translation.vector).norm();
+                let ang = tips[a].rotation.angle_to(&p[a].rotation);
+                dt = dt
+                    .max(lin / CONTACT_SPEED_M_S)
+                    .max(ang / CONTACT_ANGULAR_SPEED_RAD_S);
+            }
+            shift += dt - (raw - last_t);
+        }
+        last_t = raw;
+        t.t_s[k] = raw + shift;
+        prev = Some(tips);
+    }
+    Ok(())
+}
+
+/// The arm's index in the cell (0 primary, 1 secondary).
+pub fn arm_index(arm: Arm) -> usize {
+    match arm {
+        Arm::Primary => 0,
+        Arm::Secondary => 1,
+    }
 }
 
 /// The arms a primitive's segment belongs to (for recordings and models).

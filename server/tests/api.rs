@@ -295,7 +295,41 @@ async fn default_plan_go_runs_every_stitch() {
     assert_eq!(t["meta_state"], "enabled");
     assert_eq!(t["run_id"], run);
     assert_eq!(t["run_outcome"], "completed");
+    // The world measured every stitch: entry and exit within 2 mm of the plan, the tip
+    // imaged, the knot looped and pulled.
+    let results = t["stitch_results"].as_array().unwrap();
+    assert_eq!(results.len(), 10, "{t}");
+    let mut worst = [0.0f64; 3];
+    for (i, r) in results.iter().enumerate() {
+        let e = r["entry_error_m"].as_f64().unwrap_or(f64::NAN);
+        let x = r["exit_error_m"].as_f64().unwrap_or(f64::NAN);
+        let img = r["imaging_error_m"].as_f64().unwrap_or(f64::NAN);
+        assert!(e <= 2e-3 && x <= 2e-3, "stitch {i}: {r}");
+        assert!(img < 5e-3, "stitch {i}: {r}");
+        assert!(r["knot_loops"].as_f64().unwrap() >= 1.75, "stitch {i}: {r}");
+        assert!(
+            r["knot_pull_m"].as_f64().unwrap() >= 0.01,
+            "stitch {i}: {r}"
+        );
+        worst = [worst[0].max(e), worst[1].max(x), worst[2].max(img)];
+    }
+    eprintln!(
+        "worst entry error {:.3} mm, exit {:.3} mm, imaging {:.3} mm",
+        worst[0] * 1e3,
+        worst[1] * 1e3,
+        worst[2] * 1e3
+    );
     let (_, robot) = srv.get("/robot").await;
+    let w = &robot["world"];
+    assert!(
+        w["needle"]["quaternion_xyzw"].as_array().unwrap().len() == 4,
+        "{robot}"
+    );
+    assert_eq!(w["thread"].as_array().unwrap().len(), 24, "{w}");
+    for arm in ["primary", "secondary"] {
+        assert!(robot["arms"][arm]["mu"].as_f64().unwrap() > 0.0, "{robot}");
+        assert_eq!(robot["arms"][arm]["force_cue"].as_array().unwrap().len(), 3);
+    }
     let (_, diag) = srv.get("/diagnostics").await;
     eprintln!(
         "default plan: {:.1} s real, {:.1} s simulated; loop {}",

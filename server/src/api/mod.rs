@@ -41,7 +41,8 @@ pub async fn health(State(st): State<AppState>) -> Json<Value> {
     }))
 }
 
-/// `GET /api/v1/robot`: per arm q, dq, tau, tip pose, jaw, mu, H, IK mode, wrenches.
+/// `GET /api/v1/robot`: per arm q, dq, tau, tip pose, jaw, mu, H, force cue (24), IK mode,
+/// wrenches; the simulated `world` at top level ([`stream::world_json`]).
 pub async fn robot(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
     let t = *st.telemetry.borrow();
     let robot = st.control.robot.clone();
@@ -51,10 +52,10 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<Value>, ApiError> 
     for a in 0..ARMS {
         let s = &t.arms[a];
         let q = s.q();
-        let mu = robot
-            .manipulability(q, &mut ws)
+        let cue = cost
+            .force_cue(&robot, q, &mut ws)
             .map_err(ApiError::internal)?;
-        let h = cost.cost(&robot, q, &mut ws).map_err(ApiError::internal)?;
+        let (mu, h) = (cue.cost.manipulability, cue.cost.total);
         let name = suture_planner::Arm::ALL[a].as_str();
         arms.insert(
             name.to_owned(),
@@ -70,6 +71,7 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<Value>, ApiError> 
                 "wrench_sensor": s.wrench_sensor,
                 "mu": mu,
                 "H": h,
+                "force_cue": cue.force(),
                 "ik_mode": teleop::IkMode::load(&st.ik_mode).as_str(),
             }),
         );
@@ -84,6 +86,7 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<Value>, ApiError> 
         "executing": t.executing,
         "progress": t.progress,
         "arms": arms,
+        "world": t.world.as_ref().map(stream::world_json),
     })))
 }
 

@@ -1,6 +1,10 @@
 //! `WS /api/v1/stream`: telemetry at 100 Hz and every server event, as JSON text messages
 //! `{"type": "telemetry", ...}` and `{"type": "event", ...}`. The first message is
 //! `{"type": "hello", "task": ...}`.
+//!
+//! A telemetry message carries per arm the joint state, tip pose, wrenches and `mu`, `H`,
+//! `force_cue` (computed by the telemetry bridge at stream rate, [`crate::control::ArmCues`];
+//! `null` until the first computation), and the simulated `world` ([`world_json`]).
 
 use std::time::Duration;
 
@@ -12,7 +16,7 @@ use tokio::sync::broadcast::error::RecvError;
 
 use crate::app::AppState;
 use crate::control::Telemetry;
-use crate::sim::ARMS;
+use crate::sim::{ARMS, WorldState};
 
 /// Telemetry rate of the stream.
 pub const STREAM_HZ: u64 = 100;
@@ -38,6 +42,9 @@ pub fn telemetry_json(t: &Telemetry) -> Value {
                 "tool_motors": s.tool_motors,
                 "wrench_estimated": s.wrench_estimated,
                 "wrench_sensor": s.wrench_sensor,
+                "mu": finite(t.cues[a].mu),
+                "H": finite(t.cues[a].h),
+                "force_cue": t.cues[a].force_cue.iter().all(|v| v.is_finite()).then_some(t.cues[a].force_cue),
             }),
         );
     }
@@ -50,6 +57,40 @@ pub fn telemetry_json(t: &Telemetry) -> Value {
         "progress": t.progress,
         "held": t.held,
         "arms": arms,
+        "world": t.world.as_ref().map(world_json),
+    })
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// The world as JSON: `needle` (`{position_m, quaternion_xyzw}`, `world_from_needle`),
+/// `needle_radius_m`, `tip_m`, `holder` (`"primary"`, `"secondary"` or `null`), `held_by`
+/// (arm names), `tip_in_tissue`, `needle_in_tissue`, `entry_m`/`exit_m` (the last entry and
+/// exit points, `null` when none), `thread` (polyline from the needle's tail, m),
+/// `thread_loops`, `knot_pull_m`, `imaged_tip_m` and `images`. World frame, metres.
+pub fn world_json(w: &WorldState) -> Value {
+    let c = &w.check;
+    let arm = |a: usize| suture_planner::Arm::ALL[a].as_str();
+    let held_by: Vec<&str> = (0..ARMS).filter(|&a| c.held_by[a]).map(arm).collect();
+    json!({
+        "needle": w.needle,
+        "needle_radius_m": w.radius_m,
+        "tip_m": w.tip_m,
+        "holder": c.holder.map(arm),
+        "held_by": held_by,
+        "tip_in_tissue": c.tip_in_tissue,
+        "needle_in_tissue": c.needle_in_tissue,
+        "entry_m": c.entry_m,
+        "exit_m": c.exit_m,
+        "thread": w.thread,
+        "thread_end_held_by": c.thread_end_held_by.map(arm),
+        "thread_loops": c.thread_loops,
+        "knot_pull_m": c.knot_pull_m,
+        "imaged_tip_m": w.imaged_tip_m,
+        "images": w.images,
+        "needles_loaded": c.needles_loaded,
     })
 }
 

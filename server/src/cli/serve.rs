@@ -161,8 +161,14 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
     let joint_names: Vec<String> = handle.robot.joint_names().map(str::to_owned).collect();
     let (recorder, recorder_thread) =
         recorder::spawn(frames_rx, joint_names).context("starting the recording thread")?;
-    let bridge_thread = control::spawn_bridge(outputs, tel_tx, ev_tx, Some(frames_tx))
-        .context("starting the telemetry thread")?;
+    let bridge_thread = control::spawn_bridge(
+        outputs,
+        tel_tx,
+        ev_tx,
+        Some(frames_tx),
+        Some(handle.robot.clone()),
+    )
+    .context("starting the telemetry thread")?;
     let registry = Arc::new(Registry::open(
         models.clone(),
         Some(Limits::of_robot(&handle.robot)),

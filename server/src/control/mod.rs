@@ -46,7 +46,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use suture_lfd::blend::{blend, blend_weight, joint_distance};
 
-use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend};
+use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend, TipImage, WorldCheck, WorldState};
 
 /// Real ticks (1 ms) without a teleop target after which the arm is held: 200 ms.
 pub const TELEOP_WATCHDOG_TICKS: u64 = 200;
@@ -87,6 +87,10 @@ pub enum Command {
         /// Arm index.
         arm: usize,
     },
+    /// Place a fresh needle and thread on the stand (the simulated assistant).
+    LoadNeedle,
+    /// Image the needle tip now; answered by [`LoopEvent::TipImaged`].
+    ImageTip,
     /// End the loop.
     Shutdown,
 }
@@ -138,6 +142,13 @@ pub enum LoopEvent {
         /// Per arm, the joint distance `||q - q_ref(end)||` (rad) of the settled arm from the
         /// reference's last sample, measured in the same tick (the success check's input).
         reference_error_rad: [f64; ARMS],
+        /// The world in that tick (holder, tissue entry/exit, knot), when the backend has one.
+        world: Option<WorldCheck>,
+    },
+    /// The answer to [`Command::ImageTip`] (`None`: the backend has no imaging).
+    TipImaged {
+        /// The image.
+        image: Option<TipImage>,
     },
     /// A trajectory was refused before it started.
     Refused {
@@ -200,6 +211,31 @@ pub struct Telemetry {
     pub progress: f64,
     /// Whether it is held (paused).
     pub held: bool,
+    /// The simulated world, when the backend has one.
+    pub world: Option<WorldState>,
+    /// Per arm, manipulability, cost and force cue: filled in by the telemetry bridge at stream
+    /// rate (the loop leaves them at [`ArmCues::NONE`]).
+    pub cues: [ArmCues; ARMS],
+}
+
+/// Manipulability (20), cost H (23) and force cue (24) of one arm (SPEC 4's corrections).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmCues {
+    /// `mu = sqrt(det(J J^T))`; NaN when not computed.
+    pub mu: f64,
+    /// `H = h_j + h_s`; NaN when not computed.
+    pub h: f64,
+    /// The linear force cue `-k_f (J^+)^T dH/dq`, base axes (N); NaN when not computed.
+    pub force_cue: [f64; 3],
+}
+
+impl ArmCues {
+    /// Not computed.
+    pub const NONE: ArmCues = ArmCues {
+        mu: f64::NAN,
+        h: f64::NAN,
+        force_cue: [f64::NAN; 3],
+    };
 }
 
 /// Settings of the loop.
@@ -348,6 +384,15 @@ pub fn spawn(
     backend: Box<dyn RobotBackend>,
     cfg: ControlConfig,
 ) -> std::io::Result<(ControlHandle, Outputs, std::thread::JoinHandle<()>)> {
+    let (handle, outputs, mut lp) = build(backend, cfg);
+    let join = std::thread::Builder::new()
+        .name("suture-control".to_owned())
+        .spawn(move || lp.run())?;
+    Ok((handle, outputs, join))
+}
+
+/// The loop and its channels, not yet running (all of its allocation happens here).
+fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, Outputs, Loop) {
     let (cmd_tx, cmd_rx) = sync_channel(64);
     let (tel_tx, tel_rx) = sync_channel(512);
     let (ev_tx, ev_rx) = sync_channel(1024);
@@ -360,7 +405,7 @@ pub fn spawn(
         robot: backend.robot().clone(),
         backend: backend.name(),
     };
-    let mut lp = Loop {
+    let lp = Loop {
         backend,
         cfg,
         shared,
@@ -383,18 +428,15 @@ pub fn spawn(
         accumulator: 0.0,
         shutdown: false,
     };
-    let join = std::thread::Builder::new()
-        .name("suture-control".to_owned())
-        .spawn(move || lp.run())?;
-    Ok((
+    (
         handle,
         Outputs {
             telemetry: tel_rx,
             events: ev_rx,
             retired: ret_rx,
         },
-        join,
-    ))
+        lp,
+    )
 }
 
 impl Loop {
@@ -523,6 +565,8 @@ impl Loop {
             executing,
             progress,
             held: self.held,
+            world: self.backend.world().copied(),
+            cues: [ArmCues::NONE; ARMS],
         };
         self.seq += 1;
         if self.telemetry.try_send(frame).is_err() {
@@ -596,6 +640,11 @@ impl Loop {
                     }
                     self.emit(LoopEvent::BrakesReleased);
                 }
+            }
+            Command::LoadNeedle => self.backend.load_needle(),
+            Command::ImageTip => {
+                let image = self.backend.image_tip();
+                self.emit(LoopEvent::TipImaged { image });
             }
             Command::Shutdown => self.shutdown = true,
         }
@@ -798,10 +847,12 @@ impl Loop {
                 if let Some(e) = self.exec.take() {
                     self.retire(e);
                 }
+                let world = self.backend.world().map(|w| w.check);
                 self.emit(LoopEvent::Completed {
                     id,
                     sim_time_s: self.sim_time_s,
                     reference_error_rad,
+                    world,
                 });
             } else if exec.settle_s > self.cfg.settle_timeout_s {
                 return Some(FailReason::SettleTimeout);
@@ -826,10 +877,32 @@ fn wait_until(deadline: Instant, spin: Duration) {
     }
 }
 
+/// Per arm, mu, H and the force cue of a frame's joints ([`ArmCues`]); an arm whose
+/// computation fails keeps [`ArmCues::NONE`].
+pub fn arm_cues(
+    robot: &suture_kinematics::Robot,
+    ws: &mut suture_kinematics::Workspace,
+    frame: &Telemetry,
+) -> [ArmCues; ARMS] {
+    let cost = suture_kinematics::HapticCost::default();
+    let mut out = [ArmCues::NONE; ARMS];
+    for (o, s) in out.iter_mut().zip(&frame.arms) {
+        if let Ok(cue) = cost.force_cue(robot, s.q(), ws) {
+            *o = ArmCues {
+                mu: cue.cost.manipulability,
+                h: cue.cost.total,
+                force_cue: cue.force(),
+            };
+        }
+    }
+    out
+}
+
 /// Moves the loop's outputs into tokio: the latest telemetry frame into a `watch`, every loop
 /// event into an unbounded channel, retired trajectories to the allocator. A plain thread
 /// (`suture-telemetry`) that polls every 2 ms, so the control loop never meets a waker lock.
-/// It ends when the loop has ended.
+/// With `robot`, it fills in the frames' [`ArmCues`] for the watch at most every 10 ms (the
+/// stream's rate; frames in between carry the last ones). It ends when the loop has ended.
 ///
 /// # Errors
 /// The OS refused the thread.
@@ -838,10 +911,14 @@ pub fn spawn_bridge(
     telemetry: tokio::sync::watch::Sender<Telemetry>,
     events: tokio::sync::mpsc::UnboundedSender<LoopEvent>,
     frames: Option<SyncSender<Telemetry>>,
+    robot: Option<Arc<suture_kinematics::Robot>>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new()
         .name("suture-telemetry".to_owned())
         .spawn(move || {
+            let mut ws = robot.as_ref().map(|r| r.workspace());
+            let mut cues = [ArmCues::NONE; ARMS];
+            let mut last_cues: Option<Instant> = None;
             loop {
                 let mut latest = None;
                 let mut ended = false;
@@ -860,7 +937,14 @@ pub fn spawn_bridge(
                         }
                     }
                 }
-                if let Some(f) = latest {
+                if let Some(mut f) = latest {
+                    if let (Some(r), Some(ws)) = (&robot, ws.as_mut())
+                        && last_cues.is_none_or(|t| t.elapsed() >= Duration::from_millis(10))
+                    {
+                        cues = arm_cues(r, ws, &f);
+                        last_cues = Some(Instant::now());
+                    }
+                    f.cues = cues;
                     telemetry.send_replace(f);
                 }
                 while let Ok(ev) = out.events.try_recv() {
@@ -876,12 +960,12 @@ pub fn spawn_bridge(
 }
 
 #[cfg(test)]
-mod tests {
+mod tests_support {
     use super::*;
     use crate::sim::{SimCell, SimParams};
-    use suture_planner::{MotionPlanner, MotionSettings, Plan};
+    use suture_planner::Plan;
 
-    fn start(speed: f64) -> (ControlHandle, Outputs, std::thread::JoinHandle<()>) {
+    pub fn start(speed: f64) -> (ControlHandle, Outputs, std::thread::JoinHandle<()>) {
         let plan = Plan::default_plan();
         let sim = SimCell::new(&plan, SimParams::default()).unwrap();
         let cfg = ControlConfig {
@@ -891,7 +975,7 @@ mod tests {
         spawn(Box::new(sim), cfg).unwrap()
     }
 
-    fn wait_event(out: &Outputs, pred: impl Fn(&LoopEvent) -> bool) -> LoopEvent {
+    pub fn wait_event(out: &Outputs, pred: impl Fn(&LoopEvent) -> bool) -> LoopEvent {
         let until = Instant::now() + Duration::from_secs(20);
         while Instant::now() < until {
             while let Ok(ev) = out.events.try_recv() {
@@ -905,7 +989,7 @@ mod tests {
         panic!("no such event");
     }
 
-    fn latest(out: &Outputs) -> Telemetry {
+    pub fn latest(out: &Outputs) -> Telemetry {
         std::thread::sleep(Duration::from_millis(5));
         let mut last = None;
         while let Ok(t) = out.telemetry.try_recv() {
@@ -913,6 +997,31 @@ mod tests {
         }
         last.unwrap()
     }
+
+    /// Executes a trajectory to its end; the frame after it completed.
+    pub fn run(h: &ControlHandle, out: &Outputs, id: u64, t: Trajectory) -> Telemetry {
+        t.validate(&h.robot).unwrap();
+        h.send(Command::Execute {
+            id,
+            trajectory: Box::new(t),
+        })
+        .unwrap();
+        let ev = wait_event(out, |e| {
+            matches!(
+                e,
+                LoopEvent::Completed { .. } | LoopEvent::Failed { .. } | LoopEvent::Refused { .. }
+            )
+        });
+        assert!(matches!(ev, LoopEvent::Completed { .. }), "{ev:?}");
+        latest(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tests_support::*;
+    use super::*;
+    use suture_planner::{MotionPlanner, MotionSettings, Plan};
 
     #[test]
     fn executes_a_planned_primitive_and_settles_at_its_end() {
@@ -1108,5 +1217,150 @@ mod tests {
         );
         h.send(Command::Shutdown).unwrap();
         join.join().unwrap();
+    }
+}
+
+#[cfg(test)]
+mod world_tests {
+    use super::tests_support::*;
+    use super::*;
+    use suture_planner::{MotionPlanner, MotionSettings, Plan, PrimitiveKind};
+
+    #[test]
+    fn grasp_and_insert_through_the_loop_hit_the_planned_points() {
+        let (h, out, join) = start(50.0);
+        let plan = Plan::default_plan();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        let mut id = 0;
+        for kind in [
+            PrimitiveKind::Approach,
+            PrimitiveKind::Grasp,
+            PrimitiveKind::Insert,
+        ] {
+            let m = mp.plan(kind, 0, &state).unwrap();
+            state = MotionPlanner::end_state(&m);
+            id += 1;
+            let mut traj = Trajectory::from_motion_plan(&m);
+            if kind == PrimitiveKind::Insert {
+                crate::supervisor::limit_tip_speed(&mut mp, &mut traj).unwrap();
+            }
+            let t = run(&h, &out, id, traj);
+            let w = t.world.unwrap();
+            eprintln!("{kind:?}: {:?}", w.check);
+        }
+        let t = latest(&out);
+        let c = t.world.unwrap().check;
+        let s = plan.stitches[0];
+        let ins = plan.to_world(s.insertion_cm);
+        let exit = plan.to_world(s.exit_cm);
+        let e = nalgebra::Point3::from(c.entry_m.unwrap());
+        let x = nalgebra::Point3::from(c.exit_m.unwrap());
+        eprintln!(
+            "entry {e} vs {ins}: {:.3} mm; exit {x} vs {exit}: {:.3} mm",
+            (e - ins).norm() * 1e3,
+            (x - exit).norm() * 1e3
+        );
+        assert_eq!(c.holder, Some(0));
+        let tol = crate::supervisor::ENTRY_TOLERANCE_M;
+        assert!((e - ins).norm() < tol && (x - exit).norm() < tol);
+        h.send(Command::Shutdown).unwrap();
+        join.join().unwrap();
+    }
+}
+
+/// A counting global allocator (per thread, so parallel tests do not interfere) for the
+/// no-allocation tests of the loop and the simulated world.
+#[cfg(test)]
+pub(crate) mod counting_alloc {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    struct Counting;
+
+    thread_local! {
+        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    }
+
+    // SAFETY: forwards to the system allocator; only counts.
+    #[allow(unsafe_code)]
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    /// Allocations of this thread so far.
+    pub fn allocations() -> usize {
+        ALLOCATIONS.with(|c| c.get())
+    }
+}
+
+#[cfg(test)]
+mod alloc_tests {
+    use super::counting_alloc::allocations;
+    use super::*;
+    use crate::sim::{SimCell, SimParams};
+    use suture_planner::{MotionPlanner, MotionSettings, Plan, PrimitiveKind};
+
+    #[test]
+    fn loop_ticks_with_the_world_allocate_nothing() {
+        // Setup (allowed to allocate): a loop at 20x running approach and grasp, so the world
+        // sees the jaw open, close on the needle, attach and carry it.
+        let plan = Plan::default_plan();
+        let sim = SimCell::new(&plan, SimParams::default()).unwrap();
+        let cfg = ControlConfig {
+            sim_speed: 20.0,
+            ..ControlConfig::default()
+        };
+        let (h, out, mut lp) = build(Box::new(sim), cfg);
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let home = mp.home_state();
+        let a = mp.plan(PrimitiveKind::Approach, 0, &home).unwrap();
+        let g = mp
+            .plan(PrimitiveKind::Grasp, 0, &MotionPlanner::end_state(&a))
+            .unwrap();
+        let mut trajectories = vec![
+            Box::new(Trajectory::from_motion_plan(&a)),
+            Box::new(Trajectory::from_motion_plan(&g)),
+        ];
+        let mut allocated = 0;
+        let mut ticks = 0;
+        for (id, t) in trajectories.drain(..).enumerate() {
+            h.send(Command::Execute {
+                id: id as u64,
+                trajectory: t,
+            })
+            .unwrap();
+            h.send(Command::ImageTip).unwrap();
+            let before = allocations();
+            for _ in 0..400 {
+                lp.tick();
+                ticks += 1;
+                if lp.exec.is_none() {
+                    break;
+                }
+            }
+            allocated += allocations() - before;
+            // Drain outside the counted region (the loop's channels are bounded).
+            while out.telemetry.try_recv().is_ok() {}
+            while out.events.try_recv().is_ok() {}
+            while out.retired.try_recv().is_ok() {}
+        }
+        assert_eq!(allocated, 0, "{allocated} allocations in {ticks} ticks");
+        let w = lp.backend.world().unwrap();
+        assert_eq!(w.check.holder, Some(0), "the grasp attached the needle");
+        assert!(ticks > 20, "{ticks}");
     }
 }

@@ -21,13 +21,20 @@
 //!
 //! Brakes: [`RobotBackend::set_brakes`] stops every joint at once and freezes it (the e-stop).
 //!
+//! The world ([`world`]: needle, tissue, thread, imaging) advances every simulated period after
+//! the arms, from the tips' forward kinematics and the jaw openings.
+//!
 //! Nothing here allocates after [`SimCell::new`]: every buffer is a fixed-size array.
+
+pub mod world;
 
 use std::sync::Arc;
 
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use suture_kinematics::{InstrumentCoupling, JointImpedance, JointTargetFilter, Robot, Workspace};
 use suture_planner::{Arm, Plan};
+
+pub use world::{TipImage, World, WorldCheck, WorldParams, WorldState};
 
 /// The largest number of joints per arm the fixed-size buffers hold.
 pub const MAX_DOF: usize = 10;
@@ -166,6 +173,16 @@ pub trait RobotBackend: Send + std::fmt::Debug {
     /// # Errors
     /// Kinematics input errors.
     fn sense(&mut self) -> Result<(), BackendError>;
+    /// The simulated world (needle, tissue, thread), if the backend has one.
+    fn world(&self) -> Option<&WorldState> {
+        None
+    }
+    /// Places a fresh needle and thread on the stand (no-op without a world).
+    fn load_needle(&mut self) {}
+    /// Images the needle tip (`None` without a world).
+    fn image_tip(&mut self) -> Option<TipImage> {
+        None
+    }
 }
 
 /// Physical and control parameters of the simulated arms.
@@ -187,6 +204,8 @@ pub struct SimParams {
     pub tissue_stiffness_n_m: f64,
     /// Standard deviation-like amplitude of the F/T sensor noise (N).
     pub sensor_noise_n: f64,
+    /// The world's tolerances, thread and imaging noise.
+    pub world: WorldParams,
 }
 
 impl Default for SimParams {
@@ -210,6 +229,7 @@ impl Default for SimParams {
             jaw_speed_rad_s: 2.0,
             tissue_stiffness_n_m: 300.0,
             sensor_noise_n: 0.02,
+            world: WorldParams::default(),
         }
     }
 }
@@ -239,6 +259,7 @@ pub struct SimCell {
     tau_jd: [f64; MAX_DOF],
     noise: u64,
     dof: usize,
+    world: World,
 }
 
 impl SimCell {
@@ -274,6 +295,7 @@ impl SimCell {
             })
         };
         let arms = [make(Arm::Primary)?, make(Arm::Secondary)?];
+        let world = World::new(plan, params.world, &[0.0; ARMS]);
         let mut cell = Self {
             robot,
             params,
@@ -284,9 +306,24 @@ impl SimCell {
             tau_jd: [0.0; MAX_DOF],
             noise: 0x9E37_79B9_7F4A_7C15,
             dof,
+            world,
         };
         cell.sense()?;
         Ok(cell)
+    }
+
+    /// The world after one period: the tips by forward kinematics, then [`World::update`].
+    fn update_world(&mut self) -> Result<(), BackendError> {
+        let n = self.dof;
+        let mut tips = [Isometry3::identity(); ARMS];
+        let mut jaw = [0.0; ARMS];
+        for (k, a) in self.arms.iter_mut().enumerate() {
+            let base_from_tip = self.robot.forward(&a.state.q[..n], &mut a.ws)?;
+            tips[k] = a.world_from_base * iso(base_from_tip);
+            jaw[k] = a.state.jaw;
+        }
+        self.world.update(&tips, &jaw);
+        Ok(())
     }
 
     /// A small deterministic noise sample in [-1, 1] (xorshift64*).
@@ -398,7 +435,19 @@ impl RobotBackend for SimCell {
             let d = a.jaw_target - a.state.jaw;
             a.state.jaw += d.clamp(-step, step);
         }
-        Ok(())
+        self.update_world()
+    }
+
+    fn world(&self) -> Option<&WorldState> {
+        Some(self.world.state())
+    }
+
+    fn load_needle(&mut self) {
+        self.world.load_needle();
+    }
+
+    fn image_tip(&mut self) -> Option<TipImage> {
+        Some(self.world.image_tip())
     }
 
     fn sense(&mut self) -> Result<(), BackendError> {
