@@ -1,13 +1,15 @@
 // The 3D view of the cell (three.js): both arms posed from streamed joint angles (or from the
 // link frames a server streams), the tissue pad with its incision and stitches, and the needle
-// on its stand or in the jaw of the arm that holds it. World frame: z up, metres.
+// where the server's simulated world says it is (`world` of the telemetry: on its stand, in a
+// jaw, in the tissue), with its thread, the last entry/exit points and the imaged tip. Without
+// a world the needle is drawn on its stand or in the holder's jaw. World frame: z up, metres.
 
 import * as THREE from "three";
 import { OrbitControls } from "three/examples/jsm/controls/OrbitControls.js";
 
 import { imageToWorld } from "./geometry";
 import { forwardKinematics, poseToMat, translation, type Mat4 } from "./kinematics";
-import type { ArmFrame, ArmName, Plan, PoseXyzw, TaskView, Telemetry, Vec3 } from "./types";
+import type { ArmFrame, ArmName, Plan, PoseXyzw, TaskView, Telemetry, Vec3, WorldFrame } from "./types";
 
 const ARM_COLORS: Record<ArmName, number> = { primary: 0x3b82f6, secondary: 0xf59e0b };
 
@@ -126,6 +128,10 @@ export class CellView {
   private arms: Record<ArmName, ArmModel> = { primary: new ArmModel("primary"), secondary: new ArmModel("secondary") };
   private tissue = new THREE.Group();
   private needle: THREE.Mesh;
+  private thread: THREE.Line;
+  private entryMark: THREE.Mesh;
+  private exitMark: THREE.Mesh;
+  private imagedMark: THREE.Mesh;
   private plan: Plan | null = null;
   private bases: Record<ArmName, Mat4> | null = null;
   private frame = 0;
@@ -164,6 +170,20 @@ export class CellView {
     );
     this.needle.matrixAutoUpdate = false;
     this.scene.add(this.needle);
+    // The thread (from the needle's tail), the last entry/exit points and the imaged tip.
+    this.thread = new THREE.Line(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0x6d28d9 }));
+    this.thread.frustumCulled = false;
+    this.thread.visible = false;
+    const mark = (color: number, r: number) => {
+      const m = new THREE.Mesh(new THREE.SphereGeometry(r, 10, 8), new THREE.MeshBasicMaterial({ color }));
+      m.visible = false;
+      this.scene.add(m);
+      return m;
+    };
+    this.scene.add(this.thread);
+    this.entryMark = mark(0x22c55e, 0.0009);
+    this.exitMark = mark(0x3b82f6, 0.0009);
+    this.imagedMark = mark(0xef4444, 0.0007);
 
     this.ro = new ResizeObserver(() => this.resize());
     this.ro.observe(container);
@@ -192,6 +212,8 @@ export class CellView {
 
   setPlan(plan: Plan): void {
     this.plan = plan;
+    this.needle.geometry.dispose();
+    this.needle.geometry = new THREE.TorusGeometry(plan.needle.radius_m, 0.0007, 8, 32, Math.PI);
     this.bases = { primary: poseToMat(plan.cell.primary_base), secondary: poseToMat(plan.cell.secondary_base) };
     this.tissue.clear();
     const cal = plan.calibration;
@@ -273,8 +295,11 @@ export class CellView {
     if (!this.plan) return;
     const n = this.plan.needle;
     let m: THREE.Matrix4;
-    if (t.needle) {
-      m = poseMatrix(t.needle);
+    const w = t.world;
+    this.placeWorldMarks(w ?? null);
+    if (w) {
+      // The server's world: the needle where it is, held or not.
+      m = poseMatrix(w.needle);
     } else if (task && (task.needle_holder === "primary" || task.needle_holder === "secondary") && t.arms[task.needle_holder]?.tip) {
       // Held: the grasped point of the wire sits at the jaw (orientation approximated by the jaw's).
       const grasp = task.needle_holder === "primary" ? n.primary_grasp : n.secondary_grasp;
@@ -286,6 +311,28 @@ export class CellView {
     }
     this.needle.matrix.copy(m);
     this.needle.matrixWorldNeedsUpdate = true;
+  }
+
+  private placeWorldMarks(w: WorldFrame | null): void {
+    const at = (m: THREE.Mesh, p: Vec3 | null | undefined) => {
+      m.visible = !!p;
+      if (p) m.position.set(p[0], p[1], p[2]);
+    };
+    at(this.entryMark, w?.entry_m);
+    at(this.exitMark, w?.exit_m);
+    at(this.imagedMark, w?.imaged_tip_m);
+    const pts = w?.thread ?? [];
+    this.thread.visible = pts.length > 1;
+    if (pts.length > 1) {
+      const geo = this.thread.geometry;
+      const attr = geo.getAttribute("position") as THREE.BufferAttribute | undefined;
+      if (attr && attr.count === pts.length) {
+        pts.forEach((p, i) => attr.setXYZ(i, p[0], p[1], p[2]));
+        attr.needsUpdate = true;
+      } else {
+        geo.setFromPoints(pts.map((p) => new THREE.Vector3(p[0], p[1], p[2])));
+      }
+    }
   }
 
   dispose(): void {

@@ -115,6 +115,19 @@ export interface TaskView {
   run_id?: number | null;
   run_outcome?: string | null;
   last_error?: string | null;
+  /** Per stitch, what the simulated world measured (entry/exit errors, imaging, knot). */
+  stitch_results?: StitchResult[];
+}
+
+export interface StitchResult {
+  entry_m: Vec3 | null;
+  exit_m: Vec3 | null;
+  entry_error_m: number | null;
+  exit_error_m: number | null;
+  imaged_tip_m: Vec3 | null;
+  imaging_error_m: number | null;
+  knot_loops: number | null;
+  knot_pull_m: number | null;
 }
 
 export interface PoseXyzw {
@@ -133,11 +146,35 @@ export interface ArmFrame {
   tool_motors?: number[];
   wrench_estimated?: number[];
   wrench_sensor?: number[];
-  /** Optional extras a newer server may stream: manipulability, cost, force cue, link frames. */
-  mu?: number;
-  H?: number;
-  force_cue?: number[];
+  /** Manipulability (20), cost H (23) and the linear force cue (24, N, base axes), computed
+   * by the server at stream rate; `null` until the first computation. */
+  mu?: number | null;
+  H?: number | null;
+  force_cue?: number[] | null;
+  /** Optional: link frames a server may stream. */
   frames?: PoseXyzw[] | Vec3[];
+}
+
+/** The simulated world (server/src/api/stream.rs `world_json`); world frame, metres. */
+export interface WorldFrame {
+  /** `world_from_needle`: centre of the semicircle, wire in its xy plane, tail at +x. */
+  needle: PoseXyzw;
+  needle_radius_m: number;
+  tip_m: Vec3;
+  holder: ArmName | null;
+  held_by: ArmName[];
+  tip_in_tissue: boolean;
+  needle_in_tissue: boolean;
+  entry_m: Vec3 | null;
+  exit_m: Vec3 | null;
+  /** Polyline from the needle's tail to the thread's free end. */
+  thread: Vec3[];
+  thread_end_held_by: ArmName | null;
+  thread_loops: number;
+  knot_pull_m: number;
+  imaged_tip_m: Vec3 | null;
+  images: number;
+  needles_loaded: number;
 }
 
 export interface Telemetry {
@@ -149,7 +186,8 @@ export interface Telemetry {
   progress: number;
   held: boolean;
   arms: Record<ArmName, ArmFrame>;
-  needle?: PoseXyzw | null;
+  /** The simulated world (absent for a backend without one). */
+  world?: WorldFrame | null;
 }
 
 /** `GET /api/v1/robot`. */
@@ -160,7 +198,8 @@ export interface RobotView {
   sim_time_s: number;
   seq: number;
   braked: boolean;
-  arms: Record<ArmName, ArmFrame & { mu: number; H: number; ik_mode: string }>;
+  arms: Record<ArmName, ArmFrame & { mu: number; H: number; force_cue: number[]; ik_mode: string }>;
+  world?: WorldFrame | null;
 }
 
 /** Messages of `WS /api/v1/stream`. */

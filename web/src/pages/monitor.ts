@@ -1,5 +1,6 @@
 // Execution monitor: the state machine with the current phase, stitch progress, live joint plots
-// of both arms, manipulability and cost H, the force cue, the 3D view; pause/resume/abort.
+// of both arms, manipulability and cost H, the force cue (all from the stream), the simulated
+// world (needle holder, tissue entry/exit, knot), the 3D view; pause/resume/abort.
 
 import { ApiError, describe, get, post } from "../lib/api";
 import { clear, fmt, h, type Page, toast } from "../lib/dom";
@@ -30,6 +31,8 @@ export class MonitorPage implements Page {
   private stitchStrip!: HTMLElement;
   private trajBar!: HTMLElement;
   private forceBox!: HTMLElement;
+  private worldBox!: HTMLElement;
+  private lastForce = 0;
   private robotTimer: number | null = null;
   private robot: RobotView | null = null;
   private lastPlot = 0;
@@ -80,7 +83,8 @@ export class MonitorPage implements Page {
     this.info = h("dl", { class: "info" });
     this.stitchStrip = h("div", { class: "stitch-strip", "data-testid": "stitch-strip" });
     this.trajBar = h("div", { class: "traj-bar" }, h("span", { class: "fill" }));
-    this.forceBox = h("div", { class: "force-box" });
+    this.forceBox = h("div", { class: "force-box", "data-testid": "force-cue" });
+    this.worldBox = h("dl", { class: "info", "data-testid": "world-info" });
     this.fkNote = h("div", { class: "fk-note muted", "data-testid": "fk-note" });
     const view = h("div", { class: "view3d", "data-testid": "view-3d" });
 
@@ -99,6 +103,8 @@ export class MonitorPage implements Page {
         this.info,
         h("h3", {}, "Force cue"),
         this.forceBox,
+        h("h3", {}, "World"),
+        this.worldBox,
       ),
       h("section", { class: "panel mon-view" }, h("h2", {}, "Cell"), view, this.fkNote),
       h(
@@ -160,8 +166,14 @@ export class MonitorPage implements Page {
         return w ? Math.hypot(w[0]!, w[1]!, w[2]!) : Number.NaN;
       };
       this.plots.force?.push(x, [f("primary"), f("secondary")]);
-      if (t.arms.primary?.mu !== undefined) this.plots.mu?.push(x, ARMS.map((a) => t.arms[a]?.mu ?? Number.NaN));
-      if (t.arms.primary?.H !== undefined) this.plots.cost?.push(x, ARMS.map((a) => t.arms[a]?.H ?? Number.NaN));
+      // mu and H come with the stream (null until the server's first computation).
+      if (t.arms.primary?.mu != null) this.plots.mu?.push(x, ARMS.map((a) => t.arms[a]?.mu ?? Number.NaN));
+      if (t.arms.primary?.H != null) this.plots.cost?.push(x, ARMS.map((a) => t.arms[a]?.H ?? Number.NaN));
+    }
+    if (now - this.lastForce >= 200) {
+      this.lastForce = now;
+      this.renderForce();
+      this.renderWorld(t);
     }
     (this.trajBar.firstChild as HTMLElement).style.width = `${Math.round((t.executing !== null ? t.progress : 0) * 100)}%`;
     this.trajBar.classList.toggle("held", t.held);
@@ -173,28 +185,25 @@ export class MonitorPage implements Page {
     }
   }
 
-  /** mu and H come from GET /robot (5 Hz) unless the stream carries them. */
+  /** GET /robot once a second for the backend and IK mode; mu, H, the force cue and the world
+   * come with the stream. Without the stream the polled values stand in (5 Hz). */
   private pollRobot(): void {
     const tick = async () => {
       try {
         const r = await get<RobotView>("/robot");
         this.robot = r;
-        const t = live.telemetry;
-        if (t && t.arms.primary?.mu === undefined) {
-          const x = r.sim_time_s ?? t.sim_time_s;
-          this.plots.mu?.push(x, ARMS.map((a) => r.arms[a]?.mu ?? Number.NaN));
-          this.plots.cost?.push(x, ARMS.map((a) => r.arms[a]?.H ?? Number.NaN));
+        if (!live.connected) {
+          this.plots.mu?.push(r.sim_time_s, ARMS.map((a) => r.arms[a]?.mu ?? Number.NaN));
+          this.plots.cost?.push(r.sim_time_s, ARMS.map((a) => r.arms[a]?.H ?? Number.NaN));
+          // The 3D view follows the polled joints.
+          this.cell?.update({ type: "telemetry", seq: r.seq, sim_time_s: r.sim_time_s, braked: r.braked, executing: null, progress: 0, held: false, arms: r.arms, world: r.world ?? null }, live.task);
+          this.renderForce();
         }
-        // Without the stream, the 3D view follows the polled joints.
-        if (!live.connected && this.cell) {
-          this.cell.update({ type: "telemetry", seq: r.seq, sim_time_s: r.sim_time_s, braked: r.braked, executing: null, progress: 0, held: false, arms: r.arms }, live.task);
-        }
-        this.renderForce();
         this.renderInfo(live.task);
       } catch (e) {
         if (e instanceof ApiError && e.status === 401) return;
       }
-      if (!this.disposed) this.robotTimer = window.setTimeout(tick, 200);
+      if (!this.disposed) this.robotTimer = window.setTimeout(tick, live.connected ? 1000 : 200);
     };
     void tick();
   }
@@ -202,9 +211,11 @@ export class MonitorPage implements Page {
   private renderForce(): void {
     clear(this.forceBox);
     for (const a of ARMS) {
-      const arm = this.robot?.arms[a];
-      const cue = arm?.force_cue;
-      const w = live.telemetry?.arms[a]?.wrench_estimated ?? arm?.wrench_estimated;
+      const polled = this.robot?.arms[a];
+      const streamed = live.connected ? live.telemetry?.arms[a] : undefined;
+      const arm = { mu: streamed?.mu ?? polled?.mu, H: streamed?.H ?? polled?.H, ik_mode: polled?.ik_mode };
+      const cue = streamed?.force_cue ?? polled?.force_cue;
+      const w = live.telemetry?.arms[a]?.wrench_estimated ?? polled?.wrench_estimated;
       const vec = cue && cue.length >= 3 ? cue : null;
       const mag = vec ? Math.hypot(vec[0]!, vec[1]!, vec[2]!) : null;
       // Top view arrow (x right, y up) of the force cue; its length saturates at 5 N.
@@ -222,13 +233,36 @@ export class MonitorPage implements Page {
             "div",
             {},
             h("strong", {}, a),
-            h("div", {}, `cue F: ${vec ? `${fmt(vec[0])}, ${fmt(vec[1])}, ${fmt(vec[2])} N` : "– (the server reports it during teleop only)"}`),
+            h("div", { "data-testid": `force-cue-${a}` }, `cue F: ${vec ? `${fmt(vec[0])}, ${fmt(vec[1])}, ${fmt(vec[2])} N (base axes)` : "–"}`),
             h("div", {}, `μ ${fmt(arm?.mu, 4)} · H ${fmt(arm?.H, 4)} · IK ${arm?.ik_mode ?? "–"}`),
             h("div", { class: "muted" }, `ext. wrench F: ${w ? `${fmt(w[0])}, ${fmt(w[1])}, ${fmt(w[2])} N` : "–"}`),
           ),
         ),
       );
     }
+  }
+
+  private renderWorld(t: Telemetry): void {
+    clear(this.worldBox);
+    const w = t.world;
+    if (!w) {
+      this.worldBox.append(h("dt", {}, "world"), h("dd", {}, "– (the backend has no simulated world)"));
+      return;
+    }
+    const mm = (p: number[] | null) => (p ? p.map((v) => fmt(v * 1000, 1)).join(", ") + " mm" : "–");
+    const task = live.task;
+    const res = task && task.stitch !== null ? task.stitch_results?.[task.stitch] : undefined;
+    const err = (e: number | null | undefined) => (e === null || e === undefined ? "–" : `${fmt(e * 1000, 2)} mm`);
+    const rows: [string, string][] = [
+      ["needle held by", w.holder ?? "nothing"],
+      ["tip in tissue", w.tip_in_tissue ? "yes" : "no"],
+      ["last entry", mm(w.entry_m)],
+      ["last exit", mm(w.exit_m)],
+      ["entry / exit error", `${err(res?.entry_error_m)} / ${err(res?.exit_error_m)}`],
+      ["imaged tip", mm(w.imaged_tip_m)],
+      ["knot", `${fmt(w.thread_loops, 2)} loops, pulled ${fmt(w.knot_pull_m * 1000, 1)} mm`],
+    ];
+    for (const [k, v] of rows) this.worldBox.append(h("dt", {}, k), h("dd", {}, v));
   }
 
   private renderTask(t: TaskView): void {
