@@ -253,6 +253,7 @@ mod tests {
         assert_eq!(r.status(), 200);
         let start = std::time::Instant::now();
         let (mut frames, mut events, mut last_seq) = (0, Vec::new(), 0u64);
+        let mut last = serde_json::Value::Null;
         while start.elapsed() < Duration::from_secs(1) {
             let m = text(ws.next().await.unwrap().unwrap());
             match m["type"].as_str().unwrap() {
@@ -262,12 +263,29 @@ mod tests {
                     last_seq = seq;
                     assert_eq!(m["arms"]["primary"]["q"].as_array().unwrap().len(), 10);
                     frames += 1;
+                    last = m;
                 }
                 "event" => events.push(m["event"].clone()),
                 other => panic!("unexpected {other}"),
             }
         }
         assert!(frames >= 50, "{frames} telemetry frames in 1 s");
+        // The world and the per-arm cues (computed at stream rate by the bridge).
+        let w = &last["world"];
+        assert_eq!(
+            w["needle"]["quaternion_xyzw"].as_array().unwrap().len(),
+            4,
+            "{w}"
+        );
+        assert!(w["holder"].is_null(), "{w}");
+        assert_eq!(w["tip_in_tissue"], false);
+        assert_eq!(w["thread"].as_array().unwrap().len(), 24);
+        for arm in ["primary", "secondary"] {
+            let a = &last["arms"][arm];
+            assert!(a["mu"].as_f64().unwrap() > 0.0, "{a}");
+            assert!(a["H"].as_f64().unwrap() >= 0.0, "{a}");
+            assert_eq!(a["force_cue"].as_array().unwrap().len(), 3, "{a}");
+        }
         assert!(
             events
                 .iter()

@@ -56,7 +56,7 @@ use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
 use crate::control::{Command, ControlHandle, LoopEvent, Telemetry, Trajectory};
 use crate::recorder::RecorderHandle;
-use crate::sim::{ARMS, TipImage, WorldCheck};
+use crate::sim::{ARMS, Scene, TipImage, WorldCheck};
 use crate::store::Store;
 
 /// `k` of the (33) blend weight for learned trajectories (w(0) = tanh(k/2) = 0.05).
@@ -782,7 +782,7 @@ impl Supervisor {
                             Activity::Homing => None,
                         };
                         if kind == Some(PrimitiveKind::Approach) {
-                            self.send(Command::LoadNeedle);
+                            self.send(Command::LoadNeedle(Scene::of_plan(&self.plan)));
                         }
                         self.send(Command::Execute {
                             id,
@@ -817,143 +817,6 @@ impl Supervisor {
         Ok(())
     }
 
-    /// The world part of the success check (see the module docs); records the stitch's
-    /// measurements. Backends without a world pass.
-    fn world_check(
-        &mut self,
-        activity: Activity,
-        world: Option<&WorldCheck>,
-    ) -> Result<(), String> {
-        let Activity::Primitive { kind, stitch } = activity else {
-            return Ok(());
-        };
-        let Some(w) = world else { return Ok(()) };
-        let driver = arm_index(self.plan.assignment.driver);
-        let receiver = arm_index(self.plan.assignment.receiver);
-        let name = |a: usize| Arm::ALL[a].as_str();
-        let holder = |w: &WorldCheck| w.holder.map_or("nothing", name);
-        let fail = |what: String| Err(format!("success check failed ({}): {what}", kind.as_str()));
-        let planned = self.plan.stitches.get(stitch).map(|s| {
-            (
-                self.plan.to_world(s.insertion_cm),
-                self.plan.to_world(s.exit_cm),
-            )
-        });
-        let result = self.results.get_mut(stitch);
-        let dist = |a: [f64; 3], b: &nalgebra::Point3<f64>| (nalgebra::Point3::from(a) - b).norm();
-        match kind {
-            PrimitiveKind::Approach => Ok(()),
-            PrimitiveKind::Grasp => {
-                if w.held_by[driver] {
-                    Ok(())
-                } else {
-                    fail(format!(
-                        "the {} jaw closed without the needle (the needle is held by {})",
-                        name(driver),
-                        holder(w)
-                    ))
-                }
-            }
-            PrimitiveKind::Insert => {
-                let Some((ins, exit)) = planned else {
-                    return Ok(());
-                };
-                let entry_err = w.entry_m.map(|e| dist(e, &ins));
-                let exit_err = w.exit_m.map(|e| dist(e, &exit));
-                if let Some(r) = result {
-                    r.entry_m = w.entry_m;
-                    r.exit_m = w.exit_m;
-                    r.entry_error_m = entry_err;
-                    r.exit_error_m = exit_err;
-                }
-                let mm =
-                    |e: Option<f64>| e.map_or("none".to_owned(), |e| format!("{:.2} mm", e * 1e3));
-                let tol = ENTRY_TOLERANCE_M * 1e3;
-                match (entry_err, exit_err) {
-                    _ if !w.held_by[driver] => fail(format!(
-                        "the {} jaw lost the needle (held by {})",
-                        name(driver),
-                        holder(w)
-                    )),
-                    (Some(e), Some(x)) if e <= ENTRY_TOLERANCE_M && x <= ENTRY_TOLERANCE_M => {
-                        Ok(())
-                    }
-                    (e, x) => fail(format!(
-                        "the tip entered {} and left {} from the planned points (tolerance {tol} mm)",
-                        mm(e),
-                        mm(x)
-                    )),
-                }
-            }
-            PrimitiveKind::LocalizeTip => match self.image {
-                Some(TipImage {
-                    measured_m: Some(m),
-                    true_m,
-                }) => {
-                    if let Some(r) = result {
-                        r.imaged_tip_m = Some(m);
-                        r.imaging_error_m = Some(dist(m, &nalgebra::Point3::from(true_m)));
-                    }
-                    Ok(())
-                }
-                Some(_) => fail("the needle tip is inside the tissue, not visible".to_owned()),
-                None => fail("no image of the needle tip".to_owned()),
-            },
-            PrimitiveKind::PullOut => {
-                if w.holder != Some(receiver) || w.held_by[driver] {
-                    fail(format!(
-                        "the needle is held by {}, not the {} alone",
-                        holder(w),
-                        name(receiver)
-                    ))
-                } else if w.grasp_angle_rad[receiver] < std::f64::consts::FRAC_PI_2 {
-                    fail(format!(
-                        "the {} holds the needle at {:.0} deg, not by its tip half",
-                        name(receiver),
-                        w.grasp_angle_rad[receiver].to_degrees()
-                    ))
-                } else if w.needle_in_tissue {
-                    fail("the needle is still in the tissue".to_owned())
-                } else {
-                    Ok(())
-                }
-            }
-            PrimitiveKind::Handover => {
-                if w.holder == Some(driver) && !w.held_by[receiver] {
-                    Ok(())
-                } else {
-                    fail(format!(
-                        "the needle is held by {}, not the {} alone",
-                        holder(w),
-                        name(driver)
-                    ))
-                }
-            }
-            PrimitiveKind::Knot => {
-                if let Some(r) = result {
-                    r.knot_loops = Some(w.thread_loops);
-                    r.knot_pull_m = Some(w.knot_pull_m);
-                }
-                let need = self.settings.knot_loops.max(1) as f64 - 0.25;
-                if w.thread_loops < need {
-                    fail(format!(
-                        "the thread made {:.2} loops around the {} jaw, {need} needed",
-                        w.thread_loops,
-                        name(receiver)
-                    ))
-                } else if w.knot_pull_m < KNOT_PULL_M {
-                    fail(format!(
-                        "the knot was pulled {:.1} mm, {} mm needed",
-                        w.knot_pull_m * 1e3,
-                        KNOT_PULL_M * 1e3
-                    ))
-                } else {
-                    Ok(())
-                }
-            }
-        }
-    }
-
     fn on_loop_event(&mut self, ev: LoopEvent) {
         let _ = self.events.send(ServerEvent::Loop { event: ev });
         let current_id = self.current.as_ref().map(|c| c.id);
@@ -969,8 +832,16 @@ impl Supervisor {
                     && let Some(c) = self.current.take()
                 {
                     let activity = c.activity;
-                    let checked = Self::success_check(&reference_error_rad)
-                        .and_then(|()| self.world_check(activity, world.as_ref()));
+                    let checked = Self::success_check(&reference_error_rad).and_then(|()| {
+                        world_check(
+                            activity,
+                            world.as_ref(),
+                            &self.plan,
+                            &self.settings,
+                            self.image.as_ref(),
+                            &mut self.results,
+                        )
+                    });
                     if let Err(message) = checked {
                         tracing::warn!(%message, "primitive failed its success check");
                         self.record_primitive(activity, PrimitiveEventKind::Abort);
@@ -1083,6 +954,145 @@ pub fn limit_tip_speed(planner: &mut MotionPlanner, t: &mut Trajectory) -> Resul
         prev = Some(tips);
     }
     Ok(())
+}
+
+/// The world part of the success check (see the module docs) of `activity` under `plan`;
+/// records the stitch's measurements in `results`. `image` is the localisation's image. Backends
+/// without a world (`None`) pass.
+///
+/// # Errors
+/// The reason the check failed, for `last_error`.
+pub fn world_check(
+    activity: Activity,
+    world: Option<&WorldCheck>,
+    plan: &Plan,
+    settings: &MotionSettings,
+    image: Option<&TipImage>,
+    results: &mut [StitchResult],
+) -> Result<(), String> {
+    let Activity::Primitive { kind, stitch } = activity else {
+        return Ok(());
+    };
+    let Some(w) = world else { return Ok(()) };
+    let driver = arm_index(plan.assignment.driver);
+    let receiver = arm_index(plan.assignment.receiver);
+    let name = |a: usize| Arm::ALL[a].as_str();
+    let holder = |w: &WorldCheck| w.holder.map_or("nothing", name);
+    let fail = |what: String| Err(format!("success check failed ({}): {what}", kind.as_str()));
+    let planned = plan
+        .stitches
+        .get(stitch)
+        .map(|s| (plan.to_world(s.insertion_cm), plan.to_world(s.exit_cm)));
+    let result = results.get_mut(stitch);
+    let dist = |a: [f64; 3], b: &nalgebra::Point3<f64>| (nalgebra::Point3::from(a) - b).norm();
+    match kind {
+        PrimitiveKind::Approach => Ok(()),
+        PrimitiveKind::Grasp => {
+            if w.held_by[driver] {
+                Ok(())
+            } else {
+                fail(format!(
+                    "the {} jaw closed without the needle (the needle is held by {})",
+                    name(driver),
+                    holder(w)
+                ))
+            }
+        }
+        PrimitiveKind::Insert => {
+            let Some((ins, exit)) = planned else {
+                return Ok(());
+            };
+            let entry_err = w.entry_m.map(|e| dist(e, &ins));
+            let exit_err = w.exit_m.map(|e| dist(e, &exit));
+            if let Some(r) = result {
+                r.entry_m = w.entry_m;
+                r.exit_m = w.exit_m;
+                r.entry_error_m = entry_err;
+                r.exit_error_m = exit_err;
+            }
+            let mm = |e: Option<f64>| e.map_or("none".to_owned(), |e| format!("{:.2} mm", e * 1e3));
+            let tol = ENTRY_TOLERANCE_M * 1e3;
+            match (entry_err, exit_err) {
+                _ if !w.held_by[driver] => fail(format!(
+                    "the {} jaw lost the needle (held by {})",
+                    name(driver),
+                    holder(w)
+                )),
+                (Some(e), Some(x)) if e <= ENTRY_TOLERANCE_M && x <= ENTRY_TOLERANCE_M => Ok(()),
+                (e, x) => fail(format!(
+                    "the tip entered {} and left {} from the planned points (tolerance {tol} mm)",
+                    mm(e),
+                    mm(x)
+                )),
+            }
+        }
+        PrimitiveKind::LocalizeTip => match image.copied() {
+            Some(TipImage {
+                measured_m: Some(m),
+                true_m,
+            }) => {
+                if let Some(r) = result {
+                    r.imaged_tip_m = Some(m);
+                    r.imaging_error_m = Some(dist(m, &nalgebra::Point3::from(true_m)));
+                }
+                Ok(())
+            }
+            Some(_) => fail("the needle tip is inside the tissue, not visible".to_owned()),
+            None => fail("no image of the needle tip".to_owned()),
+        },
+        PrimitiveKind::PullOut => {
+            if w.holder != Some(receiver) || w.held_by[driver] {
+                fail(format!(
+                    "the needle is held by {}, not the {} alone",
+                    holder(w),
+                    name(receiver)
+                ))
+            } else if w.grasp_angle_rad[receiver] < std::f64::consts::FRAC_PI_2 {
+                fail(format!(
+                    "the {} holds the needle at {:.0} deg, not by its tip half",
+                    name(receiver),
+                    w.grasp_angle_rad[receiver].to_degrees()
+                ))
+            } else if w.needle_in_tissue {
+                fail("the needle is still in the tissue".to_owned())
+            } else {
+                Ok(())
+            }
+        }
+        PrimitiveKind::Handover => {
+            if w.holder == Some(driver) && !w.held_by[receiver] {
+                Ok(())
+            } else {
+                fail(format!(
+                    "the needle is held by {}, not the {} alone",
+                    holder(w),
+                    name(driver)
+                ))
+            }
+        }
+        PrimitiveKind::Knot => {
+            if let Some(r) = result {
+                r.knot_loops = Some(w.thread_loops);
+                r.knot_pull_m = Some(w.knot_pull_m);
+            }
+            let need = settings.knot_loops.max(1) as f64 - 0.25;
+            if w.thread_loops < need {
+                fail(format!(
+                    "the thread made {:.2} loops around the {} jaw, {need} needed",
+                    w.thread_loops,
+                    name(receiver)
+                ))
+            } else if w.knot_pull_m < KNOT_PULL_M {
+                fail(format!(
+                    "the knot was pulled {:.1} mm, {} mm needed",
+                    w.knot_pull_m * 1e3,
+                    KNOT_PULL_M * 1e3
+                ))
+            } else {
+                Ok(())
+            }
+        }
+    }
 }
 
 /// The arm's index in the cell (0 primary, 1 secondary).
@@ -1224,5 +1234,98 @@ fn prepare(
         trajectory: Box::new(t),
         sources,
         refused_models,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(kind: PrimitiveKind, w: &WorldCheck, image: Option<&TipImage>) -> Result<(), String> {
+        let plan = Plan::default_plan();
+        let mut results = vec![StitchResult::default(); plan.stitches.len()];
+        world_check(
+            Activity::Primitive { kind, stitch: 3 },
+            Some(w),
+            &plan,
+            &MotionSettings::default(),
+            image,
+            &mut results,
+        )
+    }
+
+    fn world() -> WorldCheck {
+        WorldCheck {
+            held_by: [false; ARMS],
+            holder: None,
+            grasp_angle_rad: [0.0; ARMS],
+            tip_in_tissue: false,
+            needle_in_tissue: false,
+            entry_m: None,
+            exit_m: None,
+            thread_loops: 0.0,
+            thread_end_held_by: None,
+            knot_pull_m: 0.0,
+            needles_loaded: 1,
+        }
+    }
+
+    #[test]
+    fn world_checks_pass_and_fail_with_a_reason() {
+        let plan = Plan::default_plan();
+        let s = plan.stitches[3];
+        let (i, e) = (plan.to_world(s.insertion_cm), plan.to_world(s.exit_cm));
+        // Grasp: only with the needle on the driver's jaw.
+        let mut w = world();
+        let err = check(PrimitiveKind::Grasp, &w, None).unwrap_err();
+        assert!(err.contains("closed without the needle"), "{err}");
+        w.held_by = [true, false];
+        w.holder = Some(0);
+        check(PrimitiveKind::Grasp, &w, None).unwrap();
+        // Insert: entry 1.9 mm off passes, 2.1 mm fails; a missing exit fails.
+        w.entry_m = Some([i.x + 0.0019, i.y, i.z]);
+        w.exit_m = Some([e.x, e.y, e.z]);
+        check(PrimitiveKind::Insert, &w, None).unwrap();
+        w.entry_m = Some([i.x + 0.0021, i.y, i.z]);
+        let err = check(PrimitiveKind::Insert, &w, None).unwrap_err();
+        assert!(err.contains("2.10 mm"), "{err}");
+        w.entry_m = Some([i.x, i.y, i.z]);
+        w.exit_m = None;
+        assert!(check(PrimitiveKind::Insert, &w, None).is_err());
+        // Localisation: an image of a visible tip.
+        let hidden = TipImage {
+            measured_m: None,
+            true_m: [0.0; 3],
+        };
+        assert!(check(PrimitiveKind::LocalizeTip, &w, Some(&hidden)).is_err());
+        assert!(check(PrimitiveKind::LocalizeTip, &w, None).is_err());
+        let seen = TipImage {
+            measured_m: Some([0.0; 3]),
+            true_m: [0.0; 3],
+        };
+        check(PrimitiveKind::LocalizeTip, &w, Some(&seen)).unwrap();
+        // Pull-out: the receiver alone, by the tip half, needle out of the tissue.
+        w.held_by = [false, true];
+        w.holder = Some(1);
+        w.grasp_angle_rad = [0.5, 2.8];
+        check(PrimitiveKind::PullOut, &w, None).unwrap();
+        w.needle_in_tissue = true;
+        assert!(check(PrimitiveKind::PullOut, &w, None).is_err());
+        w.needle_in_tissue = false;
+        w.grasp_angle_rad[1] = 0.5;
+        assert!(check(PrimitiveKind::PullOut, &w, None).is_err());
+        // Handover: back with the driver alone.
+        assert!(check(PrimitiveKind::Handover, &w, None).is_err());
+        w.held_by = [true, false];
+        w.holder = Some(0);
+        check(PrimitiveKind::Handover, &w, None).unwrap();
+        // Knot: 2 loops (1.75 with the margin) and a 1 cm pull.
+        w.thread_loops = 1.6;
+        w.knot_pull_m = 0.02;
+        assert!(check(PrimitiveKind::Knot, &w, None).is_err());
+        w.thread_loops = 1.9;
+        check(PrimitiveKind::Knot, &w, None).unwrap();
+        w.knot_pull_m = 0.005;
+        assert!(check(PrimitiveKind::Knot, &w, None).is_err());
     }
 }

@@ -46,7 +46,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use suture_lfd::blend::{blend, blend_weight, joint_distance};
 
-use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend, TipImage, WorldCheck, WorldState};
+use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend, Scene, TipImage, WorldCheck, WorldState};
 
 /// Real ticks (1 ms) without a teleop target after which the arm is held: 200 ms.
 pub const TELEOP_WATCHDOG_TICKS: u64 = 200;
@@ -87,8 +87,8 @@ pub enum Command {
         /// Arm index.
         arm: usize,
     },
-    /// Place a fresh needle and thread on the stand (the simulated assistant).
-    LoadNeedle,
+    /// Place a fresh needle and thread on the stand of this scene (the simulated assistant).
+    LoadNeedle(Scene),
     /// Image the needle tip now; answered by [`LoopEvent::TipImaged`].
     ImageTip,
     /// End the loop.
@@ -641,7 +641,7 @@ impl Loop {
                     self.emit(LoopEvent::BrakesReleased);
                 }
             }
-            Command::LoadNeedle => self.backend.load_needle(),
+            Command::LoadNeedle(scene) => self.backend.load_needle(&scene),
             Command::ImageTip => {
                 let image = self.backend.image_tip();
                 self.emit(LoopEvent::TipImaged { image });
@@ -1264,6 +1264,37 @@ mod world_tests {
         assert_eq!(c.holder, Some(0));
         let tol = crate::supervisor::ENTRY_TOLERANCE_M;
         assert!((e - ins).norm() < tol && (x - exit).norm() < tol);
+        h.send(Command::Shutdown).unwrap();
+        join.join().unwrap();
+    }
+
+    #[test]
+    fn a_grasp_where_the_needle_is_not_grasps_nothing() {
+        // The assistant puts the needle 1 cm off the planned stand: the planned grasp closes
+        // the jaw on air.
+        let (h, out, join) = start(50.0);
+        let plan = Plan::default_plan();
+        let mut scene = crate::sim::Scene::of_plan(&plan);
+        scene.stand.translation.vector.x += 0.01;
+        h.send(Command::LoadNeedle(scene)).unwrap();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        for (id, kind) in [PrimitiveKind::Approach, PrimitiveKind::Grasp]
+            .into_iter()
+            .enumerate()
+        {
+            let m = mp.plan(kind, 0, &state).unwrap();
+            state = MotionPlanner::end_state(&m);
+            run(&h, &out, id as u64, Trajectory::from_motion_plan(&m));
+        }
+        let w = latest(&out).world.unwrap();
+        assert_eq!(w.check.holder, None);
+        assert_eq!(w.check.needles_loaded, 2);
+        let stand = scene.stand.translation.vector;
+        assert!(
+            (w.needle.position_m[0] - stand.x).abs() < 1e-12,
+            "the needle stayed"
+        );
         h.send(Command::Shutdown).unwrap();
         join.join().unwrap();
     }

@@ -34,7 +34,7 @@ use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector
 use suture_kinematics::{InstrumentCoupling, JointImpedance, JointTargetFilter, Robot, Workspace};
 use suture_planner::{Arm, Plan};
 
-pub use world::{TipImage, World, WorldCheck, WorldParams, WorldState};
+pub use world::{Scene, TipImage, World, WorldCheck, WorldParams, WorldState};
 
 /// The largest number of joints per arm the fixed-size buffers hold.
 pub const MAX_DOF: usize = 10;
@@ -177,8 +177,8 @@ pub trait RobotBackend: Send + std::fmt::Debug {
     fn world(&self) -> Option<&WorldState> {
         None
     }
-    /// Places a fresh needle and thread on the stand (no-op without a world).
-    fn load_needle(&mut self) {}
+    /// Places a fresh needle and thread on the stand of `scene` (no-op without a world).
+    fn load_needle(&mut self, _scene: &Scene) {}
     /// Images the needle tip (`None` without a world).
     fn image_tip(&mut self) -> Option<TipImage> {
         None
@@ -442,7 +442,8 @@ impl RobotBackend for SimCell {
         Some(self.world.state())
     }
 
-    fn load_needle(&mut self) {
+    fn load_needle(&mut self, scene: &Scene) {
+        self.world.set_scene(scene);
         self.world.load_needle();
     }
 

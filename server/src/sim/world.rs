@@ -140,6 +140,32 @@ pub struct TipImage {
     pub true_m: [f64; 3],
 }
 
+/// What the world takes from a plan: the needle's stand and radius, the pad (fixed size,
+/// `Copy`, so a new plan's scene travels to the control loop without allocation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scene {
+    /// `world_from_needle` on the stand.
+    pub stand: Isometry3<f64>,
+    /// Needle radius (m).
+    pub radius_m: f64,
+    /// Image <-> world calibration (the surface height is its origin's z).
+    pub calibration: Calibration,
+    /// The pad.
+    pub tissue: Tissue,
+}
+
+impl Scene {
+    /// The scene of `plan`.
+    pub fn of_plan(plan: &Plan) -> Self {
+        Self {
+            stand: plan.needle.stand.to_isometry(),
+            radius_m: plan.needle.radius_m,
+            calibration: plan.calibration,
+            tissue: plan.tissue,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Pin {
     Free,
@@ -172,7 +198,8 @@ impl World {
     /// The plan's needle on its stand, the plan's pad, a fresh thread; `jaw` the current jaw
     /// openings (a jaw already closed does not grasp until it opens and closes again).
     pub fn new(plan: &Plan, params: WorldParams, jaw: &[f64; ARMS]) -> Self {
-        let stand = plan.needle.stand.to_isometry();
+        let scene = Scene::of_plan(plan);
+        let stand = scene.stand;
         let rng = if params.imaging_seed == 0 {
             0x9E37_79B9_7F4A_7C15
         } else {
@@ -218,6 +245,16 @@ impl World {
         };
         w.load_needle();
         w
+    }
+
+    /// Takes a (new plan's) scene; the needle stays where it is until [`World::load_needle`].
+    pub fn set_scene(&mut self, scene: &Scene) {
+        self.stand = scene.stand;
+        self.radius_m = scene.radius_m;
+        self.state.radius_m = scene.radius_m;
+        self.surface_z_m = scene.calibration.surface_z_m();
+        self.calibration = scene.calibration;
+        self.tissue = scene.tissue;
     }
 
     /// The state for telemetry.
