@@ -68,7 +68,7 @@ fn table() -> Vec<Op> {
         op(
             "/robot",
             "get",
-            "Both arms: q, dq, tau, tip pose, jaw, mu, H, IK mode",
+            "Both arms: q, dq, tau, tip pose, jaw, mu, H, force cue, IK mode; the simulated world (needle pose and holder, tissue entry/exit, thread, imaged tip)",
             None,
             "200",
             &[],
@@ -77,7 +77,7 @@ fn table() -> Vec<Op> {
         op(
             "/task",
             "get",
-            "Task phase, meta-state, stitch, needle holder, allowed events",
+            "Task phase, meta-state, stitch, needle holder, allowed events, per-stitch world measurements (entry/exit errors, imaging, knot)",
             None,
             "200",
             &[],
