@@ -34,7 +34,7 @@ run: build web-build
 	"$${CARGO_TARGET_DIR:-target}/release/suture" serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
 
 ## test: formatting, clippy -D warnings, and every test suite.
-test: setup-recordings-venv lint test-rust test-web
+test: setup-recordings-venv lint test-rust test-api-schema test-web
 	@echo "make test: all suites passed"
 
 ## build: the release `suture` binary with every feature.
@@ -102,8 +102,8 @@ SCHEMATHESIS_STAMP := $(SCHEMATHESIS_VENV)/.complete-$(SCHEMATHESIS_VERSION)
 
 ## test-api-schema: schemathesis against `suture serve` (no 5xx, documented statuses, every body
 ## matching its schema); ST_MAX_EXAMPLES and ST_SEED tune it.
-test-api-schema: setup-rust setup-schemathesis-venv
-	nice $(CARGO) build -p suture-server --bin suture
+test-api-schema: setup-rust setup-libtorch setup-schemathesis-venv
+	nice $(CARGO) build -p suture-server --bin suture $(TORCH_FEATURES)
 	SUTURE_BIN="$${CARGO_TARGET_DIR:-$(CURDIR)/target}/debug/suture" \
 	SCHEMATHESIS="$(SCHEMATHESIS_VENV)/bin/st" server/tests/schemathesis.sh
 
