@@ -71,7 +71,9 @@ fn props() -> WriterProperties {
         .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()))
         // Float columns hardly repeat: dictionary pages cost time and then fall back anyway.
         .set_dictionary_enabled(false)
-        .set_max_row_group_row_count(Some(65_536))
+        // Row groups of 16 Ki rows keep what each open file (one per primitive) buffers near
+        // 10 MB, so peak memory stays bounded however large the input is.
+        .set_max_row_group_row_count(Some(16_384))
         .build()
 }
 

@@ -576,6 +576,7 @@ fn schemas() -> Value {
         "wrench_estimated": numbers(Some(6)), "wrench_sensor": numbers(Some(6)),
         "mu": num, "H": num,
         "ik_mode": enumeration(&["conventional", "manipulability_max", "adaptive"]),
+        "force_cue": nullable(numbers(Some(3))),
     }));
     let snapshot = obj(json!({
         "period_nominal_us": num, "period_mean_us": num,
@@ -689,6 +690,9 @@ fn schemas() -> Value {
                 "sim_time_s": num, "seq": int, "braked": boolean, "executing": opt_int,
                 "progress": num,
                 "arms": obj(json!({"primary": r("Arm"), "secondary": r("Arm")})),
+                // The simulated world (needle, holder, tissue entry/exit, thread, imaging); null
+                // for a backend without one. Its fields are described in server/src/api/stream.rs.
+                "world": nullable(json!({"type": "object"})),
             })),
         ),
         ("Activity", tagged("activity")),
@@ -703,6 +707,7 @@ fn schemas() -> Value {
                 "running": nullable(r("Activity")),
                 "auto": boolean, "homed": boolean, "estop_latched": boolean,
                 "run_id": opt_int, "run_outcome": opt_string, "last_error": opt_string,
+                "stitch_results": array(json!({"type": "object"})),
             })),
         ),
         (
