@@ -3,6 +3,8 @@
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use std::path::Path;
+
 use crate::{Error, Manifest, Result};
 
 static NEXT_MODEL_ID: AtomicU64 = AtomicU64::new(1);
@@ -211,4 +213,39 @@ pub(crate) fn denormalize(manifest: &Manifest, q: &mut [f64], std: Option<&mut [
             }
         }
     }
+}
+
+/// Reads the native backends' parameter file, `dir/manifest.file` (JSON).
+///
+/// # Errors
+/// [`Error::Io`], [`Error::Model`] for JSON that does not parse as `T`.
+pub(crate) fn read_params<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    manifest: &Manifest,
+) -> Result<T> {
+    let path = dir.join(&manifest.file);
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| Error::Model {
+        path: path.clone(),
+        reason: e.to_string(),
+    })
+}
+
+/// Writes `params` to `dir/manifest.file` and the manifest to `dir/model.json` (creating `dir`).
+///
+/// # Errors
+/// [`Error::Io`], [`Error::Model`] when `params` cannot be serialised.
+pub(crate) fn write_params<T: serde::Serialize>(
+    dir: &Path,
+    manifest: &Manifest,
+    params: &T,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let path = dir.join(&manifest.file);
+    let text = serde_json::to_string(params).map_err(|e| Error::Model {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
+    manifest.save(&dir.join("model.json"))
 }

@@ -12,7 +12,7 @@ use std::path::Path;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{Workspace, check_args, denormalize, next_model_id};
+use crate::model::{Workspace, check_args, denormalize, next_model_id, read_params, write_params};
 use crate::{Dataset, Error, Manifest, Result, TrajectoryModel};
 
 /// ProMP fitting options.
@@ -132,12 +132,7 @@ impl ProMp {
     /// # Errors
     /// [`Error::Io`], [`Error::Model`] (bad JSON or sizes).
     pub fn load(dir: &Path, manifest: Manifest) -> Result<Self> {
-        let path = dir.join(&manifest.file);
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let params: ProMpParams = serde_json::from_str(&text).map_err(|e| Error::Model {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
+        let params: ProMpParams = read_params(dir, &manifest)?;
         Self::new(manifest, params)
     }
 
@@ -146,14 +141,7 @@ impl ProMp {
     /// # Errors
     /// [`Error::Io`].
     pub fn save(&self, dir: &Path) -> Result<()> {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        let path = dir.join(&self.manifest.file);
-        let text = serde_json::to_string(&self.params).map_err(|e| Error::Model {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
-        self.manifest.save(&dir.join("model.json"))
+        write_params(dir, &self.manifest, &self.params)
     }
 
     /// The parameters.
