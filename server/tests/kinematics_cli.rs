@@ -2,16 +2,12 @@
 //! values against published numbers, and clear errors (exit 2, one line, no panic).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-use std::process::{Command, Output};
+mod common;
+use common::suture;
+
+use std::process::Output;
 
 use serde_json::Value;
-
-fn suture(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_suture"))
-        .args(args)
-        .output()
-        .expect("run suture")
-}
 
 fn json(out: &Output) -> Value {
     assert!(

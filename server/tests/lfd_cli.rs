@@ -3,37 +3,14 @@
 //! conditions the model never saw, and the robot's joint limits from the kinematics crate.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+use common::{ok, suture, tempdir};
+
+use std::path::Path;
 
 use serde_json::Value;
 use suture_kinematics::Robot;
 use suture_lfd::synth::{INSERT_RANGES, SplitMix, insert_truth};
-
-fn suture(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_suture"))
-        .args(args)
-        .output()
-        .expect("run suture")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn tempdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("suture-lfd-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

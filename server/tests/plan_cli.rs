@@ -2,16 +2,10 @@
 //! exit codes of `validate` (0 valid, 1 invalid, 2 not a plan).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-use std::process::{Command, Output};
+mod common;
+use common::suture;
 
 use serde_json::Value;
-
-fn suture(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_suture"))
-        .args(args)
-        .output()
-        .expect("run suture")
-}
 
 #[test]
 fn default_plan_validates_and_edits_are_diagnosed() {

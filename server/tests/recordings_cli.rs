@@ -3,8 +3,10 @@
 //! closed-form signal the test writes, not from the reader under test.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+use common::{ok, suture, tempdir};
+
+use std::path::Path;
 
 use serde_json::Value;
 use suture_recordings::{
@@ -15,24 +17,6 @@ const HZ: u64 = 100;
 const SECONDS: u64 = 3;
 const T0: u64 = 1_700_000_000_000_000_000;
 const DOF: usize = 10;
-
-fn suture(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_suture"))
-        .args(args)
-        .output()
-        .expect("run suture")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 /// Joint k of `arm` at frame i: a distinct smooth signal per arm and joint.
 fn q_of(arm: Arm, i: u64, k: usize) -> f64 {
@@ -103,13 +87,6 @@ fn write_demo_with(path: &Path, options: RecorderOptions) {
         }
     }
     rec.finish().unwrap();
-}
-
-fn tempdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("suture-rec-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 #[test]
