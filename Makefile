@@ -57,7 +57,9 @@ fmt:
 	$(CARGO) fmt --all
 
 test-rust: setup-rust setup-libtorch setup-torch-venv
-	$(CARGO) test --workspace $(TORCH_FEATURES)
+	# Two test threads: the server suites start a 1 kHz cell per test, and more of them than
+	# cores starves the control threads (see the closing note on timing-dependent failures).
+	RUST_TEST_THREADS=2 $(CARGO) test --workspace $(TORCH_FEATURES)
 
 # The toolchain comes with rustup; rustfmt and clippy are components of it.
 setup-rust:
