@@ -125,6 +125,8 @@ pub struct TaskView {
 }
 
 /// Events for the WebSocket stream.
+// `Loop` carries the loop's fixed-size event as it is (a few hundred bytes, a few per second).
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum ServerEvent {
@@ -317,6 +319,10 @@ struct Supervisor {
     last_error: Option<String>,
     results: Vec<StitchResult>,
     image: Option<TipImage>,
+    /// Both arms as the loop reported them when our last trajectory settled; cleared by any
+    /// loop event after which they may have moved. The next motion starts here, not at the
+    /// telemetry watch (which can lag the loop by many ticks on a busy machine).
+    settled: Option<ArmsState>,
     deps: Deps,
 }
 
@@ -373,6 +379,7 @@ pub fn spawn(
         pending: None,
         current: None,
         deferred: None,
+        settled: None,
         next_token: 1,
         next_exec: 1,
         next_run,
@@ -689,7 +696,12 @@ impl Supervisor {
         }
     }
 
+    /// Where the next motion starts: the arms as our last trajectory settled, when nothing may
+    /// have moved them since, else the latest telemetry frame.
     fn arms_state(&self) -> ArmsState {
+        if let Some(s) = &self.settled {
+            return s.clone();
+        }
         let t = self.telemetry.borrow();
         ArmsState {
             q: [t.arms[0].q().to_vec(), t.arms[1].q().to_vec()],
@@ -820,6 +832,16 @@ impl Supervisor {
     fn on_loop_event(&mut self, ev: LoopEvent) {
         let _ = self.events.send(ServerEvent::Loop { event: ev });
         let current_id = self.current.as_ref().map(|c| c.id);
+        match ev {
+            LoopEvent::Completed { settled, .. } => {
+                self.settled = Some(ArmsState {
+                    q: [settled.q(0).to_vec(), settled.q(1).to_vec()],
+                    jaw: settled.jaw,
+                });
+            }
+            LoopEvent::TipImaged { .. } => {}
+            _ => self.settled = None,
+        }
         match ev {
             LoopEvent::TipImaged { image } => self.image = image,
             LoopEvent::Completed {
@@ -1327,5 +1349,68 @@ mod tests {
         check(PrimitiveKind::Knot, &w, None).unwrap();
         w.knot_pull_m = 0.005;
         assert!(check(PrimitiveKind::Knot, &w, None).is_err());
+    }
+    /// The next motion starts where the last one settled, as the loop saw it, even when the
+    /// telemetry watch lags behind (here: frozen at the first frame, the worst case of a busy
+    /// machine). Planning from the watch would start the approach at the pose before homing
+    /// (a start-gap refusal) or with the jaw of an earlier frame (a dropped needle).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn motions_start_where_the_last_one_settled_not_at_stale_telemetry() {
+        use crate::control::{ControlConfig, spawn_bridge};
+        use crate::sim::{SimCell, SimParams};
+        use suture_planner::Phase;
+
+        let dir = tempfile::tempdir().unwrap();
+        let mut plan = Plan::default_plan();
+        plan.stitches.truncate(1);
+        let sim = SimCell::new(&plan, SimParams::default()).unwrap();
+        let cfg = ControlConfig {
+            sim_speed: 100.0,
+            ..ControlConfig::default()
+        };
+        let (handle, outputs, _control) = crate::control::spawn(Box::new(sim), cfg).unwrap();
+        let first = outputs
+            .telemetry
+            .recv_timeout(std::time::Duration::from_secs(5))
+            .unwrap();
+        // The bridge feeds a watch nobody reads; the supervisor's watch never moves.
+        let (live_tx, _live_rx) = watch::channel(first);
+        let (_frozen_tx, frozen_rx) = watch::channel(first);
+        let (ev_tx, ev_rx) = mpsc::unbounded_channel();
+        let (frames_tx, frames_rx) = std::sync::mpsc::sync_channel(4096);
+        let names = handle.robot.joint_names().map(str::to_owned).collect();
+        let (recorder, _rec) = crate::recorder::spawn(frames_rx, names).unwrap();
+        let _bridge = spawn_bridge(outputs, live_tx, ev_tx, Some(frames_tx), None).unwrap();
+        let recordings_dir = dir.path().join("recordings");
+        std::fs::create_dir_all(&recordings_dir).unwrap();
+        let deps = Deps {
+            store: Arc::new(Store::open(&dir.path().join("db.sqlite")).unwrap()),
+            recorder,
+            registry: Arc::new(Registry::open(dir.path().join("models"), None)),
+            recordings_dir,
+        };
+        let sup = spawn(
+            plan,
+            MotionSettings::default(),
+            handle.clone(),
+            frozen_rx,
+            ev_rx,
+            deps,
+        )
+        .unwrap();
+        sup.event(Event::Go).await.unwrap().unwrap();
+        let mut status = sup.status.clone();
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        loop {
+            let view = status.borrow_and_update().clone();
+            let s = &view.status;
+            if s.phase == Phase::Done || s.meta_state == MetaState::Fault {
+                assert_eq!(s.phase, Phase::Done, "{:?}", view.last_error);
+                assert_eq!(s.completed_stitches, 1);
+                break;
+            }
+            assert!(std::time::Instant::now() < until, "not done: {s:?}");
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(1), status.changed()).await;
+        }
     }
 }

@@ -125,6 +125,8 @@ pub enum FailReason {
 }
 
 /// What the loop reports (in order).
+// `Completed` is large (the settled arms); boxing it would allocate inside a tick.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "loop_event", rename_all = "snake_case")]
 pub enum LoopEvent {
@@ -144,6 +146,11 @@ pub enum LoopEvent {
         reference_error_rad: [f64; ARMS],
         /// The world in that tick (holder, tissue entry/exit, knot), when the backend has one.
         world: Option<WorldCheck>,
+        /// Both arms in that tick: where the next motion must start. The telemetry watch may
+        /// lag behind the loop by many ticks when the machine is busy (and at high sim speed),
+        /// so a planner that read it could start from a pose the arm has already left.
+        #[serde(skip)]
+        settled: SettledArms,
     },
     /// The answer to [`Command::ImageTip`] (`None`: the backend has no imaging).
     TipImaged {
@@ -192,6 +199,33 @@ pub enum LoopEvent {
         /// Why.
         why: FailReason,
     },
+}
+
+/// Joints and jaws of both arms in one tick (fixed size, `Copy`; the first `dof` joints are
+/// valid).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SettledArms {
+    /// Joints in use.
+    pub dof: usize,
+    /// Per arm, the joint angles (rad).
+    pub q: [[f64; MAX_DOF]; ARMS],
+    /// Per arm, the jaw opening (rad).
+    pub jaw: [f64; ARMS],
+}
+
+impl SettledArms {
+    fn of(a: &ArmState, b: &ArmState) -> Self {
+        Self {
+            dof: a.dof,
+            q: [a.q, b.q],
+            jaw: [a.jaw, b.jaw],
+        }
+    }
+
+    /// Per arm, the joints in use.
+    pub fn q(&self, arm: usize) -> &[f64] {
+        &self.q[arm][..self.dof]
+    }
 }
 
 /// One telemetry frame (fixed size, `Copy`).
@@ -855,6 +889,7 @@ impl Loop {
                     sim_time_s: self.sim_time_s,
                     reference_error_rad,
                     world,
+                    settled: SettledArms::of(self.backend.state(0), self.backend.state(1)),
                 });
             } else if exec.settle_s > self.cfg.settle_timeout_s {
                 return Some(FailReason::SettleTimeout);
