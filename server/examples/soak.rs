@@ -365,6 +365,13 @@ async fn load(args: &Args) -> Result<bool> {
         format!("{:.1}", num(&cl["period_mean_us"])),
     );
     row("ticks", cl["ticks"].as_u64().unwrap_or(0));
+    row(
+        "control thread scheduling",
+        match cl["realtime_priority"].as_u64() {
+            Some(0) | None => "normal".to_owned(),
+            Some(p) => format!("SCHED_FIFO {p}"),
+        },
+    );
     let p99 = num(&cl["jitter_p99_us"]);
     row(
         "jitter p50 (us)",

@@ -210,6 +210,7 @@ mod tests {
             data_dir: dir.to_owned(),
             models: dir.join("models"),
             web_dir: None,
+            rt_priority: 0,
         })
         .unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -320,6 +321,7 @@ mod tests {
             data_dir: dir.path().to_owned(),
             models: dir.path().join("models"),
             web_dir: Some(web),
+            rt_priority: 0,
         })
         .unwrap();
         let get = |uri: &str| {

@@ -584,7 +584,7 @@ fn schemas() -> Value {
         "exec_p50_us": num, "exec_p99_us": num, "exec_max_us": num,
         "overruns": int, "ticks": int, "sim_steps": int, "sim_speed": num,
         "telemetry_dropped": int, "events_dropped": int, "commands_received": int,
-        "refused_targets": int,
+        "refused_targets": int, "realtime_priority": int,
         "estop_requested_tick": opt_int, "estop_braked_tick": opt_int,
         "estop_latency_ticks": opt_int,
     }));

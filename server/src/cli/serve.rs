@@ -51,7 +51,15 @@ pub struct Args {
     /// The built web UI to serve at `/` (when the folder exists).
     #[arg(long, default_value = "web/dist", value_name = "DIR")]
     pub web_dir: PathBuf,
+    /// SCHED_FIFO priority of the 1 kHz control thread (1-99; 0: normal scheduling). Default:
+    /// 80 in real time (`--sim-speed 1`), 0 when fast-forwarding (a sped-up simulation is not
+    /// a real-time task, and several of them must share the cores).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: Option<u8>,
 }
+
+/// The control thread's default real-time priority at `--sim-speed 1`.
+pub const DEFAULT_RT_PRIORITY: u8 = 80;
 
 /// What [`start_cell`] needs.
 #[derive(Debug, Clone)]
@@ -68,6 +76,8 @@ pub struct CellOptions {
     pub models: PathBuf,
     /// The web UI folder, if it exists.
     pub web_dir: Option<PathBuf>,
+    /// The control thread's `SCHED_FIFO` priority (0: normal scheduling).
+    pub rt_priority: u8,
 }
 
 /// A started cell: the state for [`app`] and the threads behind it.
@@ -134,6 +144,7 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         data_dir,
         models,
         web_dir,
+        rt_priority,
     } = opts;
     let recordings_dir = data_dir.join("recordings");
     std::fs::create_dir_all(&recordings_dir)
@@ -146,6 +157,7 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
     let sim = SimCell::new(&plan, SimParams::default()).context("building the simulated cell")?;
     let cfg = ControlConfig {
         sim_speed,
+        rt_priority,
         ..ControlConfig::default()
     };
     let (handle, outputs, control_thread) =
@@ -306,6 +318,11 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
             data_dir: args.data_dir.clone(),
             models: args.models.clone(),
             web_dir,
+            rt_priority: args.rt_priority.unwrap_or(if args.sim_speed <= 1.0 {
+                DEFAULT_RT_PRIORITY
+            } else {
+                0
+            }),
         })
     })?;
     {

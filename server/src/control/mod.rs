@@ -35,6 +35,7 @@
 //! arm that receives no teleop target for [`TELEOP_WATCHDOG_TICKS`] real ticks (200 ms) is held
 //! where it is ([`LoopEvent::TeleopHeld`]).
 
+pub mod realtime;
 pub mod stats;
 pub mod trajectory;
 
@@ -279,8 +280,14 @@ pub struct ControlConfig {
     pub period: Duration,
     /// Simulated control periods per tick.
     pub sim_speed: f64,
-    /// Busy-wait this long before each deadline instead of sleeping (us).
+    /// Busy-wait this long before each deadline instead of sleeping (us), at normal priority.
     pub spin_us: u64,
+    /// `SCHED_FIFO` priority for the control thread (1..=99; 0: normal scheduling). Refused
+    /// by the OS, the loop runs at normal priority and says so in the diagnostics.
+    pub rt_priority: u8,
+    /// The busy-wait under `SCHED_FIFO` (us): longer, since a FIFO thread that spins cannot be
+    /// preempted by ordinary work, and the sleep's wake-up is what jitters.
+    pub rt_spin_us: u64,
     /// Largest distance of a trajectory's first sample from the arm (rad).
     pub start_tolerance_rad: f64,
     /// Settled: every joint within this of the end (rad) ...
@@ -297,6 +304,8 @@ impl Default for ControlConfig {
             period: Duration::from_millis(1),
             sim_speed: 1.0,
             spin_us: 80,
+            rt_priority: 0,
+            rt_spin_us: 500,
             start_tolerance_rad: 0.05,
             settle_tolerance_rad: 5e-3,
             settle_velocity_rad_s: 0.05,
@@ -485,6 +494,24 @@ impl Loop {
         let start = Instant::now();
         let mut deadline = start;
         let mut last_start: Option<Instant> = None;
+        let spin = match realtime::enter(self.cfg.rt_priority) {
+            realtime::Scheduling::Fifo(p) => {
+                tracing::info!(priority = p, "control loop runs under SCHED_FIFO");
+                self.shared.stats.set_realtime_priority(p);
+                self.cfg.rt_spin_us
+            }
+            realtime::Scheduling::Normal(errno) => {
+                if self.cfg.rt_priority > 0 {
+                    tracing::warn!(
+                        priority = self.cfg.rt_priority,
+                        ?errno,
+                        "SCHED_FIFO refused; the control loop runs at normal priority"
+                    );
+                }
+                self.cfg.spin_us
+            }
+        };
+        let spin = Duration::from_micros(spin);
         while !self.shutdown {
             let tick_start = Instant::now();
             if let Some(prev) = last_start {
@@ -512,7 +539,7 @@ impl Loop {
                 // Far behind (the machine was busy): restart the schedule, don't burst.
                 deadline = now + self.cfg.period;
             }
-            wait_until(deadline, Duration::from_micros(self.cfg.spin_us));
+            wait_until(deadline, spin);
         }
     }
 

@@ -67,6 +67,8 @@ pub struct SharedStats {
     events_dropped: AtomicU64,
     commands_received: AtomicU64,
     refused_targets: AtomicU64,
+    /// The control thread's `SCHED_FIFO` priority (0: normal scheduling).
+    realtime_priority: AtomicU64,
     /// The tick (telemetry `seq`) that started last.
     current_tick: AtomicU64,
     /// [`current_tick`](Self::current_tick) when the latest e-stop was requested (`NONE`: never).
@@ -121,6 +123,8 @@ pub struct Snapshot {
     pub commands_received: u64,
     /// Joint targets refused by the limit or velocity checks.
     pub refused_targets: u64,
+    /// The control thread's `SCHED_FIFO` priority; 0 when it runs under the normal scheduler.
+    pub realtime_priority: u64,
     /// The tick that was running when the latest e-stop was requested.
     pub estop_requested_tick: Option<u64>,
     /// The tick in which the loop engaged the brakes for it.
@@ -147,6 +151,7 @@ impl Default for SharedStats {
             events_dropped: AtomicU64::new(0),
             commands_received: AtomicU64::new(0),
             refused_targets: AtomicU64::new(0),
+            realtime_priority: AtomicU64::new(0),
             current_tick: AtomicU64::new(0),
             estop_requested_tick: AtomicU64::new(NONE),
             estop_braked_tick: AtomicU64::new(NONE),
@@ -184,6 +189,10 @@ impl SharedStats {
     }
     pub(crate) fn inc_refused(&self) {
         self.refused_targets.fetch_add(1, Ordering::Relaxed);
+    }
+    pub(crate) fn set_realtime_priority(&self, p: u8) {
+        self.realtime_priority
+            .store(u64::from(p), Ordering::Relaxed);
     }
     pub(crate) fn add_sim_steps(&self, n: u64) {
         self.sim_steps.fetch_add(n, Ordering::Relaxed);
@@ -233,6 +242,7 @@ impl SharedStats {
             events_dropped: u(&self.events_dropped),
             commands_received: u(&self.commands_received),
             refused_targets: u(&self.refused_targets),
+            realtime_priority: u(&self.realtime_priority),
             estop_requested_tick: requested,
             estop_braked_tick: braked,
             estop_latency_ticks: match (requested, braked) {
