@@ -23,7 +23,7 @@ TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch
 RECORDINGS_VENV := $(SUTURE_CACHE)/venv-recordings
 export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
 
-.PHONY: run test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
+.PHONY: run models test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
 
 ## run: build the release binary and the web UI, then start the server with the simulated
 ## dual-arm cell (open the URL it prints; SUTURE_ADDR, SUTURE_MODELS and SUTURE_DATA override).
@@ -32,6 +32,12 @@ SUTURE_MODELS ?= models
 SUTURE_DATA ?= suture-data
 run: build web-build
 	"$${CARGO_TARGET_DIR:-target}/release/suture" serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
+
+## models: synthetic demonstrations -> export -> a CNMP per primitive and arm in SUTURE_MODELS
+## (once; scripts/train-models.sh says how to retrain; DEMO_COUNT, DEMO_SEED, CNMP_ITERATIONS).
+## Not part of `make run` yet: with these models Go still faults at the first handover (issue 8).
+models: build
+	scripts/train-models.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/training
 
 ## test: formatting, clippy -D warnings, and every test suite.
 test: setup-recordings-venv lint test-rust test-api-schema test-web

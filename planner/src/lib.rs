@@ -55,8 +55,8 @@ pub use plan::{
     Needle, PLAN_VERSION, Plan, PointKind, Pose, Stitch, Tissue, insertion_start_angle,
 };
 pub use reach::{
-    CellKinematics, PoseName, PoseReport, ReachSettings, Reachability, StitchReach,
-    check_reachability,
+    CellKinematics, PLAN_LIMIT_MARGIN_RAD, PoseName, PoseReport, ReachSettings, Reachability,
+    StitchReach, check_reachability,
 };
 pub use task::{
     Activity, Command, Event, EventKind, LogEntry, MetaState, NeedleHolder, Phase, PrimitiveKind,

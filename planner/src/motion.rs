@@ -221,6 +221,7 @@ impl MotionPlanner {
         let local_ik = PositionIk {
             restarts: 0,
             max_iterations: 100,
+            limit_margin_rad: crate::reach::PLAN_LIMIT_MARGIN_RAD,
             ..PositionIk::default()
         };
         Ok(Self {

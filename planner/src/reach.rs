@@ -5,6 +5,13 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use suture_kinematics::{HapticCost, PositionIk, Robot, Workspace};
 
+/// How far inside the joint limits planned configurations stay (rad). Plans that sit exactly
+/// on a limit make learned models of them overshoot it (and be refused); 0.03 fixed that for
+/// insert but changed the default plan's motions enough that a ProMP learned from one run's
+/// approaches exceeds a velocity limit by 7 % (`default_plan_go_runs_every_stitch`), so it is
+/// 0 until the two are reconciled (issue 8).
+pub const PLAN_LIMIT_MARGIN_RAD: f64 = 0.0;
+
 use crate::error::Result;
 use crate::geometry::{StitchGeometry, needle_from_grasp, to_transform};
 use crate::plan::{Arm, Plan, Stitch};
@@ -38,7 +45,10 @@ impl Default for ReachSettings {
             min_manipulability: 0.015,
             max_cost: 1.0,
             pull_out_margin_rad: 15f64.to_radians(),
-            ik: PositionIk::default(),
+            ik: PositionIk {
+                limit_margin_rad: PLAN_LIMIT_MARGIN_RAD,
+                ..PositionIk::default()
+            },
             refine_iterations: 40,
             starts: 4,
             cost: HapticCost::default(),

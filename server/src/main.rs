@@ -12,6 +12,7 @@ mod api;
 mod app;
 mod cli;
 mod control;
+mod demo;
 mod recorder;
 mod sim;
 mod store;
@@ -36,6 +37,9 @@ enum Command {
     /// Suture plans: the default plan, validation, optimisation.
     #[command(subcommand)]
     Plan(cli::plan::Command),
+    /// Synthetic teleoperated demonstrations of every primitive (MCAP sessions).
+    #[command(subcommand)]
+    Demo(cli::demo::Command),
     /// Export recordings as training data (Parquet, NPZ, CSV, LeRobot v2.1).
     Export(Box<cli::export::Args>),
     /// Learned trajectory models: generate from a model folder, synthetic demonstrations.
@@ -76,6 +80,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Kinematics(cmd) => cli::kinematics::run(cmd),
         Command::Recordings(cmd) => cli::recordings::run(cmd),
         Command::Plan(cmd) => cli::plan::run(cmd),
+        Command::Demo(cmd) => cli::demo::run(cmd),
         Command::Export(args) => cli::export::run(*args),
         Command::Lfd(cmd) => cli::lfd::run(cmd),
         Command::Train(args) => cli::lfd::train(args),

@@ -27,7 +27,7 @@ use suture_recordings::{
 use tokio::sync::oneshot;
 
 use crate::control::Telemetry;
-use crate::sim::{ARMS, PoseXyzw};
+use crate::sim::{ARMS, ArmState, PoseXyzw};
 
 /// Recorded frames per second of simulated time.
 pub const RECORD_HZ: f64 = 100.0;
@@ -317,30 +317,8 @@ impl Worker {
             return;
         }
         a.last_frame_s = Some(f.sim_time_s);
-        for (k, arm) in [Arm::Primary, Arm::Secondary]
-            .into_iter()
-            .enumerate()
-            .take(ARMS)
-        {
-            let s = &f.arms[k];
-            let n = s.dof;
-            let frame = Frame {
-                arm,
-                t_ns,
-                joint_names: &self.joint_names,
-                q: &s.q[..n],
-                dq: &s.dq[..n],
-                tau: &s.tau[..n],
-                flange: pose(&s.flange),
-                tip: pose(&s.tip),
-                wrench_estimated: s.wrench_estimated,
-                wrench_sensor: s.wrench_sensor,
-                jaw: s.jaw,
-                tool_motors: &s.tool_motors,
-            };
-            if let Err(e) = a.rec.write_frame(&frame) {
-                tracing::error!(id = a.id, error = %e, "writing a frame failed");
-            }
+        if let Err(e) = write_frames(&mut a.rec, &self.joint_names, t_ns, &f.arms) {
+            tracing::error!(id = a.id, error = %e, "writing a frame failed");
         }
         a.frames += 1;
         self.counters.frames_written.fetch_add(1, Ordering::Relaxed);
@@ -418,6 +396,37 @@ impl Worker {
             Msg::Shutdown => {}
         }
     }
+}
+
+/// Writes one frame per arm (joint state, poses, wrenches, jaw, instrument motors) at `t_ns`:
+/// the layout every recording of this server uses, live runs and generated demonstrations.
+///
+/// # Errors
+/// The writer failed (an I/O error).
+pub fn write_frames(
+    rec: &mut Recorder,
+    joint_names: &[String],
+    t_ns: u64,
+    arms: &[ArmState; ARMS],
+) -> suture_recordings::Result<()> {
+    for (s, arm) in arms.iter().zip([Arm::Primary, Arm::Secondary]) {
+        let n = s.dof;
+        rec.write_frame(&Frame {
+            arm,
+            t_ns,
+            joint_names,
+            q: &s.q[..n],
+            dq: &s.dq[..n],
+            tau: &s.tau[..n],
+            flange: pose(&s.flange),
+            tip: pose(&s.tip),
+            wrench_estimated: s.wrench_estimated,
+            wrench_sensor: s.wrench_sensor,
+            jaw: s.jaw,
+            tool_motors: &s.tool_motors,
+        })?;
+    }
+    Ok(())
 }
 
 fn start(path: &Path, info: &RecordingInfo, t_ns: u64) -> Result<Recorder, RecorderError> {

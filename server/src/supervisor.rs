@@ -649,7 +649,9 @@ impl Supervisor {
         let Activity::Primitive { kind: p, stitch } = activity else {
             return;
         };
-        let condition = condition_json(&self.plan, stitch);
+        // The same conditions as generated demonstrations, so a run's recording is training
+        // data like any demonstration.
+        let condition = crate::demo::condition_json(&self.plan, stitch);
         for arm in arms_of(p) {
             self.deps.recorder.primitive(PrimitiveEvent {
                 t_ns: 0,
@@ -1156,14 +1158,6 @@ pub fn condition_values(plan: &Plan, stitch: usize) -> Vec<(&'static str, f64)> 
     ]
 }
 
-fn condition_json(plan: &Plan, stitch: usize) -> String {
-    let map: serde_json::Map<String, serde_json::Value> = condition_values(plan, stitch)
-        .into_iter()
-        .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
-        .collect();
-    serde_json::Value::Object(map).to_string()
-}
-
 /// The model's condition vector for a stitch: fields known by name, start joints as
 /// `q_start_<i>` (or `q0_<i>`), anything else at the model's training mean.
 fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[f64]) -> Vec<f64> {
@@ -1193,6 +1187,37 @@ fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[
                 .unwrap_or(0.0)
         })
         .collect()
+}
+
+/// Share of a learned trajectory at each end over which [`align_ends`] fades an offset.
+pub const ALIGN_FRACTION: f64 = 0.3;
+
+/// The plan says where a primitive starts and ends, the model how it moves in between (as a
+/// DMP's start and goal do): `q_LfD(s) += (q0 - q_LfD(0)) (1 - m(s / f)) + (q_end - q_LfD(1))
+/// m((s - 1 + f) / f)`, `m` the minimum-jerk ramp 0 -> 1, `f` = [`ALIGN_FRACTION`], `q0` the
+/// arm's joints, `q_end` the reference's last sample. Without it the blend (32) would step at
+/// the first tick (with `w >= tanh(k / 2)` a start offset of the model is a jump of `w` times
+/// it) and settle `w` times the model's end error away from the planned end. The result is
+/// validated like any model output (limits, velocity) before it is used.
+pub fn align_ends(q: &mut [f64], times: &[f64], q0: &[f64], q_end: &[f64]) {
+    let n = q0.len();
+    if n == 0 || q_end.len() != n || q.len() < n || times.is_empty() {
+        return;
+    }
+    let ramp = |x: f64| {
+        let x = x.clamp(0.0, 1.0);
+        x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
+    };
+    let start: Vec<f64> = q0.iter().zip(&q[..n]).map(|(a, b)| a - b).collect();
+    let last = q.len() - n;
+    let end: Vec<f64> = q_end.iter().zip(&q[last..]).map(|(a, b)| a - b).collect();
+    for (row, s) in q.chunks_exact_mut(n).zip(times) {
+        let ms = 1.0 - ramp(s / ALIGN_FRACTION);
+        let me = ramp((s - 1.0 + ALIGN_FRACTION) / ALIGN_FRACTION);
+        for ((v, a), b) in row.iter_mut().zip(&start).zip(&end) {
+            *v += a * ms + b * me;
+        }
+    }
 }
 
 /// Adds learned trajectories to a validated reference where the registry has a model, keeping
@@ -1235,9 +1260,23 @@ fn prepare(
                 refused_models.push(format!("{name}: {e}"));
                 continue;
             }
-            t.lfd[a] = Some(q);
+            // Aligned first; when moving the ends onto the arm and the plan makes it too fast
+            // (a model far from both), the model's own output is tried as it came.
+            let mut aligned = q.clone();
+            align_ends(
+                &mut aligned,
+                &times,
+                &start.q[a],
+                t.q_at(a, n.saturating_sub(1)),
+            );
             t.blend_k = BLEND_K;
-            match t.validate(robot) {
+            t.lfd[a] = Some(aligned);
+            let mut checked = t.validate(robot);
+            if checked.is_err() {
+                t.lfd[a] = Some(q);
+                checked = t.validate(robot);
+            }
+            match checked {
                 Ok(()) => sources[a] = Source::Model,
                 Err(e) => {
                     refused_models.push(format!("{name}: {e}"));

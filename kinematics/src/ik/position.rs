@@ -26,6 +26,10 @@ pub struct PositionIk {
     pub lambda_bias: f64,
     /// Seed of the restart sampler (deterministic).
     pub seed: u64,
+    /// The search stays this far inside every joint's limits (rad; 0 searches up to them).
+    /// A planner that leaves a margin keeps its plans learnable: a model fitted to joints that
+    /// sit exactly on a limit overshoots it half of the time.
+    pub limit_margin_rad: f64,
 }
 
 impl Default for PositionIk {
@@ -37,6 +41,7 @@ impl Default for PositionIk {
             orientation_tolerance_rad: 1e-5,
             lambda_bias: 1e-9,
             seed: 0x5eed_5eed,
+            limit_margin_rad: 0.0,
         }
     }
 }
@@ -97,14 +102,21 @@ impl PositionIk {
         let mut best_err = (f64::INFINITY, f64::INFINITY);
         let mut iterations = 0;
         let mut found = false;
+        // The searched box: the limits shrunk by the margin (not below a zero-width box).
+        let lo = |l: &crate::JointLimits| {
+            (l.lower + self.limit_margin_rad).min(0.5 * (l.lower + l.upper))
+        };
+        let hi = |l: &crate::JointLimits| {
+            (l.upper - self.limit_margin_rad).max(0.5 * (l.lower + l.upper))
+        };
         for attempt in 0..=self.restarts {
             if attempt == 0 {
                 for i in 0..n {
-                    q[i] = seed[i].clamp(limits[i].lower, limits[i].upper);
+                    q[i] = seed[i].clamp(lo(&limits[i]), hi(&limits[i]));
                 }
             } else {
                 for (qi, l) in q.iter_mut().zip(limits) {
-                    *qi = l.lower + rng.unit() * (l.upper - l.lower);
+                    *qi = lo(l) + rng.unit() * (hi(l) - lo(l));
                 }
             }
             let mut prev = f64::INFINITY;
@@ -149,7 +161,7 @@ impl PositionIk {
                 for (i, qi) in q.iter_mut().enumerate() {
                     let c = &ws.jacobian[i];
                     let dq: f64 = (0..6).map(|r| c[r] * y[r]).sum();
-                    *qi = (*qi + dq).clamp(limits[i].lower, limits[i].upper);
+                    *qi = (*qi + dq).clamp(lo(&limits[i]), hi(&limits[i]));
                 }
             }
             if found {

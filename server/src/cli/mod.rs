@@ -1,6 +1,7 @@
 //! One module per `suture` subcommand family. Each exposes a clap `Command` (or `Args`) type and
 //! a `run` function returning the process exit code.
 
+pub mod demo;
 pub mod export;
 pub mod kinematics;
 pub mod lfd;

@@ -1,0 +1,99 @@
+//! `suture demo generate --count N --seed S --out DIR`: synthetic teleoperated demonstration
+//! sessions (see [`crate::demo`]). Prints one line per session and a total; `--json` prints
+//! the reports instead. Exit 0 when every session was written, 2 on an error.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use crate::demo::{DemoOptions, generate};
+
+/// `suture demo` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Record synthetic teleoperated sessions of every primitive (MCAP, one file per session).
+    Generate {
+        /// Sessions to record (each a whole perturbed plan).
+        #[arg(long, default_value_t = 10)]
+        count: usize,
+        /// Seed of every random choice (same seed, same files).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder (created): DIR/demo-<seed>-<i>.mcap.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stitches per session (default: all 10 of the default plan).
+        #[arg(long)]
+        stitches: Option<usize>,
+        /// Print the session reports as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Runs `suture demo ...`.
+///
+/// # Errors
+/// I/O, or a session that failed every draw.
+pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
+    match cmd {
+        Command::Generate {
+            count,
+            seed,
+            out,
+            stitches,
+            json,
+        } => {
+            if count == 0 {
+                anyhow::bail!("--count must be at least 1");
+            }
+            if stitches == Some(0) {
+                anyhow::bail!("--stitches must be at least 1");
+            }
+            let t0 = Instant::now();
+            let reports = generate(&DemoOptions {
+                count,
+                seed,
+                out,
+                stitches,
+            })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&reports)?);
+                return Ok(ExitCode::SUCCESS);
+            }
+            let mut segments = 0;
+            let mut discarded = 0;
+            let mut sim_s = 0.0;
+            for r in &reports {
+                println!(
+                    "{}  {} stitches, {} segments, {} frames, {:.1} s simulated, {} assisted ticks{}",
+                    r.file.display(),
+                    r.stitches,
+                    r.segments,
+                    r.frames,
+                    r.duration_s,
+                    r.assisted_ticks,
+                    if r.discarded > 0 {
+                        format!(
+                            ", {} draw(s) discarded: {}",
+                            r.discarded,
+                            r.discarded_because.join("; ")
+                        )
+                    } else {
+                        String::new()
+                    }
+                );
+                segments += r.segments;
+                discarded += r.discarded;
+                sim_s += r.duration_s;
+            }
+            println!(
+                "{} sessions, {segments} segments, {:.0} s of demonstrations in {:.1} s; {discarded} failed draws discarded",
+                reports.len(),
+                sim_s,
+                t0.elapsed().as_secs_f64()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,0 +1,843 @@
+//! `suture demo generate`: synthetic teleoperated demonstrations of every primitive.
+//!
+//! Each demonstration is one recorded session, as a surgeon at the console would produce it:
+//! a randomly perturbed default plan (stitch points moved by up to [`STITCH_JITTER_CM`], the
+//! needle stand by up to [`STAND_JITTER_M`] / [`STAND_JITTER_RAD`]), and for every stitch every
+//! primitive in task order (approach, grasp, insert, localize tip, pull out, handover, knot).
+//!
+//! The planner's geometric motion of a primitive is what the "surgeon" intends; it reaches the
+//! arms through the teleoperation path, not as joint trajectories: the intended tip pose
+//! (forward kinematics of the plan) is perturbed like a human hand moves it, differentiated
+//! into a tip twist, and fed to the same manipulability-maximising velocity IK
+//! ([`VelocityIk::manipulability_max`], (27)-(28)) `WS /api/v1/teleop` uses, whose joints pass
+//! the limit and velocity checks before the simulated cell gets them. Human-like variability:
+//!
+//! - time warping: the whole primitive 0.85-1.3x the planned duration, and a smooth monotone
+//!   warp of its progress (`u + a sin(2 pi u) / (2 pi)`, |a| <= 0.3: faster and slower parts);
+//! - tremor-like noise: per arm and axis, three sines at 7-11 Hz, 0.05-0.12 mm each, faded in
+//!   and out (`sin^2` of the progress) so the hand is steady where precision matters, at the
+//!   start and at the target;
+//! - small corrective pauses: up to two holds of 0.1-0.4 s inside the motion.
+//!
+//! Each primitive ends like a supervised run: the arms settle, then the world is asked the
+//! same success questions as in [`crate::supervisor::world_check`] (needle in the right jaw,
+//! entry and exit within 2 mm of the plan, tip imaged, knot looped and pulled). A session
+//! whose primitive fails is discarded (its file removed) and drawn again, as a lab keeps only
+//! successful demonstrations; the summary counts the discarded ones.
+//!
+//! Recorded like a real session ([`crate::recorder::write_frames`], 100 Hz of simulated time):
+//! joint states, poses, wrenches, the teleop input and force cue (24), and primitive segment
+//! events per arm whose conditions are the stitch's insertion and exit points and its index,
+//! which is what the server gives a model at run time
+//! ([`crate::supervisor::condition_values`]; it moves the model's start onto the arm's joints,
+//! [`crate::supervisor::align_ends`]). Everything is seeded: the same
+//! `--seed` gives the same files.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use suture_kinematics::{HapticCost, Robot, Transform, VelocityIk, Workspace};
+use suture_lfd::synth::SplitMix;
+use suture_planner::{
+    Activity, Arm, ArmsState, MotionPlanner, MotionSettings, PLAN_LIMIT_MARGIN_RAD, Plan,
+    PrimitiveKind, ReachSettings,
+};
+use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, Recorder, RecorderOptions};
+
+use crate::control::Trajectory;
+use crate::recorder::{self, RECORD_HZ};
+use crate::sim::{ARMS, MAX_DOF, RobotBackend, Scene, SimCell, SimParams, TipImage};
+use crate::supervisor::{
+    StitchResult, arm_index, arms_of, condition_values, limit_tip_speed, world_check,
+};
+
+/// Control period of the simulated cell (s).
+pub const DT_S: f64 = 0.001;
+/// Largest move of a stitch point (cm, each axis).
+pub const STITCH_JITTER_CM: f64 = 0.15;
+/// Largest move of the needle stand (m, each horizontal axis).
+pub const STAND_JITTER_M: f64 = 0.0015;
+/// Largest turn of the needle stand about the vertical (rad).
+pub const STAND_JITTER_RAD: f64 = 0.05;
+/// Null-space gain of the teleop IK (the server's default).
+pub const NULLSPACE_GAIN: f64 = 0.0;
+/// Fraction of the distance to the planned joints the posture assist closes per tick.
+pub const POSTURE_GAIN: f64 = 0.05;
+/// Longest corrective hold at the end of a primitive (s).
+const CORRECT_S: f64 = 0.5;
+/// Draws per session before giving up.
+const MAX_ATTEMPTS: usize = 8;
+/// Primitives of one stitch, in task order.
+const ORDER: [PrimitiveKind; 7] = [
+    PrimitiveKind::Approach,
+    PrimitiveKind::Grasp,
+    PrimitiveKind::Insert,
+    PrimitiveKind::LocalizeTip,
+    PrimitiveKind::PullOut,
+    PrimitiveKind::Handover,
+    PrimitiveKind::Knot,
+];
+
+/// What can stop the generator (a failed draw is not an error: it is drawn again).
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The output folder or a file could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The recording writer failed.
+    #[error("recording {path}: {message}")]
+    Recording {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        message: String,
+    },
+    /// Every draw of a session failed (the last reason).
+    #[error("session {session}: {attempts} draws failed, the last one: {last}")]
+    Exhausted {
+        /// Session index.
+        session: usize,
+        /// Draws tried.
+        attempts: usize,
+        /// The last failure.
+        last: String,
+    },
+    /// The default plan or its cell could not be built (a bug).
+    #[error("setting up the cell: {0}")]
+    Setup(String),
+}
+
+/// Options of [`generate`].
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// Sessions to write.
+    pub count: usize,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Output folder (created).
+    pub out: PathBuf,
+    /// Stitches per session (the default plan's 10 when `None`).
+    pub stitches: Option<usize>,
+}
+
+/// One written session.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SessionReport {
+    /// The MCAP file.
+    pub file: PathBuf,
+    /// Stitches done.
+    pub stitches: usize,
+    /// Primitive segments (per arm).
+    pub segments: usize,
+    /// Frames per arm.
+    pub frames: u64,
+    /// Simulated duration (s).
+    pub duration_s: f64,
+    /// Arm-ticks where the teleop IK refused (a limit) and the posture assist moved the arm
+    /// along the planned joints instead.
+    pub assisted_ticks: u64,
+    /// Draws discarded before this one succeeded.
+    pub discarded: usize,
+    /// Why they were discarded.
+    pub discarded_because: Vec<String>,
+}
+
+/// Writes `opts.count` sessions into `opts.out` (`demo-<seed>-<i>.mcap`).
+///
+/// # Errors
+/// I/O, or a session whose every draw failed.
+pub fn generate(opts: &DemoOptions) -> Result<Vec<SessionReport>, DemoError> {
+    std::fs::create_dir_all(&opts.out).map_err(|source| DemoError::Io {
+        path: opts.out.clone(),
+        source,
+    })?;
+    // Sessions are independent: one worker per core, each taking the next index.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism()
+        .map_or(1, usize::from)
+        .min(opts.count.max(1));
+    let results: Vec<Result<Vec<(usize, SessionReport)>, DemoError>> =
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers)
+                .filter_map(|w| {
+                    std::thread::Builder::new()
+                        .name(format!("suture-demo-{w}"))
+                        .spawn_scoped(scope, || {
+                            let mut mine = Vec::new();
+                            loop {
+                                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                if i >= opts.count {
+                                    return Ok(mine);
+                                }
+                                mine.push((i, one_session(opts, i)?));
+                            }
+                        })
+                        .ok()
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(DemoError::Setup("a demo worker panicked".to_owned()))
+                    })
+                })
+                .collect()
+        });
+    if results.is_empty() {
+        return Err(DemoError::Setup(
+            "no demo worker thread could start".to_owned(),
+        ));
+    }
+    let mut reports = Vec::with_capacity(opts.count);
+    for r in results {
+        reports.extend(r?);
+    }
+    reports.sort_by_key(|(i, _)| *i);
+    Ok(reports.into_iter().map(|(_, r)| r).collect())
+}
+
+/// Session `i`: drawn until one succeeds (at most [`MAX_ATTEMPTS`] draws).
+fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError> {
+    {
+        let path = opts.out.join(format!("demo-{}-{i:04}.mcap", opts.seed));
+        let mut reasons = Vec::new();
+        let mut done = None;
+        for attempt in 0..MAX_ATTEMPTS {
+            let draw_seed = opts
+                .seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add((i * MAX_ATTEMPTS + attempt) as u64 + 1);
+            match session(&path, draw_seed, opts.stitches)? {
+                Ok(mut r) => {
+                    r.discarded = attempt;
+                    r.discarded_because = std::mem::take(&mut reasons);
+                    done = Some(r);
+                    break;
+                }
+                Err(why) => {
+                    tracing::info!(session = i, attempt, %why, "demonstration discarded");
+                    let _ = std::fs::remove_file(&path);
+                    reasons.push(why);
+                }
+            }
+        }
+        done.ok_or_else(|| DemoError::Exhausted {
+            session: i,
+            attempts: MAX_ATTEMPTS,
+            last: reasons.pop().unwrap_or_default(),
+        })
+    }
+}
+
+/// A perturbed default plan that validates (stitch points and needle stand moved).
+fn perturbed_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, String> {
+    let base = Plan::default_plan();
+    for _ in 0..20 {
+        let mut plan = base.clone();
+        if let Some(n) = stitches {
+            plan.stitches.truncate(n.max(1));
+        }
+        let mut j = |scale: f64| (rng.uniform() * 2.0 - 1.0) * scale;
+        for s in &mut plan.stitches {
+            for v in s.insertion_cm.iter_mut().chain(s.exit_cm.iter_mut()) {
+                *v += j(STITCH_JITTER_CM);
+            }
+        }
+        plan.needle.stand.position_m[0] += j(STAND_JITTER_M);
+        plan.needle.stand.position_m[1] += j(STAND_JITTER_M);
+        plan.needle.stand.rpy_rad[2] += j(STAND_JITTER_RAD);
+        match suture_planner::validate(&plan, ReachSettings::default()) {
+            Ok(r) if r.valid => return Ok(plan),
+            _ => continue,
+        }
+    }
+    Err("no valid perturbed plan in 20 draws".to_owned())
+}
+
+/// How a human's hand moves through one primitive (see the module docs).
+#[derive(Debug, Clone)]
+struct Hand {
+    /// Duration of the primitive at the hand (s).
+    duration_s: f64,
+    /// Warp amplitude `a`.
+    warp: f64,
+    /// Pauses: (progress where it starts, length in s).
+    pauses: Vec<(f64, f64)>,
+    /// Per arm, axis and component: (amplitude m, frequency Hz, phase rad).
+    tremor: [[[(f64, f64, f64); 3]; 3]; ARMS],
+}
+
+impl Hand {
+    /// `peak` is the planned motion's largest joint speed as a fraction of its limit: the hand
+    /// never moves faster than 90 % of the limits (a surgeon slows down instead).
+    fn draw(rng: &mut SplitMix, planned_s: f64, peak: f64) -> Self {
+        let mut u = || rng.uniform();
+        let warp = (u() * 2.0 - 1.0) * 0.3;
+        // Speed-up at the fastest point: planned_s / duration_s * (1 + |warp|).
+        let min_duration = planned_s * (1.0 + warp.abs()) * peak / 0.9;
+        let duration_s = (planned_s * (0.85 + 0.45 * u())).max(min_duration);
+        let mut pauses = Vec::new();
+        let n = (u() * 3.0) as usize;
+        for _ in 0..n {
+            pauses.push((0.15 + 0.7 * u(), 0.1 + 0.3 * u()));
+        }
+        pauses.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut tremor = [[[(0.0, 0.0, 0.0); 3]; 3]; ARMS];
+        for arm in &mut tremor {
+            for axis in arm.iter_mut() {
+                for c in axis.iter_mut() {
+                    *c = (
+                        5e-5 + 7e-5 * u(),
+                        7.0 + 4.0 * u(),
+                        std::f64::consts::TAU * u(),
+                    );
+                }
+            }
+        }
+        Self {
+            duration_s,
+            warp,
+            pauses,
+            tremor,
+        }
+    }
+
+    /// Planned time for progress `u` in [0, 1].
+    fn warped(&self, u: f64, planned_s: f64) -> f64 {
+        let w = u + self.warp * (std::f64::consts::TAU * u).sin() / std::f64::consts::TAU;
+        (w.clamp(0.0, 1.0)) * planned_s
+    }
+
+    /// The tremor offset of `arm` at time `t` (s), faded by progress `u`.
+    fn tremor(&self, arm: usize, t: f64, u: f64) -> Vector3<f64> {
+        let fade = (std::f64::consts::PI * u).sin().powi(2);
+        let mut v = Vector3::zeros();
+        for (axis, comps) in self.tremor[arm].iter().enumerate() {
+            v[axis] = comps
+                .iter()
+                .map(|(a, f, p)| a * (std::f64::consts::TAU * f * t + p).sin())
+                .sum::<f64>()
+                * fade;
+        }
+        v
+    }
+}
+
+/// One session's state.
+struct Session {
+    sim: SimCell,
+    robot: Arc<Robot>,
+    planner: MotionPlanner,
+    plan: Plan,
+    settings: MotionSettings,
+    rec: Recorder,
+    path: PathBuf,
+    joint_names: Vec<String>,
+    epoch_ns: u64,
+    t_s: f64,
+    last_frame_s: f64,
+    frames: u64,
+    segments: usize,
+    assisted: u64,
+    ws: [Workspace; ARMS],
+    ik: VelocityIk,
+    world_from_base: [(Matrix3<f64>, Vector3<f64>); ARMS],
+    rng: SplitMix,
+    results: Vec<StitchResult>,
+    image: Option<TipImage>,
+}
+
+fn rec_err(path: &Path, e: impl std::fmt::Display) -> DemoError {
+    DemoError::Recording {
+        path: path.to_owned(),
+        message: e.to_string(),
+    }
+}
+
+/// Records one session into `path`: `Ok(Err(why))` when a primitive failed (discard it).
+fn session(
+    path: &Path,
+    seed: u64,
+    stitches: Option<usize>,
+) -> Result<Result<SessionReport, String>, DemoError> {
+    let mut rng = SplitMix::new(seed);
+    let plan = match perturbed_plan(&mut rng, stitches) {
+        Ok(p) => p,
+        Err(why) => return Ok(Err(why)),
+    };
+    let settings = MotionSettings::default();
+    let sim =
+        SimCell::new(&plan, SimParams::default()).map_err(|e| DemoError::Setup(e.to_string()))?;
+    let robot = sim.robot().clone();
+    let planner =
+        MotionPlanner::new(&plan, settings).map_err(|e| DemoError::Setup(e.to_string()))?;
+    let mut rec =
+        Recorder::create(path, RecorderOptions::default()).map_err(|e| rec_err(path, e))?;
+    let plan_json = serde_json::to_string(&plan).ok();
+    let mut info = recorder::info(&plan.cell.robot, "manipulability_max", plan_json, "demo");
+    info.extra
+        .insert("generator".to_owned(), "suture demo generate".to_owned());
+    info.extra.insert("seed".to_owned(), seed.to_string());
+    let epoch_ns = 1_800_000_000_000_000_000u64.wrapping_add((seed % 1_000_000) * 1_000_000_000);
+    rec.write_info(&info, epoch_ns)
+        .map_err(|e| rec_err(path, e))?;
+    let world_from_base = Arm::ALL.map(|a| {
+        let iso = plan.cell.base(a).to_isometry();
+        (
+            iso.rotation.to_rotation_matrix().into_inner(),
+            iso.translation.vector,
+        )
+    });
+    let n_stitches = plan.stitches.len();
+    let mut s = Session {
+        sim,
+        joint_names: robot.joint_names().map(str::to_owned).collect(),
+        ws: [robot.workspace(), robot.workspace()],
+        robot,
+        planner,
+        settings,
+        rec,
+        path: path.to_owned(),
+        epoch_ns,
+        t_s: 0.0,
+        last_frame_s: f64::NEG_INFINITY,
+        frames: 0,
+        segments: 0,
+        assisted: 0,
+        ik: VelocityIk::manipulability_max(NULLSPACE_GAIN),
+        world_from_base,
+        rng,
+        results: vec![StitchResult::default(); n_stitches],
+        image: None,
+        plan,
+    };
+    s.record_frame(true)?;
+    for stitch in 0..n_stitches {
+        for kind in ORDER {
+            if let Err(why) = s.primitive(kind, stitch)? {
+                return Ok(Err(format!("stitch {stitch} {}: {why}", kind.as_str())));
+            }
+        }
+    }
+    s.rec.finish().map_err(|e| rec_err(path, e))?;
+    Ok(Ok(SessionReport {
+        file: path.to_owned(),
+        stitches: n_stitches,
+        segments: s.segments,
+        frames: s.frames,
+        duration_s: s.t_s,
+        assisted_ticks: s.assisted,
+        discarded: 0,
+        discarded_because: Vec::new(),
+    }))
+}
+
+impl Session {
+    fn now_ns(&self) -> u64 {
+        self.epoch_ns + (self.t_s * 1e9) as u64
+    }
+
+    fn arms_state(&self) -> ArmsState {
+        ArmsState {
+            q: [0, 1].map(|a| self.sim.state(a).q().to_vec()),
+            jaw: [0, 1].map(|a| self.sim.state(a).jaw),
+        }
+    }
+
+    /// Writes a frame of both arms when one is due (100 Hz of simulated time) or `force`d.
+    fn record_frame(&mut self, force: bool) -> Result<(), DemoError> {
+        if !force && self.t_s - self.last_frame_s < 1.0 / RECORD_HZ - 1e-9 {
+            return Ok(());
+        }
+        self.sim
+            .sense()
+            .map_err(|e| DemoError::Setup(e.to_string()))?;
+        self.last_frame_s = self.t_s;
+        let arms = [*self.sim.state(0), *self.sim.state(1)];
+        let t_ns = self.now_ns();
+        recorder::write_frames(&mut self.rec, &self.joint_names, t_ns, &arms)
+            .map_err(|e| rec_err(&self.path, e))?;
+        self.rec
+            .flush_if_due()
+            .map_err(|e| rec_err(&self.path, e))?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// The teleop input and force cue of an arm whose hand commands `target` (base frame).
+    fn record_input(
+        &mut self,
+        arm: usize,
+        target: &Transform,
+        q: &[f64],
+        jaw: f64,
+    ) -> Result<(), DemoError> {
+        let (r, p) = self.world_from_base[arm];
+        let world = Transform::from_parts(r * target.rotation, r * target.translation + p);
+        let wrench = match HapticCost::default().force_cue(&self.robot, q, &mut self.ws[arm]) {
+            Ok(cue) => {
+                let w = cue.wrench;
+                let f = r * Vector3::new(w[0], w[1], w[2]);
+                let t = r * Vector3::new(w[3], w[4], w[5]);
+                [f.x, f.y, f.z, t.x, t.y, t.z]
+            }
+            Err(_) => [0.0; 6],
+        };
+        let t_ns = self.now_ns();
+        let arm_id = rec_arm(arm);
+        self.rec
+            .write_teleop_input(&suture_recordings::TeleopInput {
+                arm: arm_id,
+                t_ns,
+                target: suture_recordings::Pose {
+                    position: [
+                        world.translation.x,
+                        world.translation.y,
+                        world.translation.z,
+                    ],
+                    orientation: world.quaternion_xyzw(),
+                },
+                jaw,
+                clutch: false,
+            })
+            .and_then(|()| self.rec.write_force_cue(arm_id, t_ns, &wrench))
+            .map_err(|e| rec_err(&self.path, e))
+    }
+
+    fn segment_event(
+        &mut self,
+        kind: PrimitiveKind,
+        stitch: usize,
+        ev: PrimitiveEventKind,
+    ) -> Result<(), DemoError> {
+        for arm in arms_of(kind) {
+            let a = arm_index(*arm);
+            let condition = condition_json(&self.plan, stitch);
+            self.rec
+                .write_primitive_event(&PrimitiveEvent {
+                    t_ns: self.now_ns(),
+                    primitive: kind.as_str().to_owned(),
+                    arm: rec_arm(a),
+                    kind: ev,
+                    stitch_index: stitch as i32,
+                    condition_json: condition,
+                })
+                .map_err(|e| rec_err(&self.path, e))?;
+            if ev == PrimitiveEventKind::End {
+                self.segments += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// One primitive through the teleop path; `Ok(Err(why))` when it failed.
+    fn primitive(
+        &mut self,
+        kind: PrimitiveKind,
+        stitch: usize,
+    ) -> Result<Result<(), String>, DemoError> {
+        let start = self.arms_state();
+        let motion = match self.planner.plan(kind, stitch, &start) {
+            Ok(m) => m,
+            Err(e) => return Ok(Err(format!("planning: {e}"))),
+        };
+        let mut traj = Trajectory::from_motion_plan(&motion);
+        if kind == PrimitiveKind::Insert
+            && let Err(e) = limit_tip_speed(&mut self.planner, &mut traj)
+        {
+            return Ok(Err(e));
+        }
+        if let Err(e) = traj.validate(&self.robot) {
+            return Ok(Err(format!("the planned motion was refused: {e}")));
+        }
+        if kind == PrimitiveKind::Approach {
+            self.sim.load_needle(&Scene::of_plan(&self.plan));
+        }
+        self.segment_event(kind, stitch, PrimitiveEventKind::Start)?;
+        if kind == PrimitiveKind::LocalizeTip {
+            self.image = self.sim.image_tip();
+        }
+        let result = self.drive(&traj)?;
+        let result = result.and_then(|()| {
+            let world = self.sim.world().map(|w| w.check);
+            world_check(
+                Activity::Primitive { kind, stitch },
+                world.as_ref(),
+                &self.plan,
+                &self.settings,
+                self.image.as_ref(),
+                &mut self.results,
+            )
+        });
+        match result {
+            Ok(()) => {
+                self.segment_event(kind, stitch, PrimitiveEventKind::End)?;
+                Ok(Ok(()))
+            }
+            Err(why) => {
+                self.segment_event(kind, stitch, PrimitiveEventKind::Abort)?;
+                Ok(Err(why))
+            }
+        }
+    }
+
+    /// Drives the planned motion through the hand and the teleop IK, then settles.
+    fn drive(&mut self, traj: &Trajectory) -> Result<Result<(), String>, DemoError> {
+        let planned_s = traj.duration_s();
+        let n = self.robot.dof();
+        let hand = Hand::draw(
+            &mut self.rng,
+            planned_s.max(DT_S),
+            peak_speed(traj, &self.robot),
+        );
+        // Arms whose reference moves are teleoperated; the others hold their reference.
+        let last = traj.len().saturating_sub(1);
+        let moving: [bool; ARMS] = [0, 1].map(|a| {
+            traj.q_at(a, 0)
+                .iter()
+                .zip(traj.q_at(a, last))
+                .any(|(x, y)| (x - y).abs() > 1e-9)
+        });
+        let mut q_cmd: [Vec<f64>; ARMS] = [0, 1].map(|a| self.sim.state(a).q().to_vec());
+        let mut q_ref = [[0.0; MAX_DOF]; ARMS];
+        let mut jaw = [0.0; ARMS];
+        let mut cursor = 0usize;
+        traj.sample(0.0, &mut cursor, &mut q_ref, &mut jaw);
+        // Per arm, the hand's intended tip pose of the previous tick (the twist is its
+        // derivative, the IK's target the pose itself, as a haptic device integrates it).
+        let mut goal_prev: [Transform; ARMS] = [Transform::identity(); ARMS];
+        for a in 0..ARMS {
+            goal_prev[a] = match self.robot.forward(&q_ref[a][..n], &mut self.ws[a]) {
+                Ok(t) => *t,
+                Err(e) => return Ok(Err(e.to_string())),
+            };
+        }
+        let mut t_hand = 0.0;
+        let mut u = 0.0f64;
+        let mut pause = 0usize;
+        let mut paused_left = 0.0f64;
+        let mut dq = vec![0.0; n];
+        let mut corrected = 0.0;
+        let mut assisted = 0u64;
+        loop {
+            let done = u >= 1.0 && paused_left <= 0.0;
+            if !done {
+                t_hand += DT_S;
+                if paused_left > 0.0 {
+                    paused_left -= DT_S;
+                } else {
+                    u = (u + DT_S / hand.duration_s).min(1.0);
+                    if let Some((at, len)) = hand.pauses.get(pause)
+                        && u >= *at
+                    {
+                        paused_left = *len;
+                        pause += 1;
+                    }
+                }
+            }
+            let tau = hand.warped(u, planned_s);
+            traj.sample(tau, &mut cursor, &mut q_ref, &mut jaw);
+            for a in 0..ARMS {
+                let prev = q_cmd[a].clone();
+                // The joints the hand aims for: the plan's, kept half the planner's margin
+                // inside the limits (the console never rests an arm on a limit).
+                let mut aim = [0.0; MAX_DOF];
+                for ((x, r), l) in aim.iter_mut().zip(&q_ref[a][..n]).zip(self.robot.limits()) {
+                    let m = 0.5 * PLAN_LIMIT_MARGIN_RAD;
+                    *x = r.clamp(l.lower + m, l.upper - m);
+                }
+                if moving[a] {
+                    let intended = match self.robot.forward(&q_ref[a][..n], &mut self.ws[a]) {
+                        Ok(t) => *t,
+                        Err(e) => return Ok(Err(e.to_string())),
+                    };
+                    let mut goal = intended;
+                    goal.translation += hand.tremor(a, t_hand, u);
+                    let twist = if done {
+                        [0.0; 6]
+                    } else {
+                        twist_between(&goal_prev[a], &goal, DT_S)
+                    };
+                    goal_prev[a] = goal;
+                    let mut q = q_cmd[a].clone();
+                    let stepped = self
+                        .ik
+                        .step(&self.robot, &mut self.ws[a], &mut q, &twist, &goal, DT_S)
+                        .or_else(|_| {
+                            // Refused by a limit: the conventional IK without the null-space
+                            // motion may still get there.
+                            q.copy_from_slice(&q_cmd[a]);
+                            VelocityIk::conventional().step(
+                                &self.robot,
+                                &mut self.ws[a],
+                                &mut q,
+                                &twist,
+                                &goal,
+                                DT_S,
+                            )
+                        });
+                    match stepped {
+                        Ok(_) => {
+                            // Posture assist: the redundant joints stay near the planned ones
+                            // (the IK's pose correction takes back the small tip shift next
+                            // tick). A convex step between two in-limit vectors stays inside.
+                            for (x, r) in q.iter_mut().zip(&aim[..n]) {
+                                *x += POSTURE_GAIN * (r - *x);
+                            }
+                            for i in 0..n {
+                                dq[i] = (q[i] - prev[i]) / DT_S;
+                            }
+                            // The console keeps half the planner's margin from every limit,
+                            // so no demonstration (and no model fitted to them) sits on one.
+                            let inside = q.iter().zip(self.robot.limits()).all(|(x, l)| {
+                                *x >= l.lower + 0.5 * PLAN_LIMIT_MARGIN_RAD
+                                    && *x <= l.upper - 0.5 * PLAN_LIMIT_MARGIN_RAD
+                            });
+                            if inside && self.robot.check_velocity(&dq).is_ok() {
+                                q_cmd[a] = q;
+                            } else {
+                                assisted += 1;
+                                assist(&self.robot, &mut q_cmd[a], &aim[..n]);
+                            }
+                        }
+                        // Still refused: posture assist, the console walks the arm along the
+                        // planned joints at <= 90 % of the velocity limits (always feasible:
+                        // the plan is inside the limits).
+                        Err(_) => {
+                            assisted += 1;
+                            assist(&self.robot, &mut q_cmd[a], &aim[..n]);
+                        }
+                    }
+                } else {
+                    assist(&self.robot, &mut q_cmd[a], &aim[..n]);
+                }
+                if let Err(e) = self.robot.check_limits(&q_cmd[a]) {
+                    return Ok(Err(format!("joint limit: {e}")));
+                }
+                for i in 0..n {
+                    dq[i] = (q_cmd[a][i] - prev[i]) / DT_S;
+                }
+                if let Err(e) = self.robot.check_velocity(&dq) {
+                    return Ok(Err(format!("velocity limit: {e}")));
+                }
+                if let Err(e) = self.sim.set_target(a, &q_cmd[a], jaw[a]) {
+                    return Ok(Err(e.to_string()));
+                }
+            }
+            self.sim
+                .step(DT_S)
+                .map_err(|e| DemoError::Setup(e.to_string()))?;
+            self.t_s += DT_S;
+            let due = self.t_s - self.last_frame_s >= 1.0 / RECORD_HZ - 1e-9;
+            if due {
+                for a in 0..ARMS {
+                    if moving[a] {
+                        let t = goal_prev[a];
+                        let q = q_cmd[a].clone();
+                        self.record_input(a, &t, &q, jaw[a])?;
+                    }
+                }
+            }
+            self.record_frame(false)?;
+            if done {
+                // The hand holds still at the target until the tip is there (a few ticks of
+                // corrections; at most CORRECT_S).
+                corrected += DT_S;
+                let there = (0..ARMS).all(|a| {
+                    !moving[a]
+                        || self
+                            .robot
+                            .forward(&q_cmd[a], &mut self.ws[a])
+                            .is_ok_and(|t| (t.translation - goal_prev[a].translation).norm() < 5e-5)
+                });
+                if there || corrected >= CORRECT_S {
+                    break;
+                }
+            }
+        }
+        self.assisted += assisted;
+        // Settle on the last command, as the control loop does (5e-3 rad, 0.05 rad/s, jaw).
+        let mut waited = 0.0;
+        loop {
+            let settled = (0..ARMS).all(|a| {
+                let s = self.sim.state(a);
+                (0..n).all(|i| (s.q[i] - q_cmd[a][i]).abs() <= 5e-3 && s.dq[i].abs() <= 0.05)
+                    && (s.jaw - jaw[a]).abs() <= 1e-3
+            });
+            if settled {
+                return Ok(Ok(()));
+            }
+            if waited > 3.0 {
+                return Ok(Err("the arms did not settle within 3 s".to_owned()));
+            }
+            self.sim
+                .step(DT_S)
+                .map_err(|e| DemoError::Setup(e.to_string()))?;
+            self.t_s += DT_S;
+            waited += DT_S;
+            self.record_frame(false)?;
+        }
+    }
+}
+
+/// One posture-assist tick: `q` moves towards the planned `q_ref` at <= 90 % of the velocity
+/// limits (always feasible: both are inside the position limits).
+fn assist(robot: &Robot, q: &mut [f64], q_ref: &[f64]) {
+    for ((x, r), l) in q.iter_mut().zip(q_ref).zip(robot.limits()) {
+        let step = 0.9 * l.velocity * DT_S;
+        *x += (r - *x).clamp(-step, step);
+    }
+}
+
+/// The planned motion's largest joint speed as a fraction of the joint's limit.
+fn peak_speed(traj: &Trajectory, robot: &Robot) -> f64 {
+    let limits = robot.limits();
+    let mut peak = 0.0f64;
+    for a in 0..ARMS {
+        for k in 1..traj.len() {
+            let dt = traj.t_s[k] - traj.t_s[k - 1];
+            if dt <= 0.0 {
+                continue;
+            }
+            for ((x, y), l) in traj.q_at(a, k - 1).iter().zip(traj.q_at(a, k)).zip(limits) {
+                peak = peak.max((y - x).abs() / dt / l.velocity);
+            }
+        }
+    }
+    peak
+}
+
+fn rec_arm(a: usize) -> suture_recordings::Arm {
+    if a == 0 {
+        suture_recordings::Arm::Primary
+    } else {
+        suture_recordings::Arm::Secondary
+    }
+}
+
+/// The twist `[v w]` (base axes) that moves `from` to `to` in `dt` (`to = exp([w] dt) from`).
+fn twist_between(from: &Transform, to: &Transform, dt: f64) -> [f64; 6] {
+    let v = (to.translation - from.translation) / dt;
+    // The quaternion route is robust for tiny angles (acos of a trace a hair above 3 is NaN).
+    let r = UnitQuaternion::from_matrix(&(to.rotation * from.rotation.transpose()));
+    let w = r.scaled_axis() / dt;
+    [v.x, v.y, v.z, w.x, w.y, w.z]
+}
+
+/// A segment's condition JSON: [`condition_values`] of the stitch (the names the server fills
+/// in for a model at run time).
+pub fn condition_json(plan: &Plan, stitch: usize) -> String {
+    let map: BTreeMap<String, serde_json::Value> = condition_values(plan, stitch)
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
+        .collect();
+    serde_json::to_string(&map).unwrap_or_else(|_| "{}".to_owned())
+}
