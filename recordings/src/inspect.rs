@@ -76,40 +76,25 @@ pub(crate) struct SegmentTracker {
 impl SegmentTracker {
     /// Feeds one decoded `PrimitiveEvent`.
     pub fn event(&mut self, v: &Value, log_time: u64) {
-        let arm = v
-            .field("arm")
-            .and_then(Value::as_str)
-            .unwrap_or("")
-            .to_string();
-        let primitive = v
-            .field("primitive")
-            .and_then(Value::as_str)
-            .unwrap_or("")
-            .to_string();
-        let kind = v
-            .field("event")
-            .and_then(Value::as_i64)
-            .and_then(|k| u8::try_from(k).ok())
-            .and_then(PrimitiveEventKind::from_u8);
-        let stamp = stamp_ns(v.field("stamp")).unwrap_or(log_time);
+        let SegmentEvent {
+            arm,
+            primitive,
+            kind,
+            stitch,
+            condition_json,
+            t_ns: stamp,
+        } = SegmentEvent::decode(v, log_time);
         match kind {
             Some(PrimitiveEventKind::Start) => {
                 let seg = Segment {
                     primitive,
                     arm: arm.clone(),
-                    stitch: v
-                        .field("stitch_index")
-                        .and_then(Value::as_i64)
-                        .unwrap_or(-1),
+                    stitch,
                     start_s: 0.0,
                     end_s: 0.0,
                     start_ns: stamp,
                     end_ns: stamp,
-                    condition_json: v
-                        .field("condition_json")
-                        .and_then(Value::as_str)
-                        .unwrap_or("")
-                        .to_string(),
+                    condition_json,
                 };
                 if self.open.insert(arm, seg).is_some() {
                     self.aborted += 1;
@@ -136,6 +121,45 @@ impl SegmentTracker {
     pub fn finish(&mut self) {
         self.aborted += self.open.len() as u64;
         self.open.clear();
+    }
+}
+
+/// A decoded `/suture/primitive` message (any field missing: empty, -1 or `None`).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct SegmentEvent {
+    pub arm: String,
+    pub primitive: String,
+    pub kind: Option<PrimitiveEventKind>,
+    pub stitch: i64,
+    pub condition_json: String,
+    /// The message's stamp, else its log time (ns).
+    pub t_ns: u64,
+}
+
+impl SegmentEvent {
+    /// Reads the fields of a decoded `suture_msgs/msg/PrimitiveEvent`.
+    pub(crate) fn decode(v: &Value, log_time: u64) -> Self {
+        let text = |name: &str| {
+            v.field(name)
+                .and_then(Value::as_str)
+                .unwrap_or("")
+                .to_string()
+        };
+        Self {
+            arm: text("arm"),
+            primitive: text("primitive"),
+            kind: v
+                .field("event")
+                .and_then(Value::as_i64)
+                .and_then(|k| u8::try_from(k).ok())
+                .and_then(PrimitiveEventKind::from_u8),
+            stitch: v
+                .field("stitch_index")
+                .and_then(Value::as_i64)
+                .unwrap_or(-1),
+            condition_json: text("condition_json"),
+            t_ns: stamp_ns(v.field("stamp")).unwrap_or(log_time),
+        }
     }
 }
 

@@ -253,6 +253,24 @@ pub struct ReadReport {
     pub library: String,
 }
 
+impl ReadReport {
+    /// The report of a linear read of `path` (`file_size` bytes) that has not started yet.
+    pub(crate) fn start(path: &Path, file_size: u64) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            mode: ReadMode::Linear,
+            messages: 0,
+            file_size,
+            bytes_read: 0,
+            complete: true,
+            error: None,
+            last_log_time: None,
+            profile: String::new(),
+            library: String::new(),
+        }
+    }
+}
+
 /// Reading options.
 #[derive(Debug, Clone)]
 pub struct ReadOptions {
@@ -328,18 +346,7 @@ fn read_from<R: Read + Seek>(
             .unwrap_or(usize::MAX)
             .saturating_add(1024),
     );
-    let mut report = ReadReport {
-        path: path.to_path_buf(),
-        mode: ReadMode::Linear,
-        messages: 0,
-        file_size: size,
-        bytes_read: 0,
-        complete: true,
-        error: None,
-        last_log_time: None,
-        profile: String::new(),
-        library: String::new(),
-    };
+    let mut report = ReadReport::start(path, size);
     if opts.use_index
         && let Some(summary) = read_summary(&mut src, size, limit)
         && !summary.chunk_indexes.is_empty()

@@ -138,18 +138,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
         metadata: 0,
         failed: None,
     };
-    let mut report = ReadReport {
-        path: input.to_path_buf(),
-        mode: crate::reader::ReadMode::Linear,
-        messages: 0,
-        file_size: size,
-        bytes_read: 0,
-        complete: true,
-        error: None,
-        last_log_time: None,
-        profile: String::new(),
-        library: String::new(),
-    };
+    let mut report = ReadReport::start(input, size);
     // Start from the beginning again; the reader skips the magic itself.
     let file = File::open(input).map_err(io_err(input))?;
     let mut src = BufReader::with_capacity(1 << 16, file);

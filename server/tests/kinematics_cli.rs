@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
 mod common;
-use common::suture;
+use common::{rows, suture};
 
 use std::process::Output;
 
@@ -20,18 +20,7 @@ fn json(out: &Output) -> Value {
 }
 
 fn pose(v: &Value) -> Vec<Vec<f64>> {
-    v["pose"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect()
-        })
-        .collect()
+    rows(&v["pose"])
 }
 
 #[test]
@@ -84,18 +73,7 @@ fn jacobian_has_six_rows_and_mu_is_sqrt_det_j_jt() {
         "--q",
         q,
     ]));
-    let rows: Vec<Vec<f64>> = v["jacobian"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect()
-        })
-        .collect();
+    let rows: Vec<Vec<f64>> = rows(&v["jacobian"]);
     assert_eq!(rows.len(), 6);
     assert!(rows.iter().all(|r| r.len() == 10));
     // mu = sqrt(det(J J^T)), computed here by Gaussian elimination.

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
 mod common;
-use common::{ok, suture, tempdir};
+use common::{numbers, ok, rows, suture, tempdir};
 
 use std::path::Path;
 
@@ -31,24 +31,8 @@ fn generate(model: &Path, c: &[f64], steps: usize) -> (Vec<f64>, Vec<Vec<f64>>, 
         "--json",
     ]));
     let v: Value = serde_json::from_str(&out).unwrap();
-    let t: Vec<f64> = v["t"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
-    let q: Vec<Vec<f64>> = v["q"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect()
-        })
-        .collect();
+    let t = numbers(&v["t"]);
+    let q = rows(&v["q"]);
     (t, q, v)
 }
 

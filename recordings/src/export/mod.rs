@@ -18,7 +18,7 @@ use serde::Serialize;
 use sha2::Digest;
 
 use crate::error::{Error, Result, io_err};
-use crate::inspect::stamp_ns;
+use crate::inspect::SegmentEvent;
 use crate::reader::{ChannelInfo, MessageRef, ReadOptions, Visitor, read_file};
 use crate::schema::{PrimitiveEventKind, topics};
 use crate::value::Value;
@@ -611,21 +611,17 @@ impl<'a> ExportVisitor<'a> {
         if !self.opts.segments.is_empty() {
             return Ok(()); // manual segments replace the events
         }
-        let arm_name = v.field("arm").and_then(Value::as_str).unwrap_or("");
+        let SegmentEvent {
+            arm: arm_name,
+            primitive,
+            kind,
+            stitch,
+            condition_json,
+            t_ns: t,
+        } = SegmentEvent::decode(v, log_time);
         let Some(ai) = self.arms.iter().position(|a| a.spec.label == arm_name) else {
             return Ok(());
         };
-        let t = stamp_ns(v.field("stamp")).unwrap_or(log_time);
-        let primitive = v
-            .field("primitive")
-            .and_then(Value::as_str)
-            .unwrap_or("")
-            .to_string();
-        let kind = v
-            .field("event")
-            .and_then(Value::as_i64)
-            .and_then(|k| u8::try_from(k).ok())
-            .and_then(PrimitiveEventKind::from_u8);
         let arm = &mut self.arms[ai];
         match kind {
             Some(PrimitiveEventKind::Start) => {
@@ -633,15 +629,8 @@ impl<'a> ExportVisitor<'a> {
                 arm.open.clear();
                 arm.open.push(Open {
                     primitive,
-                    stitch: v
-                        .field("stitch_index")
-                        .and_then(Value::as_i64)
-                        .unwrap_or(-1),
-                    condition: v
-                        .field("condition_json")
-                        .and_then(Value::as_str)
-                        .unwrap_or("")
-                        .to_string(),
+                    stitch,
+                    condition: condition_json,
                     start_ns: t,
                     end_ns: None,
                     rows: episode::Rows::default(),

@@ -86,7 +86,8 @@ impl Default for WorldParams {
 }
 
 /// What the success checks read (fixed size, `Copy`; arms by index, 0 primary, 1 secondary).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// The default is an empty world: nothing held, nothing in the tissue, no needle loaded.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct WorldCheck {
     /// Which jaws hold the needle.
     pub held_by: [bool; ARMS],
@@ -225,19 +226,7 @@ impl World {
                 needle: PoseXyzw::from_isometry(&stand),
                 radius_m: plan.needle.radius_m,
                 tip_m: [0.0; 3],
-                check: WorldCheck {
-                    held_by: [false; ARMS],
-                    holder: None,
-                    grasp_angle_rad: [0.0; ARMS],
-                    tip_in_tissue: false,
-                    needle_in_tissue: false,
-                    entry_m: None,
-                    exit_m: None,
-                    thread_loops: 0.0,
-                    thread_end_held_by: None,
-                    knot_pull_m: 0.0,
-                    needles_loaded: 0,
-                },
+                check: WorldCheck::default(),
                 thread: [[0.0; 3]; THREAD_POINTS],
                 imaged_tip_m: None,
                 images: 0,

@@ -25,6 +25,24 @@ pub fn ok(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// A JSON array of numbers (panics on anything else: a malformed CLI answer fails the test).
+pub fn numbers(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .expect("a JSON array")
+        .iter()
+        .map(|x| x.as_f64().expect("a number"))
+        .collect()
+}
+
+/// A JSON array of arrays of numbers, row by row.
+pub fn rows(v: &serde_json::Value) -> Vec<Vec<f64>> {
+    v.as_array()
+        .expect("a JSON array of rows")
+        .iter()
+        .map(numbers)
+        .collect()
+}
+
 /// An empty folder under the temp dir, unique to this test binary's process and `tag`.
 pub fn tempdir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("suture-cli-{tag}-{}", std::process::id()));
