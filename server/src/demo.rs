@@ -8,9 +8,13 @@
 //! The planner's geometric motion of a primitive is what the "surgeon" intends; it reaches the
 //! arms through the teleoperation path, not as joint trajectories: the intended tip pose
 //! (forward kinematics of the plan) is perturbed like a human hand moves it, differentiated
-//! into a tip twist, and fed to the same manipulability-maximising velocity IK
-//! ([`VelocityIk::manipulability_max`], (27)-(28)) `WS /api/v1/teleop` uses, whose joints pass
-//! the limit and velocity checks before the simulated cell gets them. Human-like variability:
+//! into a tip twist, and fed to the velocity IK `WS /api/v1/teleop` uses in its conventional
+//! mode ([`VelocityIk::conventional`], (16)-(19)). A posture assist keeps the redundant joints
+//! near the planned ones ([`POSTURE_GAIN`] per tick; where the IK refuses a step at a limit,
+//! or the step would be too fast, it walks the arm along the planned joints at <= 90 % of the
+//! velocity limits), so the demonstrations vary where a human varies, not in the null space.
+//! Every joint target passes the limit and velocity checks before the simulated cell gets it.
+//! Human-like variability:
 //!
 //! - time warping: the whole primitive 0.85-1.3x the planned duration, and a smooth monotone
 //!   warp of its progress (`u + a sin(2 pi u) / (2 pi)`, |a| <= 0.3: faster and slower parts);
@@ -30,8 +34,10 @@
 //! events per arm whose conditions are the stitch's insertion and exit points and its index,
 //! which is what the server gives a model at run time
 //! ([`crate::supervisor::condition_values`]; it moves the model's start onto the arm's joints,
-//! [`crate::supervisor::align_ends`]). Everything is seeded: the same
-//! `--seed` gives the same files.
+//! [`crate::supervisor::align_ends`]). Everything is seeded: the same `--seed` gives the same
+//! messages (the bytes differ: chunks are flushed on a wall-clock interval). A session is
+//! written to `<file>.part` and renamed when it is complete, so a crash or a failed draw never
+//! leaves a partial recording under the final name.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -41,8 +47,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use suture_kinematics::{HapticCost, Robot, Transform, VelocityIk, Workspace};
 use suture_lfd::synth::SplitMix;
 use suture_planner::{
-    Activity, Arm, ArmsState, MotionPlanner, MotionSettings, PLAN_LIMIT_MARGIN_RAD, Plan,
-    PrimitiveKind, ReachSettings,
+    Activity, Arm, ArmsState, MotionPlanner, MotionSettings, Plan, PrimitiveKind, ReachSettings,
 };
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, Recorder, RecorderOptions};
 
@@ -61,24 +66,12 @@ pub const STITCH_JITTER_CM: f64 = 0.15;
 pub const STAND_JITTER_M: f64 = 0.0015;
 /// Largest turn of the needle stand about the vertical (rad).
 pub const STAND_JITTER_RAD: f64 = 0.05;
-/// Null-space gain of the teleop IK (the server's default).
-pub const NULLSPACE_GAIN: f64 = 0.0;
 /// Fraction of the distance to the planned joints the posture assist closes per tick.
 pub const POSTURE_GAIN: f64 = 0.05;
 /// Longest corrective hold at the end of a primitive (s).
 const CORRECT_S: f64 = 0.5;
 /// Draws per session before giving up.
 const MAX_ATTEMPTS: usize = 8;
-/// Primitives of one stitch, in task order.
-const ORDER: [PrimitiveKind; 7] = [
-    PrimitiveKind::Approach,
-    PrimitiveKind::Grasp,
-    PrimitiveKind::Insert,
-    PrimitiveKind::LocalizeTip,
-    PrimitiveKind::PullOut,
-    PrimitiveKind::Handover,
-    PrimitiveKind::Knot,
-];
 
 /// What can stop the generator (a failed draw is not an error: it is drawn again).
 #[derive(Debug, thiserror::Error)]
@@ -206,35 +199,37 @@ pub fn generate(opts: &DemoOptions) -> Result<Vec<SessionReport>, DemoError> {
 
 /// Session `i`: drawn until one succeeds (at most [`MAX_ATTEMPTS`] draws).
 fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError> {
-    {
-        let path = opts.out.join(format!("demo-{}-{i:04}.mcap", opts.seed));
-        let mut reasons = Vec::new();
-        let mut done = None;
-        for attempt in 0..MAX_ATTEMPTS {
-            let draw_seed = opts
-                .seed
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add((i * MAX_ATTEMPTS + attempt) as u64 + 1);
-            match session(&path, draw_seed, opts.stitches)? {
-                Ok(mut r) => {
-                    r.discarded = attempt;
-                    r.discarded_because = std::mem::take(&mut reasons);
-                    done = Some(r);
-                    break;
-                }
-                Err(why) => {
-                    tracing::info!(session = i, attempt, %why, "demonstration discarded");
-                    let _ = std::fs::remove_file(&path);
-                    reasons.push(why);
-                }
+    let path = opts.out.join(format!("demo-{}-{i:04}.mcap", opts.seed));
+    let part = path.with_extension("mcap.part");
+    let mut reasons = Vec::new();
+    for attempt in 0..MAX_ATTEMPTS {
+        let draw_seed = opts
+            .seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add((i * MAX_ATTEMPTS + attempt) as u64 + 1);
+        match session(&part, draw_seed, opts.stitches)? {
+            Ok(mut r) => {
+                std::fs::rename(&part, &path).map_err(|source| DemoError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+                r.file = path;
+                r.discarded = attempt;
+                r.discarded_because = reasons;
+                return Ok(r);
+            }
+            Err(why) => {
+                tracing::info!(session = i, attempt, %why, "demonstration discarded");
+                let _ = std::fs::remove_file(&part);
+                reasons.push(why);
             }
         }
-        done.ok_or_else(|| DemoError::Exhausted {
-            session: i,
-            attempts: MAX_ATTEMPTS,
-            last: reasons.pop().unwrap_or_default(),
-        })
     }
+    Err(DemoError::Exhausted {
+        session: i,
+        attempts: MAX_ATTEMPTS,
+        last: reasons.pop().unwrap_or_default(),
+    })
 }
 
 /// A perturbed default plan that validates (stitch points and needle stand moved).
@@ -382,7 +377,7 @@ fn session(
     let mut rec =
         Recorder::create(path, RecorderOptions::default()).map_err(|e| rec_err(path, e))?;
     let plan_json = serde_json::to_string(&plan).ok();
-    let mut info = recorder::info(&plan.cell.robot, "manipulability_max", plan_json, "demo");
+    let mut info = recorder::info(&plan.cell.robot, "conventional", plan_json, "demo");
     info.extra
         .insert("generator".to_owned(), "suture demo generate".to_owned());
     info.extra.insert("seed".to_owned(), seed.to_string());
@@ -412,7 +407,7 @@ fn session(
         frames: 0,
         segments: 0,
         assisted: 0,
-        ik: VelocityIk::manipulability_max(NULLSPACE_GAIN),
+        ik: VelocityIk::conventional(),
         world_from_base,
         rng,
         results: vec![StitchResult::default(); n_stitches],
@@ -421,7 +416,7 @@ fn session(
     };
     s.record_frame(true)?;
     for stitch in 0..n_stitches {
-        for kind in ORDER {
+        for kind in PrimitiveKind::ALL {
             if let Err(why) = s.primitive(kind, stitch)? {
                 return Ok(Err(format!("stitch {stitch} {}: {why}", kind.as_str())));
             }
@@ -647,19 +642,14 @@ impl Session {
             traj.sample(tau, &mut cursor, &mut q_ref, &mut jaw);
             for a in 0..ARMS {
                 let prev = q_cmd[a].clone();
-                // The joints the hand aims for: the plan's, kept half the planner's margin
-                // inside the limits (the console never rests an arm on a limit).
-                let mut aim = [0.0; MAX_DOF];
-                for ((x, r), l) in aim.iter_mut().zip(&q_ref[a][..n]).zip(self.robot.limits()) {
-                    let m = 0.5 * PLAN_LIMIT_MARGIN_RAD;
-                    *x = r.clamp(l.lower + m, l.upper - m);
-                }
-                if moving[a] {
-                    let intended = match self.robot.forward(&q_ref[a][..n], &mut self.ws[a]) {
+                let planned = &q_ref[a][..n];
+                if !moving[a] {
+                    assist(&self.robot, &mut q_cmd[a], planned);
+                } else {
+                    let mut goal = match self.robot.forward(planned, &mut self.ws[a]) {
                         Ok(t) => *t,
                         Err(e) => return Ok(Err(e.to_string())),
                     };
-                    let mut goal = intended;
                     goal.translation += hand.tremor(a, t_hand, u);
                     let twist = if done {
                         [0.0; 6]
@@ -671,53 +661,26 @@ impl Session {
                     let stepped = self
                         .ik
                         .step(&self.robot, &mut self.ws[a], &mut q, &twist, &goal, DT_S)
-                        .or_else(|_| {
-                            // Refused by a limit: the conventional IK without the null-space
-                            // motion may still get there.
-                            q.copy_from_slice(&q_cmd[a]);
-                            VelocityIk::conventional().step(
-                                &self.robot,
-                                &mut self.ws[a],
-                                &mut q,
-                                &twist,
-                                &goal,
-                                DT_S,
-                            )
-                        });
-                    match stepped {
-                        Ok(_) => {
-                            // Posture assist: the redundant joints stay near the planned ones
-                            // (the IK's pose correction takes back the small tip shift next
-                            // tick). A convex step between two in-limit vectors stays inside.
-                            for (x, r) in q.iter_mut().zip(&aim[..n]) {
-                                *x += POSTURE_GAIN * (r - *x);
-                            }
-                            for i in 0..n {
-                                dq[i] = (q[i] - prev[i]) / DT_S;
-                            }
-                            // The console keeps half the planner's margin from every limit,
-                            // so no demonstration (and no model fitted to them) sits on one.
-                            let inside = q.iter().zip(self.robot.limits()).all(|(x, l)| {
-                                *x >= l.lower + 0.5 * PLAN_LIMIT_MARGIN_RAD
-                                    && *x <= l.upper - 0.5 * PLAN_LIMIT_MARGIN_RAD
-                            });
-                            if inside && self.robot.check_velocity(&dq).is_ok() {
-                                q_cmd[a] = q;
-                            } else {
-                                assisted += 1;
-                                assist(&self.robot, &mut q_cmd[a], &aim[..n]);
-                            }
+                        .is_ok();
+                    if stepped {
+                        // Posture assist: the redundant joints stay near the planned ones
+                        // (the IK's pose correction takes back the small tip shift next
+                        // tick). A convex step between two in-limit vectors stays inside.
+                        for (x, r) in q.iter_mut().zip(planned) {
+                            *x += POSTURE_GAIN * (r - *x);
                         }
-                        // Still refused: posture assist, the console walks the arm along the
-                        // planned joints at <= 90 % of the velocity limits (always feasible:
-                        // the plan is inside the limits).
-                        Err(_) => {
-                            assisted += 1;
-                            assist(&self.robot, &mut q_cmd[a], &aim[..n]);
+                        for i in 0..n {
+                            dq[i] = (q[i] - prev[i]) / DT_S;
                         }
                     }
-                } else {
-                    assist(&self.robot, &mut q_cmd[a], &aim[..n]);
+                    if stepped && self.robot.check_velocity(&dq).is_ok() {
+                        q_cmd[a] = q;
+                    } else {
+                        // Refused (a limit), or too fast with the posture term: the console
+                        // walks the arm along the planned joints instead.
+                        assisted += 1;
+                        assist(&self.robot, &mut q_cmd[a], planned);
+                    }
                 }
                 if let Err(e) = self.robot.check_limits(&q_cmd[a]) {
                     return Ok(Err(format!("joint limit: {e}")));
@@ -840,4 +803,46 @@ pub fn condition_json(plan: &Plan, stitch: usize) -> String {
         .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
         .collect();
     serde_json::to_string(&map).unwrap_or_else(|_| "{}".to_owned())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The twist between two poses, integrated the way a teleop target is
+    /// ([`Transform::integrate_twist`]), lands on the second pose.
+    #[test]
+    fn the_hand_twist_integrates_back_to_the_next_pose() {
+        let from = Transform::from_xyz_rpy([0.4, -0.1, 0.3], [0.2, -0.4, 1.1]);
+        let to = Transform::from_xyz_rpy([0.4003, -0.1002, 0.2999], [0.2015, -0.401, 1.0992]);
+        let dt = 1e-3;
+        let back = from.integrate_twist(&twist_between(&from, &to, dt), dt);
+        assert!((back.translation - to.translation).norm() < 1e-12);
+        assert!((back.rotation - to.rotation).norm() < 1e-9);
+        assert_eq!(twist_between(&from, &from, dt), [0.0; 6]);
+    }
+
+    /// Warping is monotone, starts at 0 and ends at the planned duration; tremor is zero at
+    /// both ends of the progress and stays under its amplitude sum.
+    #[test]
+    fn the_hand_warps_monotonically_and_trembles_only_inside() {
+        let mut rng = SplitMix::new(11);
+        for _ in 0..50 {
+            let h = Hand::draw(&mut rng, 2.0, 0.5);
+            assert!(h.duration_s >= 2.0 * (1.0 + h.warp.abs()) * 0.5 / 0.9 - 1e-12);
+            let mut prev = -1.0;
+            for k in 0..=1000 {
+                let t = h.warped(f64::from(k) / 1000.0, 2.0);
+                assert!(t >= prev);
+                prev = t;
+            }
+            assert_eq!(h.warped(0.0, 2.0), 0.0);
+            assert!((h.warped(1.0, 2.0) - 2.0).abs() < 1e-12);
+            for arm in 0..ARMS {
+                assert!(h.tremor(arm, 0.37, 0.0).norm() < 1e-15);
+                assert!(h.tremor(arm, 0.37, 1.0).norm() < 1e-15);
+                assert!(h.tremor(arm, 0.37, 0.5).norm() < 3.0_f64.sqrt() * 3.0 * 1.2e-4);
+            }
+        }
+    }
 }

@@ -1315,19 +1315,39 @@ mod tests {
         )
     }
 
+    /// `align_ends` puts the first sample on the arm and the last on the plan's end, leaves the
+    /// middle 40 % as the model made it, and moves smoothly in between (no sample jumps more
+    /// than the offsets allow).
+    #[test]
+    fn learned_trajectories_are_aligned_at_both_ends_only() {
+        let times: Vec<f64> = (0..=100).map(|k| f64::from(k) / 100.0).collect();
+        let model: Vec<f64> = times.iter().flat_map(|s| [s.sin(), 2.0 * s]).collect();
+        let mut q = model.clone();
+        let (q0, q_end) = ([0.3, -0.2], [1.5, 1.0]);
+        align_ends(&mut q, &times, &q0, &q_end);
+        assert_eq!(&q[..2], &q0);
+        assert!((q[200] - q_end[0]).abs() < 1e-12 && (q[201] - q_end[1]).abs() < 1e-12);
+        for (k, s) in times.iter().enumerate() {
+            let (a, b) = (&q[2 * k..2 * k + 2], &model[2 * k..2 * k + 2]);
+            if (*s >= ALIGN_FRACTION) && (*s <= 1.0 - ALIGN_FRACTION) {
+                assert_eq!(a, b, "s = {s}");
+            }
+            if k > 0 {
+                // The offsets are 0.3 / 0.2 and 0.66 / 1.0; min-jerk peaks at 1.875x the mean
+                // slope over 30 % of the span: a step stays below the model's plus that.
+                for j in 0..2 {
+                    let step = (a[j] - q[2 * (k - 1) + j]).abs();
+                    let model_step = (b[j] - model[2 * (k - 1) + j]).abs();
+                    assert!(step <= model_step + 1.875 * 1.0 / 30.0 + 1e-9, "s = {s}");
+                }
+            }
+        }
+    }
+
     fn world() -> WorldCheck {
         WorldCheck {
-            held_by: [false; ARMS],
-            holder: None,
-            grasp_angle_rad: [0.0; ARMS],
-            tip_in_tissue: false,
-            needle_in_tissue: false,
-            entry_m: None,
-            exit_m: None,
-            thread_loops: 0.0,
-            thread_end_held_by: None,
-            knot_pull_m: 0.0,
             needles_loaded: 1,
+            ..WorldCheck::default()
         }
     }
 

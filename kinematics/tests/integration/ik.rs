@@ -41,6 +41,55 @@ fn position_ik_solves_random_reachable_panda_targets() {
     assert!(rate >= 0.995, "success rate {rate}");
 }
 
+/// With a margin, every answer (converged or not) stays that far inside the limits, and the
+/// redundant 10-DOF arm still reaches poses generated away from the limits. A target whose
+/// only nearby solution has joint 9 on its limit is reached without a margin and refused (or
+/// reached elsewhere, inside the margin) with one.
+#[test]
+fn position_ik_keeps_its_margin_from_the_limits() {
+    let robot = Robot::builtin("panda-wrist").unwrap();
+    let mut ws = robot.workspace();
+    let m = 0.05;
+    let ik = PositionIk {
+        limit_margin_rad: m,
+        ..PositionIk::default()
+    };
+    let inside = |q: &[f64]| {
+        q.iter()
+            .zip(robot.limits())
+            .all(|(x, l)| *x >= l.lower + m - 1e-12 && *x <= l.upper - m + 1e-12)
+    };
+    let mut rng = Rng(7);
+    let mut q = vec![0.0; 10];
+    let (mut ok, total) = (0, 200);
+    for _ in 0..total {
+        let q_true = random_q(&robot, &mut rng, 2.0 * m);
+        let target = *robot.forward(&q_true, &mut ws).unwrap();
+        match ik.solve(&robot, &mut ws, &target, robot.home(), &mut q) {
+            Ok(_) => {
+                ok += 1;
+                let e = pose_error(&target, robot.forward(&q, &mut ws).unwrap());
+                assert!(norm3(&e, 0) < 1e-6 && norm3(&e, 3) < 1e-5);
+            }
+            Err(Error::IkNotConverged { .. }) => {}
+            Err(e) => panic!("{e}"),
+        }
+        assert!(inside(&q), "{q:?}");
+    }
+    assert!(ok as f64 / total as f64 >= 0.95, "{ok}/{total}");
+    // A configuration with joint 9 on its upper limit: seeded there, the margin-free solver
+    // stays; with the margin the answer is inside, whatever it converged to.
+    let mut q_edge = robot.home().to_vec();
+    q_edge[9] = robot.limits()[9].upper;
+    let target = *robot.forward(&q_edge, &mut ws).unwrap();
+    let _ = ik.solve(&robot, &mut ws, &target, &q_edge, &mut q);
+    assert!(inside(&q), "{q:?}");
+    PositionIk::default()
+        .solve(&robot, &mut ws, &target, &q_edge, &mut q)
+        .unwrap();
+    assert!((q[9] - robot.limits()[9].upper).abs() < 1e-9, "{q:?}");
+}
+
 #[test]
 fn position_ik_reports_an_unreachable_target() {
     let robot = Robot::builtin("panda").unwrap();
