@@ -808,6 +808,26 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
     .unwrap();
     let m = ws_json(ws.next().await.unwrap().unwrap()).unwrap();
     assert_eq!(m["type"], "error", "{m}");
+    // Every mode the socket accepts is what GET /robot then reports, and the OpenAPI document
+    // allows that value (schemathesis never switches modes, so it cannot see a mismatch).
+    let (_, doc) = srv.get("/openapi.json").await;
+    let allowed = doc["components"]["schemas"]["Arm"]["properties"]["ik_mode"]["enum"].clone();
+    for mode in ["conventional", "manipulability-max", "adaptive"] {
+        ws.send(WsMessage::Text(
+            json!({"type": "mode", "ik_mode": mode}).to_string().into(),
+        ))
+        .await
+        .unwrap();
+        let m = ws_json(ws.next().await.unwrap().unwrap()).unwrap();
+        assert_eq!(m["type"], "mode", "{m}");
+        let (_, robot) = srv.get("/robot").await;
+        let reported = &robot["arms"]["primary"]["ik_mode"];
+        assert_eq!(reported, mode, "{robot}");
+        assert!(
+            allowed.as_array().is_some_and(|a| a.contains(reported)),
+            "{reported} not in the schema's {allowed}"
+        );
+    }
     // 0.6 s at 500 Hz: +x at 5 cm/s in adaptive mode, with segment markers.
     let mut tick = tokio::time::interval(Duration::from_millis(2));
     let n = 300;

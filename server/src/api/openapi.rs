@@ -575,7 +575,7 @@ fn schemas() -> Value {
         "tip": r("Pose"), "flange": r("Pose"), "jaw": num, "tool_motors": numbers(None),
         "wrench_estimated": numbers(Some(6)), "wrench_sensor": numbers(Some(6)),
         "mu": num, "H": num,
-        "ik_mode": enumeration(&["conventional", "manipulability_max", "adaptive"]),
+        "ik_mode": enumeration(&["conventional", "manipulability-max", "adaptive"]),
         "force_cue": nullable(numbers(Some(3))),
     }));
     let snapshot = obj(json!({

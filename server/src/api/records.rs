@@ -259,7 +259,7 @@ pub async fn export_recording(
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DemoBody {
-    /// A name for the demonstration (default `demo-<id>`).
+    /// A name for the demonstration (default `demo`; the file is `demo-<name>-<ms>.mcap`).
     pub name: Option<String>,
 }
 
