@@ -17,6 +17,9 @@ LIBTORCH_PIP := torch==$(LIBTORCH_VERSION) nvidia-cuda-runtime==13.0.96 nvidia-c
 export LIBTORCH := $(LIBTORCH_DIR)/torch
 # Full torch in a venv, for the Python reference trainer and the Rust/Python interop test.
 TORCH_VENV := $(SUTURE_CACHE)/venv-torch
+# pip installs are retried (3 tries, 10 s apart): a large wheel (torch is 0.9 GB) cut short on
+# the way fails pip's hash check, and a second download usually arrives whole.
+PIP_RETRY := scripts/retry.sh 3 10
 export SUTURE_TORCH_PYTHON := $(TORCH_VENV)/bin/python
 TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch
 # Python mcap/mcap-ros2-support/pyarrow/numpy for the recordings interop tests (skipped when unset).
@@ -76,7 +79,7 @@ setup-rust:
 setup-libtorch: $(LIBTORCH_DIR)/.complete
 $(LIBTORCH_DIR)/.complete:
 	rm -rf "$(LIBTORCH_DIR).download" "$(LIBTORCH_DIR)"
-	nice $(PYTHON) -m pip install --quiet --no-deps --target "$(LIBTORCH_DIR).download" $(LIBTORCH_PIP)
+	$(PIP_RETRY) nice $(PYTHON) -m pip install --quiet --no-deps --target "$(LIBTORCH_DIR).download" $(LIBTORCH_PIP)
 	d="$(LIBTORCH_DIR).download"; o="$(LIBTORCH_DIR)"; \
 	mkdir -p "$$o/torch/lib" "$$o/nvidia/cu13/lib"; \
 	mv "$$d/torch/include" "$$o/torch/include"; \
@@ -90,14 +93,14 @@ setup-torch-venv: $(TORCH_VENV)/.complete
 $(TORCH_VENV)/.complete:
 	rm -rf "$(TORCH_VENV)"
 	$(PYTHON) -m venv "$(TORCH_VENV)"
-	nice "$(TORCH_VENV)/bin/python" -m pip install --quiet torch==$(LIBTORCH_VERSION) pyarrow numpy
+	$(PIP_RETRY) nice "$(TORCH_VENV)/bin/python" -m pip install --quiet torch==$(LIBTORCH_VERSION) pyarrow numpy
 	touch "$@"
 
 setup-recordings-venv: $(RECORDINGS_VENV)/.complete
 $(RECORDINGS_VENV)/.complete:
 	rm -rf "$(RECORDINGS_VENV)"
 	$(PYTHON) -m venv "$(RECORDINGS_VENV)"
-	nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
+	$(PIP_RETRY) nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
 	touch "$@"
 
 # ---- API conformance: schemathesis (PyPI, pinned) against the debug server's own OpenAPI
@@ -119,7 +122,7 @@ setup-schemathesis-venv: $(SCHEMATHESIS_STAMP)
 $(SCHEMATHESIS_STAMP):
 	rm -rf "$(SCHEMATHESIS_VENV)"
 	$(PYTHON) -m venv "$(SCHEMATHESIS_VENV)"
-	nice "$(SCHEMATHESIS_VENV)/bin/python" -m pip install --quiet schemathesis==$(SCHEMATHESIS_VERSION)
+	$(PIP_RETRY) nice "$(SCHEMATHESIS_VENV)/bin/python" -m pip install --quiet schemathesis==$(SCHEMATHESIS_VERSION)
 	touch "$@"
 
 # ---- web UI (web/): TypeScript + Vite from npm; browser tests drive Debian's Chromium through
