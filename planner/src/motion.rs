@@ -278,7 +278,7 @@ impl MotionPlanner {
         let from = b.last(arm).to_vec();
         let rep = self
             .cell
-            .pose_report(PoseName::StandGrasp, arm, pose, &from)?;
+            .pose_report_canonical(PoseName::StandGrasp, arm, pose, &from)?;
         if !rep.reached {
             return Err(Error::Unreachable {
                 primitive: kind,
@@ -669,6 +669,88 @@ mod tests {
             worst.target_mm = worst.target_mm.max(e * 1e3);
             worst.target_rad = worst.target_rad.max(r);
         }
+    }
+
+    /// Every primitive of the first `stitches` stitches, each planned from where the last one
+    /// ended (as a run does).
+    fn whole_plan(plan: &Plan, stitches: usize) -> Vec<MotionPlan> {
+        let mut mp = MotionPlanner::new(plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        let mut out = Vec::new();
+        for stitch in 0..stitches {
+            for kind in PrimitiveKind::ALL {
+                let m = mp
+                    .plan(kind, stitch, &state)
+                    .unwrap_or_else(|e| panic!("{kind} {stitch}: {e}"));
+                state = MotionPlanner::end_state(&m);
+                out.push(m);
+            }
+        }
+        out
+    }
+
+    /// Largest joint difference (rad) between two plans of one primitive, compared at the same
+    /// fraction of their samples.
+    fn joint_gap(a: &MotionPlan, b: &MotionPlan) -> f64 {
+        let mut worst = 0.0f64;
+        for f in 0..=20 {
+            let u = f as f64 / 20.0;
+            let ka = ((a.len() - 1) as f64 * u).round() as usize;
+            let kb = ((b.len() - 1) as f64 * u).round() as usize;
+            for arm in Arm::ALL {
+                for (x, y) in a.q(arm, ka).iter().zip(b.q(arm, kb)) {
+                    worst = worst.max((x - y).abs());
+                }
+            }
+        }
+        worst
+    }
+
+    /// Learning from demonstration needs the demonstrations of one stitch to agree: a stitch
+    /// moved by a fraction of a millimetre must move the planned joints a little, not flip the
+    /// arm onto another IK branch (which the learners would average into nonsense).
+    #[test]
+    fn planned_motions_move_continuously_with_the_stitch() {
+        let stitches = 3;
+        let base = Plan::default_plan();
+        let nominal = whole_plan(&base, stitches);
+        let mut worst = vec![0.0f64; nominal.len()];
+        // Deterministic small perturbations of stitch points (cm) and the needle stand.
+        let shifts = [
+            (0.1, -0.1, 0.001, 0.03),
+            (-0.1, 0.05, -0.001, -0.03),
+            (0.05, 0.1, 0.0005, 0.02),
+            (-0.05, -0.05, -0.0015, -0.04),
+        ];
+        for (dx, dy, stand_m, stand_rad) in shifts {
+            let mut plan = base.clone();
+            for (i, s) in plan.stitches.iter_mut().enumerate() {
+                let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+                s.insertion_cm[0] += dx;
+                s.insertion_cm[1] += sign * dy;
+                s.exit_cm[0] -= sign * dx;
+                s.exit_cm[1] += dy;
+            }
+            plan.needle.stand.position_m[0] += stand_m;
+            plan.needle.stand.position_m[1] -= stand_m;
+            plan.needle.stand.rpy_rad[2] += stand_rad;
+            let moved = whole_plan(&plan, stitches);
+            for (w, (a, b)) in worst.iter_mut().zip(nominal.iter().zip(&moved)) {
+                *w = w.max(joint_gap(a, b));
+            }
+        }
+        let mut bad = Vec::new();
+        for (m, w) in nominal.iter().zip(&worst) {
+            let name = m.primitive.map(PrimitiveKind::as_str).unwrap_or("home");
+            eprintln!(
+                "stitch {} {name}: largest joint change {w:.3} rad",
+                m.stitch
+            );
+            if *w > 0.25 {
+                bad.push(format!("stitch {} {name}: {w:.3} rad", m.stitch));
+            }
+        }
+        assert!(bad.is_empty(), "plans jump branch: {bad:?}");
     }
 
     #[test]

@@ -295,7 +295,8 @@ impl CellKinematics {
         Ok(h)
     }
 
-    /// IK, manipulability and cost of one pose.
+    /// IK, manipulability and cost of one pose: the lowest-cost solution over
+    /// [`ReachSettings::starts`] IK starts (the seed, home, then deterministic random ones).
     ///
     /// # Errors
     /// Kinematics input errors only.
@@ -306,11 +307,8 @@ impl CellKinematics {
         world_from_tip: &Isometry3<f64>,
         seed: &[f64],
     ) -> Result<PoseReport> {
-        let n = self.robot.dof();
-        let target = to_transform(&(self.base_from_world[idx(arm)] * world_from_tip));
         let mut best: Option<PoseReport> = None;
         let mut start = seed.to_vec();
-        let mut q = vec![0.0; n];
         // Deterministic starts (splitmix64), so validation is reproducible.
         let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
         for k in 0..self.settings.starts.max(1) {
@@ -328,25 +326,8 @@ impl CellKinematics {
                     }
                 }
             }
-            let (reached, mut pe, mut oe) = self.solve(arm, world_from_tip, &start, &mut q)?;
-            if reached && self.settings.refine_iterations > 0 {
-                self.refine(&target, &mut q)?;
-                let tip = *self.robot.forward(&q, &mut self.ws)?;
-                let e = suture_kinematics::pose_error(&target, &tip);
-                pe = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-                oe = (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]).sqrt();
-            }
-            let terms = self.settings.cost.terms(&self.robot, &q, &mut self.ws)?;
-            let rep = PoseReport {
-                pose,
-                arm,
-                reached: reached && self.robot.check_limits(&q).is_ok(),
-                position_error_m: pe,
-                orientation_error_rad: oe,
-                manipulability: terms.manipulability,
-                cost: terms.total,
-                q: q.clone(),
-            };
+            let ik = self.settings.ik;
+            let rep = self.pose_from(&ik, pose, arm, world_from_tip, &start)?;
             let better = match &best {
                 None => true,
                 Some(b) => {
@@ -362,6 +343,87 @@ impl CellKinematics {
         best.ok_or(crate::Error::InvalidArgument {
             what: "starts",
             value: 0.0,
+        })
+    }
+
+    /// Like [`Self::pose_report`], but a function of the pose alone wherever it can be: one
+    /// local IK (no random restarts) from the robot's home, refined on `H`, taken when it
+    /// reaches the pose with `H <= max_cost`; otherwise the multi-start search from `seed`.
+    ///
+    /// Why: the lowest-cost of several starts flips between IK branches of nearly equal cost
+    /// when the pose moves a fraction of a millimetre, and the next motion inherits the flip.
+    /// Demonstrations of one stitch then disagree by radians, and a model learned from them
+    /// averages the branches into a motion that is none of them. From one fixed start, local
+    /// IK and descent on `H` vary continuously with the pose.
+    ///
+    /// # Errors
+    /// Kinematics input errors only.
+    pub fn pose_report_canonical(
+        &mut self,
+        pose: PoseName,
+        arm: Arm,
+        world_from_tip: &Isometry3<f64>,
+        seed: &[f64],
+    ) -> Result<PoseReport> {
+        let local = PositionIk {
+            restarts: 0,
+            max_iterations: 400,
+            ..self.settings.ik
+        };
+        let home = self.robot.home().to_vec();
+        let refine = self.settings.refine_iterations;
+        self.settings.refine_iterations = 0;
+        let plain = self.pose_from(&local, pose, arm, world_from_tip, &home);
+        self.settings.refine_iterations = refine;
+        let rep = plain?;
+        if rep.reached && rep.cost <= self.settings.max_cost {
+            return Ok(rep);
+        }
+        let rep = self.pose_from(&local, pose, arm, world_from_tip, &home)?;
+        if rep.reached && rep.cost <= self.settings.max_cost {
+            return Ok(rep);
+        }
+        self.pose_report(pose, arm, world_from_tip, seed)
+    }
+
+    /// IK of one pose from one start with `ik`, refined on `H` when it converged.
+    fn pose_from(
+        &mut self,
+        ik: &PositionIk,
+        pose: PoseName,
+        arm: Arm,
+        world_from_tip: &Isometry3<f64>,
+        start: &[f64],
+    ) -> Result<PoseReport> {
+        let target = to_transform(&(self.base_from_world[idx(arm)] * world_from_tip));
+        let mut q = vec![0.0; self.robot.dof()];
+        let (reached, mut pe, mut oe) =
+            match ik.solve(&self.robot, &mut self.ws, &target, start, &mut q) {
+                Ok(s) => (true, s.position_error_m, s.orientation_error_rad),
+                Err(suture_kinematics::Error::IkNotConverged {
+                    position_error_m,
+                    orientation_error_rad,
+                    ..
+                }) => (false, position_error_m, orientation_error_rad),
+                Err(e) => return Err(e.into()),
+            };
+        if reached && self.settings.refine_iterations > 0 {
+            self.refine(&target, &mut q)?;
+            let tip = *self.robot.forward(&q, &mut self.ws)?;
+            let e = suture_kinematics::pose_error(&target, &tip);
+            pe = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+            oe = (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]).sqrt();
+        }
+        let terms = self.settings.cost.terms(&self.robot, &q, &mut self.ws)?;
+        Ok(PoseReport {
+            pose,
+            arm,
+            reached: reached && self.robot.check_limits(&q).is_ok(),
+            position_error_m: pe,
+            orientation_error_rad: oe,
+            manipulability: terms.manipulability,
+            cost: terms.total,
+            q,
         })
     }
 

@@ -17,8 +17,9 @@
 //! model registry holds a model for the primitive and an arm, it generates `q_LfD` on the
 //! reference's normalised times for the stitch's condition (insertion and exit points). The
 //! learned trajectory is validated (finite, limits, velocity) and blended with the reference
-//! by (32)-(33) in the loop; a model that fails validation is dropped for the geometric
-//! fallback. After the loop reports completion, the success check compares where the arms
+//! by (32)-(33) in the loop; a learned path faster than the velocity limits on the planned
+//! clock slows the whole motion down uniformly (up to [`MAX_TIME_SCALE`]), and a model that
+//! still fails validation is dropped for the geometric fallback. After the loop reports completion, the success check compares where the arms
 //! settled with the reference's end and then asks the simulated world
 //! ([`crate::sim::WorldCheck`], taken in the tick the arms settled) whether the primitive did
 //! its job before the state machine hears `primitive_succeeded`:
@@ -167,6 +168,9 @@ pub enum ServerEvent {
         sources: [Source; ARMS],
         /// Models that were available but refused (validation), with the reason.
         refused_models: Vec<String>,
+        /// How much slower than planned the motion runs (1: as planned; above 1: a learned
+        /// path was faster than the velocity limits allow on the planned clock).
+        time_scale: f64,
     },
     /// A run's or demonstration's recording finished.
     RecordingFinished {
@@ -279,6 +283,7 @@ struct Prepared {
     trajectory: Box<Trajectory>,
     sources: [Source; ARMS],
     refused_models: Vec<String>,
+    time_scale: f64,
 }
 
 enum Internal {
@@ -789,6 +794,7 @@ impl Supervisor {
                             activity,
                             sources: p.sources,
                             refused_models: p.refused_models,
+                            time_scale: p.time_scale,
                         });
                         self.record_primitive(activity, PrimitiveEventKind::Start);
                         let kind = match activity {
@@ -1189,6 +1195,13 @@ fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[
         .collect()
 }
 
+/// The most a learned motion is slowed down to keep it inside the velocity limits; a model that
+/// needs more is refused (its output is far from what it was trained on).
+pub const MAX_TIME_SCALE: f64 = 2.0;
+
+/// Margin on the slow-down, so the stretched motion is not exactly at a limit.
+const TIME_SCALE_SLACK: f64 = 1.02;
+
 /// Share of a learned trajectory at each end over which [`align_ends`] fades an offset.
 pub const ALIGN_FRACTION: f64 = 0.3;
 
@@ -1220,6 +1233,16 @@ pub fn align_ends(q: &mut [f64], times: &[f64], q0: &[f64], q_end: &[f64]) {
     }
 }
 
+/// One arm's learned trajectory before validation.
+struct Candidate {
+    /// `primitive/arm`, for messages.
+    name: String,
+    /// With its ends on the arm and the plan ([`align_ends`]).
+    aligned: Vec<f64>,
+    /// As the model generated it.
+    raw: Vec<f64>,
+}
+
 /// Adds learned trajectories to a validated reference where the registry has a model, keeping
 /// each only if the result still validates.
 fn prepare(
@@ -1233,6 +1256,7 @@ fn prepare(
     let n = t.len();
     let mut sources = [Source::Geometric; ARMS];
     let mut refused_models = Vec::new();
+    let mut time_scale = 1.0;
     if let Activity::Primitive { kind, stitch } = activity {
         let duration = t.duration_s().max(1e-9);
         let times: Vec<f64> = t
@@ -1240,6 +1264,7 @@ fn prepare(
             .iter()
             .map(|x| (x / duration).clamp(0.0, 1.0))
             .collect();
+        let mut candidates: [Option<Candidate>; ARMS] = [None, None];
         for (a, arm) in Arm::ALL.iter().enumerate() {
             let Ok(model) = registry.get(kind.as_str(), arm.as_str()) else {
                 continue;
@@ -1260,8 +1285,6 @@ fn prepare(
                 refused_models.push(format!("{name}: {e}"));
                 continue;
             }
-            // Aligned first; when moving the ends onto the arm and the plan makes it too fast
-            // (a model far from both), the model's own output is tried as it came.
             let mut aligned = q.clone();
             align_ends(
                 &mut aligned,
@@ -1269,11 +1292,34 @@ fn prepare(
                 &start.q[a],
                 t.q_at(a, n.saturating_sub(1)),
             );
+            candidates[a] = Some(Candidate {
+                name,
+                aligned,
+                raw: q,
+            });
+        }
+        // A learned path faster than the velocity limits on the reference's clock is run
+        // slower (the whole motion, uniformly, by up to MAX_TIME_SCALE), never clamped.
+        let ratio = candidates
+            .iter()
+            .flatten()
+            .map(|c| t.speed_ratio(&c.aligned, robot))
+            .fold(0.0f64, f64::max);
+        if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
+            time_scale = ratio * TIME_SCALE_SLACK;
+            t.stretch(time_scale);
+        }
+        for (a, candidate) in candidates.into_iter().enumerate() {
+            let Some(Candidate { name, aligned, raw }) = candidate else {
+                continue;
+            };
+            // Aligned first; when moving the ends onto the arm and the plan makes it too fast
+            // (a model far from both), the model's own output is tried as it came.
             t.blend_k = BLEND_K;
             t.lfd[a] = Some(aligned);
             let mut checked = t.validate(robot);
             if checked.is_err() {
-                t.lfd[a] = Some(q);
+                t.lfd[a] = Some(raw);
                 checked = t.validate(robot);
             }
             match checked {
@@ -1285,6 +1331,13 @@ fn prepare(
             }
         }
     }
+    if time_scale > 1.0 {
+        tracing::info!(
+            time_scale,
+            ?activity,
+            "a learned motion is faster than the velocity limits: the motion runs slower"
+        );
+    }
     if !refused_models.is_empty() {
         tracing::warn!(
             ?refused_models,
@@ -1295,6 +1348,7 @@ fn prepare(
         trajectory: Box::new(t),
         sources,
         refused_models,
+        time_scale,
     }
 }
 

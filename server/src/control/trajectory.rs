@@ -143,6 +143,37 @@ impl Trajectory {
         self.t_s.last().copied().unwrap_or(0.0)
     }
 
+    /// The largest `|dq_i / dt| / dq_max_i` of joint rows `q` (this trajectory's layout) on
+    /// this trajectory's sample times: above 1, `q` is faster than the velocity limits allow.
+    /// Non-finite values give infinity.
+    pub fn speed_ratio(&self, q: &[f64], robot: &Robot) -> f64 {
+        let d = self.dof;
+        let mut worst = 0.0f64;
+        for (k, w) in self.t_s.windows(2).enumerate() {
+            let dt = w[1] - w[0];
+            let (Some(a), Some(b)) = (q.get(k * d..(k + 1) * d), q.get((k + 1) * d..(k + 2) * d))
+            else {
+                return f64::INFINITY;
+            };
+            for ((x, y), l) in a.iter().zip(b).zip(robot.limits()) {
+                let r = (y - x).abs() / (dt * l.velocity);
+                if !r.is_finite() {
+                    return f64::INFINITY;
+                }
+                worst = worst.max(r);
+            }
+        }
+        worst
+    }
+
+    /// Stretches time by `factor` (> 1 slows every joint of the reference and the learned
+    /// trajectories down by that factor; the paths stay as they are).
+    pub fn stretch(&mut self, factor: f64) {
+        for t in &mut self.t_s {
+            *t *= factor;
+        }
+    }
+
     /// Joint angles of an arm at sample `k`.
     pub fn q_at(&self, arm: usize, k: usize) -> &[f64] {
         &self.q[arm][k * self.dof..(k + 1) * self.dof]
@@ -319,6 +350,26 @@ mod tests {
             ],
             [vec![0.0, 0.5], vec![0.0, 0.0]],
         )
+    }
+
+    #[test]
+    fn a_too_fast_path_is_slowed_down_uniformly_until_it_validates() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        // 0.1 rad of joint 0 in 20 ms = 5 rad/s; the published Panda limit is 2.175 rad/s.
+        let mut t = simple(&robot, 0.1, 0.02);
+        let primary = t.q[0].clone();
+        let ratio = t.speed_ratio(&primary, &robot);
+        assert!((ratio - 5.0 / 2.175).abs() < 1e-9, "{ratio}");
+        assert!(t.validate(&robot).is_err());
+        t.stretch(ratio * 1.001);
+        assert!(t.validate(&robot).is_ok());
+        assert!((t.duration_s() - 0.02 * ratio * 1.001).abs() < 1e-12);
+        assert_eq!(t.q[0], primary, "the path itself is unchanged");
+        // A malformed or non-finite learned path is infinitely fast: never "slow enough".
+        let mut bad = primary.clone();
+        bad[3] = f64::NAN;
+        assert_eq!(t.speed_ratio(&bad, &robot), f64::INFINITY);
+        assert_eq!(t.speed_ratio(&primary[..5], &robot), f64::INFINITY);
     }
 
     #[test]
