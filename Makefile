@@ -21,26 +21,31 @@ TORCH_VENV := $(SUTURE_CACHE)/venv-torch
 # the way fails pip's hash check, and a second download usually arrives whole.
 PIP_RETRY := scripts/retry.sh 3 10
 export SUTURE_TORCH_PYTHON := $(TORCH_VENV)/bin/python
-TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch
+TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch,suture-tests/torch
 # Python mcap/mcap-ros2-support/pyarrow/numpy for the recordings interop tests (skipped when unset).
 RECORDINGS_VENV := $(SUTURE_CACHE)/venv-recordings
 export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
 
-.PHONY: run models test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
+.PHONY: run models sim-eval test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
 
-## run: build the release binary and the web UI, then start the server with the simulated
-## dual-arm cell (open the URL it prints; SUTURE_ADDR, SUTURE_MODELS and SUTURE_DATA override).
+## run: build the release binary and the web UI, train the models if there are none yet
+## (`models`, cached), then start the server with the simulated dual-arm cell and those models
+## (open the URL it prints; SUTURE_ADDR, SUTURE_MODELS and SUTURE_DATA override).
 SUTURE_ADDR ?= 127.0.0.1:8080
 SUTURE_MODELS ?= models
 SUTURE_DATA ?= suture-data
-run: build web-build
+run: build web-build models
 	"$${CARGO_TARGET_DIR:-target}/release/suture" serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
 
 ## models: synthetic demonstrations -> export -> a CNMP per primitive and arm in SUTURE_MODELS
 ## (once; scripts/train-models.sh says how to retrain; DEMO_COUNT, DEMO_SEED, CNMP_ITERATIONS).
-## Not part of `make run` yet: with these models Go still faults at the first handover (issue 8).
 models: build
 	scripts/train-models.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/training
+
+## sim-eval: the learned models vs ProMPs vs the geometric plan on 20 held-out plans in the sim
+## (per-primitive success, time, tip error; scripts/sim-eval.py), after `models`.
+sim-eval: models
+	scripts/sim-eval.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/sim-eval
 
 ## test: formatting, clippy -D warnings, and every test suite.
 test: setup-recordings-venv lint test-rust test-api-schema test-web

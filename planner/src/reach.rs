@@ -5,12 +5,11 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use suture_kinematics::{HapticCost, PositionIk, Robot, Workspace};
 
-/// How far inside the joint limits planned configurations stay (rad). Plans that sit exactly
-/// on a limit make learned models of them overshoot it (and be refused); 0.03 fixed that for
-/// insert but changed the default plan's motions enough that a ProMP learned from one run's
-/// approaches exceeds a velocity limit by 7 % (`default_plan_go_runs_every_stitch`), so it is
-/// 0 until the two are reconciled (issue 8).
-pub const PLAN_LIMIT_MARGIN_RAD: f64 = 0.0;
+/// How far inside the joint limits planned configurations stay (rad). A plan that sits exactly
+/// on a limit (the instrument's wrist at +-90 degrees during some inserts) leaves no room: a
+/// learned model of it overshoots the limit by a little and is refused, and the blend of
+/// model and plan, tracked by the arm's dynamics, trips the control loop's limit stop.
+pub const PLAN_LIMIT_MARGIN_RAD: f64 = 0.03;
 
 use crate::error::Result;
 use crate::geometry::{StitchGeometry, needle_from_grasp, to_transform};

@@ -197,6 +197,41 @@ pub fn generate(opts: &DemoOptions) -> Result<Vec<SessionReport>, DemoError> {
     Ok(reports.into_iter().map(|(_, r)| r).collect())
 }
 
+/// `count` perturbed default plans drawn as the sessions' are (stitch points and needle stand
+/// moved, each validated), written as `plan-<seed>-<i>.json` into `out`: held-out plans for
+/// evaluating models learned from demonstrations of another seed. Returns the files.
+///
+/// # Errors
+/// I/O, or no valid perturbed plan in 20 draws.
+pub fn write_plans(
+    count: usize,
+    seed: u64,
+    out: &Path,
+    stitches: Option<usize>,
+) -> Result<Vec<PathBuf>, DemoError> {
+    std::fs::create_dir_all(out).map_err(|source| DemoError::Io {
+        path: out.to_owned(),
+        source,
+    })?;
+    let mut files = Vec::with_capacity(count);
+    for i in 0..count {
+        let mut rng = SplitMix::new(
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(i as u64 + 1),
+        );
+        let plan = perturbed_plan(&mut rng, stitches).map_err(DemoError::Setup)?;
+        let path = out.join(format!("plan-{seed}-{i:04}.json"));
+        let json = serde_json::to_string_pretty(&plan)
+            .map_err(|e| DemoError::Setup(format!("serialising a plan: {e}")))?;
+        std::fs::write(&path, json).map_err(|source| DemoError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        files.push(path);
+    }
+    Ok(files)
+}
+
 /// Session `i`: drawn until one succeeds (at most [`MAX_ATTEMPTS`] draws).
 fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError> {
     let path = opts.out.join(format!("demo-{}-{i:04}.mcap", opts.seed));

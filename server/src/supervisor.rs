@@ -790,6 +790,12 @@ impl Supervisor {
                         let id = self.next_exec;
                         self.next_exec += 1;
                         self.current = Some(Current { id, activity });
+                        tracing::info!(
+                            ?activity,
+                            sources = ?p.sources,
+                            time_scale = p.time_scale,
+                            "executing"
+                        );
                         let _ = self.events.send(ServerEvent::Executing {
                             activity,
                             sources: p.sources,

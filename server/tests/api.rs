@@ -6,7 +6,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -55,24 +54,11 @@ fn start_in(dir: &Path, sim_speed: f64, extra: &[&str], env_token: Option<&str>)
     if let Some(t) = env_token {
         cmd.env("SUTURE_TOKEN", t);
     }
-    let mut child = cmd.spawn().unwrap();
-    let stdout = child.stdout.take().unwrap();
-    let mut lines = BufReader::new(stdout).lines();
-    let first = lines.next().expect("a first line").unwrap();
-    // Keep draining stdout so the server never blocks on a full pipe.
-    std::thread::Builder::new()
-        .name("suture-stdout".to_owned())
-        .spawn(move || for _ in lines {})
-        .unwrap();
-    let url = first
-        .split_whitespace()
-        .find(|w| w.starts_with("http://"))
-        .unwrap_or_else(|| panic!("no URL in {first:?}"));
-    let (base, token) = url.split_once("/?token=").unwrap();
+    let spawned = suture_tests::spawn_server(cmd).unwrap();
     Server {
-        child,
-        base: base.to_owned(),
-        token: token.to_owned(),
+        child: spawned.child,
+        base: spawned.base,
+        token: spawned.token,
         dir: dir.to_owned(),
         _tmp: None,
         http: reqwest::Client::new(),

@@ -61,17 +61,7 @@ fn sessions_hold_every_primitive_reproducibly_and_export() {
             )
         })
         .collect();
-    let expect = [
-        ("approach", "primary"),
-        ("grasp", "primary"),
-        ("insert", "primary"),
-        ("localize_tip", "primary"),
-        ("pull_out", "secondary"),
-        ("handover", "primary"),
-        ("handover", "secondary"),
-        ("knot", "primary"),
-        ("knot", "secondary"),
-    ];
+    let expect = suture_tests::PRIMITIVE_ARMS;
     let mut got = segs.clone();
     got.sort();
     let mut want: Vec<(String, String)> = expect
@@ -144,4 +134,65 @@ fn bad_arguments_are_refused_with_exit_2() {
     let out = suture(&["demo", "generate", "--count", "0", "--out", "/tmp/never"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--count"));
+}
+
+#[test]
+fn held_out_plans_are_perturbed_valid_and_reproducible() {
+    let dir = tempdir("plans");
+    let list = |sub: &str, seed: &str| -> Vec<Value> {
+        let out = ok(&suture(&[
+            "demo",
+            "plans",
+            "--count",
+            "3",
+            "--seed",
+            seed,
+            "--stitches",
+            "2",
+            "--out",
+            dir.join(sub).to_str().unwrap(),
+        ]));
+        let files: Vec<&str> = out.lines().collect();
+        assert_eq!(files.len(), 3, "{out}");
+        files
+            .iter()
+            .map(|f| {
+                // Each one passes the planner's own validation through the CLI (exit 0).
+                ok(&suture(&["plan", "validate", f]));
+                serde_json::from_str(&std::fs::read_to_string(f).unwrap()).unwrap()
+            })
+            .collect()
+    };
+    let a = list("a", "5");
+    let default: Value = serde_json::from_str(&ok(&suture(&["plan", "default"]))).unwrap();
+    for p in &a {
+        assert_eq!(p["stitches"].as_array().unwrap().len(), 2);
+        // Moved by at most the generator's jitter (0.15 cm), and moved.
+        let mut moved = 0.0f64;
+        for (s, d) in p["stitches"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(default["stitches"].as_array().unwrap())
+        {
+            for key in ["insertion_cm", "exit_cm"] {
+                for (x, y) in s[key]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .zip(d[key].as_array().unwrap())
+                {
+                    let dx = (x.as_f64().unwrap() - y.as_f64().unwrap()).abs();
+                    assert!(dx <= 0.15 + 1e-12, "{dx} cm");
+                    moved = moved.max(dx);
+                }
+            }
+        }
+        assert!(moved > 1e-4, "the plan is the default plan");
+    }
+    assert_ne!(a[0], a[1]);
+    assert_eq!(a, list("b", "5"), "same seed, same plans");
+    assert_ne!(a, list("c", "6"));
+    let out = suture(&["demo", "plans", "--count", "0", "--out", "/tmp/never"]);
+    assert_eq!(out.status.code(), Some(2));
 }

@@ -232,7 +232,10 @@ async function main() {
   fs.mkdirSync(ART, { recursive: true });
   for (const f of fs.readdirSync(ART)) if (/\.(png|log)$/.test(f)) fs.rmSync(path.join(ART, f));
 
-  const first = await startServer(SPEED, "server-run1");
+  // An empty model folder: the repository's models/ (trained by `make run`) must not leak in.
+  const noModels = fs.mkdtempSync(path.join(os.tmpdir(), "suture-e2e-no-models-"));
+  cleanups.push(() => fs.rmSync(noModels, { recursive: true, force: true }));
+  const first = await startServer(SPEED, "server-run1", ["--models", noModels]);
   let apiBase = first.api;
   const ui = first.ui;
   const auth = { Authorization: `Bearer ${TOKEN}` };
@@ -346,6 +349,9 @@ async function main() {
   await waitPhase(page, "done", RUN_TIMEOUT_MS);
   log(`run 1 done in ${((Date.now() - t0) / 1000).toFixed(1)} s after the first insert`);
   await page.waitForFunction(() => document.querySelector("[data-testid=stitch-progress]")?.textContent === "8 / 8");
+  // No models in this server's folder: the monitor says the last motion ran on the plan.
+  const sources = await page.getByTestId("motion-sources").textContent();
+  assert(sources === "primary geometric · secondary geometric", `the monitor shows each arm's motion source (${sources})`);
   await sleep(300);
   await shot(page, "05-monitor-done");
 

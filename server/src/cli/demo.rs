@@ -1,6 +1,9 @@
 //! `suture demo generate --count N --seed S --out DIR`: synthetic teleoperated demonstration
 //! sessions (see [`crate::demo`]). Prints one line per session and a total; `--json` prints
 //! the reports instead. Exit 0 when every session was written, 2 on an error.
+//!
+//! `suture demo plans --count N --seed S --out DIR`: the perturbed plans alone, as JSON, one
+//! path printed per line (held-out plans for `scripts/sim-eval.py`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -29,6 +32,22 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write perturbed default plans (drawn as the sessions' are) as JSON: held-out plans to
+    /// run learned models on (`PUT /api/v1/plan`, then Go).
+    Plans {
+        /// Plans to write.
+        #[arg(long, default_value_t = 20)]
+        count: usize,
+        /// Seed (use another than the demonstrations' for held-out plans).
+        #[arg(long, default_value_t = 99)]
+        seed: u64,
+        /// Output folder (created): DIR/plan-<seed>-<i>.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stitches per plan (default: all 10 of the default plan).
+        #[arg(long)]
+        stitches: Option<usize>,
+    },
 }
 
 /// Runs `suture demo ...`.
@@ -37,6 +56,23 @@ pub enum Command {
 /// I/O, or a session that failed every draw.
 pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     match cmd {
+        Command::Plans {
+            count,
+            seed,
+            out,
+            stitches,
+        } => {
+            if count == 0 {
+                anyhow::bail!("--count must be at least 1");
+            }
+            if stitches == Some(0) {
+                anyhow::bail!("--stitches must be at least 1");
+            }
+            for f in crate::demo::write_plans(count, seed, &out, stitches)? {
+                println!("{}", f.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Generate {
             count,
             seed,

@@ -1,1 +1,4 @@
 //! End-to-end tests: they run the real `suture` binary.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod learned_run;

@@ -7,8 +7,9 @@ import { clear, fmt, h, type Page, toast } from "../lib/dom";
 import { dof } from "../lib/kinematics";
 import { LivePlot } from "../lib/plots";
 import { bus, live, setTask } from "../lib/store";
+import { describeSources } from "../lib/sources";
 import { refreshTask } from "../lib/stream";
-import { ARMS, PHASES, type ArmName, type Plan, type RobotView, type TaskView, type Telemetry } from "../lib/types";
+import { ARMS, PHASES, type ArmName, type Plan, type RobotView, type ServerEvent, type TaskView, type Telemetry } from "../lib/types";
 
 const JOINTS = ["j1", "j2", "j3", "j4", "j5", "j6", "j7", "roll", "pitch", "yaw"];
 
@@ -39,6 +40,8 @@ export class MonitorPage implements Page {
   private fkNote!: HTMLElement;
   private primitiveSelect!: HTMLSelectElement;
   private disposed = false;
+  /** The last `executing` event: what the running (or last) motion runs on. */
+  private lastExec: ServerEvent | null = null;
 
   mount(root: HTMLElement): void {
     root.appendChild(this.build());
@@ -48,6 +51,12 @@ export class MonitorPage implements Page {
     this.offs.push(bus.on("telemetry", (t) => this.onTelemetry(t)));
     this.offs.push(bus.on("event", (e) => {
       if (e.kind === "plan_loaded") void this.loadPlan();
+      if (e.kind === "executing") {
+        this.lastExec = e;
+        const refused = Array.isArray(e.refused_models) ? (e.refused_models as string[]) : [];
+        if (refused.length) toast(`Model refused, geometric motion used: ${refused.join("; ")}`, "error", 8000);
+        this.renderInfo(live.task);
+      }
       if (e.kind === "planning_failed") toast(`Planning failed: ${String(e.message ?? "")}`, "error", 8000);
       if (e.kind === "run_finished") toast(`Run ${String(e.run_id)} ${String(e.outcome)}`, e.outcome === "completed" ? "ok" : "error", 8000);
     }));
@@ -302,6 +311,7 @@ export class MonitorPage implements Page {
     ];
     if (this.robot) rows.push(["backend", `${this.robot.backend} · ${this.robot.robot} · sim ${fmt(this.robot.sim_time_s, 1)} s`]);
     for (const [k, v] of rows) this.info.append(h("dt", {}, k), h("dd", {}, v));
+    this.info.append(h("dt", {}, "motion source"), h("dd", { "data-testid": "motion-sources", title: "What the running (or last) motion runs on: a learned model blended with the plan, or the plan's geometric motion" }, describeSources(this.lastExec)));
     if (t.last_error) this.info.append(h("dt", { class: "bad" }, "last error"), h("dd", { class: "bad" }, t.last_error));
   }
 
@@ -330,3 +340,4 @@ export class MonitorPage implements Page {
     }
   }
 }
+

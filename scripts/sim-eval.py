@@ -1,0 +1,218 @@
+#!/usr/bin/env python3
+"""Success of learned models in the simulated cell, per primitive (issue 8).
+
+    scripts/sim-eval.py --suture target/release/suture --plans DIR \
+        --method geometric= --method promp=MODELS --method cnmp=MODELS [--held EXPORT]
+
+For each method a real `suture serve` (empty model folder for `geometric`) runs every plan in
+DIR (`suture demo plans` writes them: perturbed default plans, held out from the
+demonstrations' seed) through the HTTP API: PUT /plan, POST /plan/go, poll /task until the run
+is done or faults (then POST /task/reset). The server's `executing` log lines say which motion
+ran on what (model or geometric, and how much it was slowed down); the run's recording gives
+each primitive's time in the sim. With --held, `suture eval` adds each model's tip RMSE on
+held-out demonstrations. Prints a Markdown table (stdlib only, no dependencies).
+"""
+
+import argparse
+import collections
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+
+PAIRS = [
+    ("approach", "primary"), ("grasp", "primary"), ("insert", "primary"),
+    ("localize_tip", "primary"), ("pull_out", "secondary"), ("handover", "primary"),
+    ("handover", "secondary"), ("knot", "primary"), ("knot", "secondary"),
+]
+PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"]
+ANSI = re.compile(r"\x1b\[[0-9;]*m")
+EXECUTING = re.compile(
+    r"executing activity=Primitive \{ kind: (\w+), stitch: (\d+) \} "
+    r"sources=\[(\w+), (\w+)\] time_scale=([0-9.e+-]+)")
+
+
+def snake(name):
+    return re.sub(r"(?<!^)([A-Z])", r"_\1", name).lower()
+
+
+class Server:
+    def __init__(self, suture, models, data, sim_speed, log):
+        self.log_path = log
+        self.log = open(log, "w")
+        self.proc = subprocess.Popen(
+            [suture, "serve", "--addr", "127.0.0.1:0", "--data-dir", data, "--models", models,
+             "--sim-speed", str(sim_speed)],
+            stdout=subprocess.PIPE, stderr=self.log, text=True,
+            env={**os.environ, "RUST_LOG": "info", "SUTURE_TOKEN": "sim-eval"})
+        first = self.proc.stdout.readline()
+        url = next(w for w in first.split() if w.startswith("http://"))
+        self.base = url.split("/?token=")[0] + "/api/v1"
+        self.token = "sim-eval"
+        self.offset = 0
+
+    def call(self, method, path, body=None):
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.base + path, data=data, method=method)
+        req.add_header("Authorization", "Bearer " + self.token)
+        if data is not None:
+            req.add_header("Content-Type", "application/json")
+        try:
+            with urllib.request.urlopen(req, timeout=60) as r:
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
+    def new_log_lines(self):
+        with open(self.log_path) as f:
+            f.seek(self.offset)
+            text = f.read()
+            self.offset = f.tell()
+        return [ANSI.sub("", line) for line in text.splitlines()]
+
+    def stop(self):
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+
+
+def run_plan(srv, plan, timeout_s):
+    """One plan: returns (completed, stitches done, per-primitive list of executions)."""
+    s, v = srv.call("PUT", "/plan", plan)
+    if s != 200:
+        raise RuntimeError(f"PUT /plan: {s} {v}")
+    s, v = srv.call("POST", "/plan/go")
+    if s != 202:
+        raise RuntimeError(f"POST /plan/go: {s} {v}")
+    until = time.time() + timeout_s
+    while True:
+        _, t = srv.call("GET", "/task")
+        if t["phase"] == "done" or t["meta_state"] == "fault" or time.time() > until:
+            break
+        time.sleep(0.2)
+    done = t["phase"] == "done"
+    executions = []
+    for line in srv.new_log_lines():
+        m = EXECUTING.search(line)
+        if m:
+            executions.append({
+                "kind": snake(m.group(1)), "stitch": int(m.group(2)),
+                "sources": [m.group(3).lower(), m.group(4).lower()],
+                "time_scale": float(m.group(5)),
+            })
+    # The recording: each primitive's span in simulated time.
+    _, runs = srv.call("GET", "/runs")
+    rec = runs["runs"][0]["recording_id"]
+    for _ in range(100):
+        _, r = srv.call("GET", f"/recordings/{rec}")
+        if r["status"] != "recording":
+            break
+        time.sleep(0.1)
+    spans = collections.defaultdict(list)
+    for seg in r.get("segments_detail") or []:
+        spans[seg["primitive"]].append(seg["end_s"] - seg["start_s"])
+    if not done:
+        srv.call("POST", "/task/reset")
+        # Wait until the cell accepts a plan again.
+        for _ in range(100):
+            _, t2 = srv.call("GET", "/task")
+            if "load" in t2.get("allowed", []):
+                break
+            time.sleep(0.1)
+    return done, t["completed_stitches"], executions, spans, t.get("last_error")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--suture", required=True)
+    ap.add_argument("--plans", required=True)
+    ap.add_argument("--method", action="append", required=True,
+                    help="NAME=MODELS_DIR (empty dir or none: the geometric plan)")
+    ap.add_argument("--held", help="held-out export folder for `suture eval`")
+    ap.add_argument("--sim-speed", type=float, default=200)
+    ap.add_argument("--timeout", type=float, default=300)
+    args = ap.parse_args()
+    plans = sorted(os.path.join(args.plans, f) for f in os.listdir(args.plans)
+                   if f.endswith(".json"))
+    rows = {}
+    runs = {}
+    for spec in args.method:
+        name, _, models = spec.partition("=")
+        work = tempfile.mkdtemp(prefix=f"sim-eval-{name}-")
+        models = models or os.path.join(work, "no-models")
+        os.makedirs(models, exist_ok=True)
+        srv = Server(args.suture, models, os.path.join(work, "data"), args.sim_speed,
+                     os.path.join(work, "server.log"))
+        stats = {p: collections.Counter() for p in PRIMITIVES}
+        durations = {p: [] for p in PRIMITIVES}
+        completed = 0
+        t0 = time.time()
+        try:
+            for path in plans:
+                with open(path) as f:
+                    plan = json.load(f)
+                done, stitches, execs, spans, err = run_plan(srv, plan, args.timeout)
+                completed += done
+                for i, e in enumerate(execs):
+                    st = stats[e["kind"]]
+                    st["attempts"] += 1
+                    failed = (not done) and i == len(execs) - 1
+                    st["failures"] += failed
+                    arms = [a for (p, a) in PAIRS if p == e["kind"]]
+                    idx = {"primary": 0, "secondary": 1}
+                    if all(e["sources"][idx[a]] == "model" for a in arms):
+                        st["model"] += 1
+                    if e["time_scale"] > 1.0:
+                        st["slowed"] += 1
+                for p, ds in spans.items():
+                    if p in durations:
+                        durations[p].extend(ds)
+                print(f"{name} {os.path.basename(path)}: {'done' if done else 'FAULT'} "
+                      f"{stitches} stitches {'' if done else err}", file=sys.stderr)
+        finally:
+            srv.stop()
+        runs[name] = (completed, len(plans), time.time() - t0)
+        rows[name] = (stats, durations)
+    tip = collections.defaultdict(dict)
+    if args.held:
+        for spec in args.method:
+            name, _, models = spec.partition("=")
+            if not models:
+                continue
+            out = subprocess.run([args.suture, "eval", "--models", models, "--data", args.held,
+                                  "--json"], capture_output=True, text=True, check=True)
+            for r in json.loads(out.stdout):
+                tip[name][r["primitive"]] = tip[name].get(r["primitive"], []) + [r["tip_rmse_mm"]]
+    print(f"{len(plans)} held-out plans from {args.plans}, sim speed {args.sim_speed}x\n")
+    print("| method | whole plans completed | wall time s |")
+    print("|---|---|---|")
+    for name, (c, n, wall) in runs.items():
+        print(f"| {name} | {c}/{n} | {wall:.0f} |")
+    print()
+    print("| primitive | method | runs | succeeded | on the model | slowed down | mean time in sim s "
+          "| tip RMSE vs held-out demos mm |")
+    print("|---|---|---|---|---|---|---|---|")
+    for p in PRIMITIVES:
+        for name, (stats, durations) in rows.items():
+            st = stats[p]
+            n = st["attempts"]
+            ok = n - st["failures"]
+            ds = durations[p]
+            mean = f"{sum(ds) / len(ds):.2f}" if ds else "-"
+            rm = tip.get(name, {}).get(p)
+            rm = "/".join(f"{x:.1f}" for x in rm) if rm else "-"
+            pct = f"{100.0 * ok / n:.0f} %" if n else "-"
+            print(f"| {p} | {name} | {n} | {ok} ({pct}) | {st['model']} | {st['slowed']} | {mean} "
+                  f"| {rm} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The learning-quality table of issue 8, after `make models`:
+#
+#   scripts/sim-eval.sh SUTURE_BIN MODELS_DIR WORK_DIR
+#
+# 1. ProMPs for every primitive and arm from the same export the CNMPs in MODELS_DIR were
+#    trained on (WORK_DIR/../training/export, as scripts/train-models.sh leaves it),
+# 2. 20 held-out plans (`suture demo plans --seed 99`) and 6 held-out demonstration sessions
+#    (seed 99; the models were trained on seed $DEMO_SEED, default 1),
+# 3. scripts/sim-eval.py: each of geometric / ProMP / CNMP runs every held-out plan in a real
+#    `suture serve`; prints and writes WORK_DIR/table.md.
+# Environment: EVAL_PLANS (20), EVAL_SEED (99), SIM_SPEED (200).
+set -euo pipefail
+
+suture="$1"
+models="$2"
+work="$3"
+plans="${EVAL_PLANS:-20}"
+seed="${EVAL_SEED:-99}"
+speed="${SIM_SPEED:-200}"
+export_dir="$(dirname "$work")/training/export"
+[[ -d "$export_dir" ]] || { echo "sim-eval: no training export at $export_dir (run make models)" >&2; exit 2; }
+rm -rf "$work"
+mkdir -p "$work/promp"
+echo "sim-eval: ProMPs from $export_dir"
+for pa in approach:primary grasp:primary insert:primary localize_tip:primary pull_out:secondary \
+    handover:primary handover:secondary knot:primary knot:secondary; do
+    p="${pa%%:*}" a="${pa##*:}"
+    "$suture" train --data "$export_dir" --primitive "$p" --arm "$a" --method promp \
+        --out "$work/promp" >"$work/promp-$p-$a.log" 2>&1 || echo "  $p/$a: ProMP NOT trained"
+done
+echo "sim-eval: $plans held-out plans and 6 held-out sessions (seed $seed)"
+"$suture" demo plans --count "$plans" --seed "$seed" --out "$work/plans" >/dev/null
+"$suture" demo generate --count 6 --seed "$seed" --out "$work/demos" | tail -n 1
+"$suture" export "$work"/demos/*.mcap --out "$work/export" --format parquet --quiet
+python3 "$(dirname "$0")/sim-eval.py" --suture "$suture" --plans "$work/plans" \
+    --method geometric= --method "promp=$work/promp" --method "cnmp=$models" \
+    --held "$work/export" --sim-speed "$speed" | tee "$work/table.md"

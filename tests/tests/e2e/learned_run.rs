@@ -1,0 +1,329 @@
+//! The product's main loop at small scale (issue 8), every part real: `suture demo generate`
+//! records synthetic teleoperated sessions (MCAP), `suture export` turns them into Parquet,
+//! `suture train --method cnmp` learns a model per primitive and arm (libtorch), `suture serve`
+//! loads them and runs a plan in the simulated cell over HTTP, and every motion of the run must
+//! come from a learned model (not the geometric fallback) and succeed in the sim's own world
+//! checks; the run's recording must export again.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+
+/// Sessions of demonstrations, stitches per session and per run, CNMP iterations: small enough
+/// for `make test`, large enough that the models run a plan.
+const SESSIONS: usize = 10;
+const STITCHES: usize = 3;
+const ITERATIONS: usize = 3000;
+
+const PAIRS: [(&str, &str); 9] = suture_tests::PRIMITIVE_ARMS;
+
+/// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
+/// test (`cargo test --workspace` builds it in the same invocation).
+fn suture_bin() -> PathBuf {
+    if let Some(p) = std::env::var_os("SUTURE_BIN") {
+        return p.into();
+    }
+    let exe = std::env::current_exe().unwrap();
+    // target/<profile>/deps/e2e-<hash>
+    let bin = exe
+        .parent()
+        .and_then(Path::parent)
+        .map(|d| d.join("suture"))
+        .unwrap();
+    assert!(
+        bin.is_file(),
+        "{} is missing: run this through `cargo test --workspace --features suture-server/torch,suture-lfd/torch,suture-tests/torch` (make test), or set SUTURE_BIN",
+        bin.display()
+    );
+    bin
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = Command::new(suture_bin()).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "suture {args:?}: exit {:?}\nstdout: {}\nstderr: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+struct Server {
+    child: Child,
+    base: String,
+    token: String,
+    http: reqwest::Client,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Server {
+    fn start(data: &Path, models: &Path) -> Self {
+        let mut cmd = Command::new(suture_bin());
+        cmd.args(["serve", "--addr", "127.0.0.1:0", "--sim-speed", "50"])
+            .arg("--data-dir")
+            .arg(data)
+            .arg("--models")
+            .arg(models)
+            .env_remove("SUTURE_TOKEN")
+            .env("RUST_LOG", "warn")
+            .stderr(Stdio::inherit());
+        let s = suture_tests::spawn_server(cmd).unwrap();
+        Self {
+            child: s.child,
+            base: s.base,
+            token: s.token,
+            http: reqwest::Client::new(),
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}/api/v1{path}", self.base)
+    }
+
+    async fn call(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<&Value>,
+    ) -> (u16, Value) {
+        let mut req = self
+            .http
+            .request(method, self.url(path))
+            .bearer_auth(&self.token);
+        if let Some(b) = body {
+            req = req.json(b);
+        }
+        let r = req.send().await.unwrap();
+        let s = r.status().as_u16();
+        (s, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn get(&self, path: &str) -> Value {
+        let (s, v) = self.call(reqwest::Method::GET, path, None).await;
+        assert_eq!(s, 200, "GET {path}: {v}");
+        v
+    }
+}
+
+/// Trains the CNMPs two at a time (the machine of `make test` has two cores).
+fn train_all(export: &Path, models: &Path) {
+    let iterations = ITERATIONS.to_string();
+    for chunk in PAIRS.chunks(2) {
+        let children: Vec<(&str, &str, Child)> = chunk
+            .iter()
+            .map(|(p, a)| {
+                let child = Command::new(suture_bin())
+                    .args(["train", "--method", "cnmp", "--primitive", p, "--arm", a])
+                    .args(["--iterations", &iterations, "--data"])
+                    .arg(export)
+                    .arg("--out")
+                    .arg(models)
+                    .stdout(Stdio::piped())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .unwrap();
+                (*p, *a, child)
+            })
+            .collect();
+        for (p, a, child) in children {
+            let out = child.wait_with_output().unwrap();
+            assert!(
+                out.status.success(),
+                "training {p}/{a}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[cfg_attr(
+    not(feature = "torch"),
+    ignore = "CNMP training needs libtorch: build with --features suture-tests/torch (make test does)"
+)]
+async fn demonstrations_train_models_that_run_a_whole_plan() {
+    let tmp = std::env::temp_dir().join(format!("suture-e2e-learned-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).unwrap();
+    let (demos, export, models) = (tmp.join("demos"), tmp.join("export"), tmp.join("models"));
+    let t0 = Instant::now();
+
+    // 1. Demonstrations: every file a complete MCAP with every primitive of every stitch.
+    let sessions = SESSIONS.to_string();
+    let stitches = STITCHES.to_string();
+    let out = run(&[
+        "demo",
+        "generate",
+        "--count",
+        &sessions,
+        "--seed",
+        "17",
+        "--stitches",
+        &stitches,
+        "--json",
+        "--out",
+        demos.to_str().unwrap(),
+    ]);
+    let reports: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(reports.as_array().unwrap().len(), SESSIONS, "{reports}");
+    let mut files: Vec<String> = std::fs::read_dir(&demos)
+        .unwrap()
+        .map(|e| e.unwrap().path().to_string_lossy().into_owned())
+        .filter(|p| p.ends_with(".mcap"))
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), SESSIONS, "{files:?}");
+
+    // 2. Export to Parquet.
+    let mut args = vec!["export"];
+    args.extend(files.iter().map(String::as_str));
+    args.extend([
+        "--out",
+        export.to_str().unwrap(),
+        "--format",
+        "parquet",
+        "--quiet",
+    ]);
+    run(&args);
+
+    // 3. A CNMP per primitive and arm; each validates itself before it is written.
+    train_all(&export, &models);
+    let t_trained = t0.elapsed();
+
+    // 4. A server with those models runs the first STITCHES stitches of the default plan.
+    let data = tmp.join("data");
+    let srv = Server::start(&data, &models);
+    let listed = srv.get("/models").await;
+    let available: Vec<String> = listed["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["available"] == true)
+        .map(|m| {
+            format!(
+                "{}/{}",
+                m["primitive"].as_str().unwrap(),
+                m["arm"].as_str().unwrap()
+            )
+        })
+        .collect();
+    for (p, a) in PAIRS {
+        assert!(
+            available.contains(&format!("{p}/{a}")),
+            "{p}/{a} not loaded: {listed}"
+        );
+    }
+    let stream = format!(
+        "{}?token={}",
+        srv.url("/stream").replace("http://", "ws://"),
+        srv.token
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(stream).await.unwrap();
+    let mut plan = srv.get("/plan").await;
+    plan["stitches"] = json!(plan["stitches"].as_array().unwrap()[..STITCHES]);
+    let (s, v) = srv.call(reqwest::Method::PUT, "/plan", Some(&plan)).await;
+    assert_eq!(s, 200, "{v}");
+    let (s, v) = srv.call(reqwest::Method::POST, "/plan/go", None).await;
+    assert_eq!(s, 202, "{v}");
+
+    let mut executing = Vec::new();
+    let mut finished = None;
+    let until = Instant::now() + Duration::from_secs(600);
+    while finished.is_none() && Instant::now() < until {
+        let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(30), ws.next()).await else {
+            break;
+        };
+        let Message::Text(text) = m else { continue };
+        let m: Value = serde_json::from_str(text.as_str()).unwrap();
+        if m["type"] != "event" {
+            continue;
+        }
+        let ev = m["event"].clone();
+        match ev["kind"].as_str() {
+            Some("executing") => executing.push(ev),
+            Some("run_finished") => finished = Some(ev),
+            _ => {}
+        }
+    }
+    let task = srv.get("/task").await;
+    let finished = finished.unwrap_or_else(|| panic!("the run never finished: {task}"));
+    assert_eq!(finished["outcome"], "completed", "{finished}\n{task}");
+    assert_eq!(task["phase"], "done", "{task}");
+    assert_eq!(task["completed_stitches"], STITCHES, "{task}");
+
+    // 5. Every motion of every stitch ran on the learned models, none refused.
+    let primitives: Vec<&Value> = executing
+        .iter()
+        .filter(|e| e["activity"]["activity"] == "primitive")
+        .collect();
+    assert_eq!(primitives.len(), 7 * STITCHES, "{executing:#?}");
+    for e in &primitives {
+        let kind = e["activity"]["kind"].as_str().unwrap();
+        assert_eq!(e["refused_models"], json!([]), "{e}");
+        for (i, arm) in ["primary", "secondary"].iter().enumerate() {
+            if PAIRS.contains(&(kind, arm)) {
+                assert_eq!(e["sources"][i], "model", "{kind}/{arm} fell back: {e}");
+            }
+        }
+    }
+    // The sim's world checks passed for each stitch: entry and exit within 2 mm of the plan
+    // (the supervisor faults otherwise), and the results say so.
+    let results = task["stitch_results"].as_array().unwrap();
+    assert_eq!(results.len(), STITCHES, "{task}");
+    for (i, r) in results.iter().enumerate() {
+        for key in ["entry_error_m", "exit_error_m"] {
+            let e = r[key].as_f64().unwrap_or(f64::NAN);
+            assert!(e <= 2e-3, "stitch {i} {key} {e}: {r}");
+        }
+    }
+
+    // 6. The run's recording is complete and exports again, every primitive of every stitch.
+    let runs = srv.get("/runs").await;
+    let rec = runs["runs"][0]["recording_id"]
+        .as_i64()
+        .expect("a recording");
+    let until = Instant::now() + Duration::from_secs(30);
+    let r = loop {
+        let r = srv.get(&format!("/recordings/{rec}")).await;
+        if r["status"] != "recording" || Instant::now() > until {
+            break r;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(r["status"], "complete", "{r}");
+    let (s, ex) = srv
+        .call(
+            reqwest::Method::POST,
+            &format!("/recordings/{rec}/export"),
+            Some(&json!({"format": "parquet"})),
+        )
+        .await;
+    assert_eq!(s, 200, "{ex}");
+    let episodes = ex["episodes"].as_array().unwrap();
+    for (p, a) in PAIRS {
+        let n = episodes
+            .iter()
+            .filter(|e| e["primitive"] == p && e["arm"] == a)
+            .count();
+        assert_eq!(n, STITCHES, "{p}/{a} episodes in {ex}");
+    }
+    eprintln!(
+        "demonstrations + export + training {:.0} s, whole loop {:.0} s",
+        t_trained.as_secs_f64(),
+        t0.elapsed().as_secs_f64()
+    );
+    drop(srv);
+    let _ = std::fs::remove_dir_all(&tmp);
+}
