@@ -42,12 +42,12 @@ def snake(name):
 
 
 class Server:
-    def __init__(self, suture, models, data, sim_speed, log):
+    def __init__(self, suture, models, data, sim_speed, log, blend_k):
         self.log_path = log
         self.log = open(log, "w")
         self.proc = subprocess.Popen(
             [suture, "serve", "--addr", "127.0.0.1:0", "--data-dir", data, "--models", models,
-             "--sim-speed", str(sim_speed)],
+             "--sim-speed", str(sim_speed)] + ([] if blend_k is None else ["--blend-k", blend_k]),
             stdout=subprocess.PIPE, stderr=self.log, text=True,
             env={**os.environ, "RUST_LOG": "info", "SUTURE_TOKEN": "sim-eval"})
         first = self.proc.stdout.readline()
@@ -135,7 +135,8 @@ def main():
     ap.add_argument("--suture", required=True)
     ap.add_argument("--plans", required=True)
     ap.add_argument("--method", action="append", required=True,
-                    help="NAME=MODELS_DIR (empty dir or none: the geometric plan)")
+                    help="NAME=MODELS_DIR[@BLEND_K] (no dir: the geometric plan; BLEND_K: "
+                         "`suture serve --blend-k`, e.g. 20 to run the models alone)")
     ap.add_argument("--held", help="held-out export folder for `suture eval`")
     ap.add_argument("--sim-speed", type=float, default=200)
     ap.add_argument("--timeout", type=float, default=300)
@@ -146,11 +147,12 @@ def main():
     runs = {}
     for spec in args.method:
         name, _, models = spec.partition("=")
+        models, _, blend_k = models.partition("@")
         work = tempfile.mkdtemp(prefix=f"sim-eval-{name}-")
         models = models or os.path.join(work, "no-models")
         os.makedirs(models, exist_ok=True)
         srv = Server(args.suture, models, os.path.join(work, "data"), args.sim_speed,
-                     os.path.join(work, "server.log"))
+                     os.path.join(work, "server.log"), blend_k or None)
         stats = {p: collections.Counter() for p in PRIMITIVES}
         durations = {p: [] for p in PRIMITIVES}
         completed = 0
@@ -182,15 +184,19 @@ def main():
         runs[name] = (completed, len(plans), time.time() - t0)
         rows[name] = (stats, durations)
     tip = collections.defaultdict(dict)
+    gen = collections.defaultdict(dict)
     if args.held:
         for spec in args.method:
             name, _, models = spec.partition("=")
+            models = models.partition("@")[0]
             if not models:
                 continue
             out = subprocess.run([args.suture, "eval", "--models", models, "--data", args.held,
                                   "--json"], capture_output=True, text=True, check=True)
             for r in json.loads(out.stdout):
                 tip[name][r["primitive"]] = tip[name].get(r["primitive"], []) + [r["tip_rmse_mm"]]
+                gen[name][r["primitive"]] = gen[name].get(r["primitive"], []) + [
+                    r["generation_4000x_ms"]]
     print(f"{len(plans)} held-out plans from {args.plans}, sim speed {args.sim_speed}x\n")
     print("| method | whole plans completed | wall time s |")
     print("|---|---|---|")
@@ -198,8 +204,8 @@ def main():
         print(f"| {name} | {c}/{n} | {wall:.0f} |")
     print()
     print("| primitive | method | runs | succeeded | on the model | slowed down | mean time in sim s "
-          "| tip RMSE vs held-out demos mm |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| tip RMSE vs held-out demos mm | generation of 4000 steps ms |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for p in PRIMITIVES:
         for name, (stats, durations) in rows.items():
             st = stats[p]
@@ -209,9 +215,11 @@ def main():
             mean = f"{sum(ds) / len(ds):.2f}" if ds else "-"
             rm = tip.get(name, {}).get(p)
             rm = "/".join(f"{x:.1f}" for x in rm) if rm else "-"
+            g = gen.get(name, {}).get(p)
+            g = "/".join(f"{x:.2f}" for x in g) if g else "-"
             pct = f"{100.0 * ok / n:.0f} %" if n else "-"
             print(f"| {p} | {name} | {n} | {ok} ({pct}) | {st['model']} | {st['slowed']} | {mean} "
-                  f"| {rm} |")
+                  f"| {rm} | {g} |")
 
 
 if __name__ == "__main__":

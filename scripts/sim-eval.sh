@@ -8,7 +8,9 @@
 # 2. 20 held-out plans (`suture demo plans --seed 99`) and 6 held-out demonstration sessions
 #    (seed 99; the models were trained on seed $DEMO_SEED, default 1),
 # 3. scripts/sim-eval.py: each of geometric / ProMP / CNMP runs every held-out plan in a real
-#    `suture serve`; prints and writes WORK_DIR/table.md.
+#    `suture serve`, the learned ones blended with the plan by (32)-(33) as the thesis (k 0.1:
+#    the plan leads) and alone (`--blend-k 20`: w = 1, the model's trajectory is what moves);
+#    prints and writes WORK_DIR/table.md.
 # Environment: EVAL_PLANS (20), EVAL_SEED (99), SIM_SPEED (200).
 set -euo pipefail
 
@@ -35,4 +37,5 @@ echo "sim-eval: $plans held-out plans and 6 held-out sessions (seed $seed)"
 "$suture" export "$work"/demos/*.mcap --out "$work/export" --format parquet --quiet
 python3 "$(dirname "$0")/sim-eval.py" --suture "$suture" --plans "$work/plans" \
     --method geometric= --method "promp=$work/promp" --method "cnmp=$models" \
+    --method "promp-alone=$work/promp@20" --method "cnmp-alone=$models@20" \
     --held "$work/export" --sim-speed "$speed" | tee "$work/table.md"

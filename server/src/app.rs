@@ -37,6 +37,9 @@ use crate::supervisor::SupervisorHandle;
 /// Largest request body (bytes).
 pub const BODY_LIMIT: usize = 1 << 20;
 
+/// Longest a REST request may take (s) before it is answered 408.
+pub const REQUEST_TIMEOUT_S: u64 = 30;
+
 /// Everything the handlers share (cheap to clone; the parts are handles).
 #[derive(Debug, Clone)]
 pub struct AppState {
@@ -111,15 +114,38 @@ pub fn app(state: AppState) -> Router {
     root.layer(
         ServiceBuilder::new()
             .layer(TraceLayer::new_for_http())
+            .layer(middleware::from_fn(error_shape))
             .layer(RequestBodyLimitLayer::new(BODY_LIMIT))
             .layer(TimeoutLayer::with_status_code(
                 StatusCode::REQUEST_TIMEOUT,
-                Duration::from_secs(30),
+                Duration::from_secs(REQUEST_TIMEOUT_S),
             ))
             // No origin is allowed: browsers only call the API from the UI's own origin.
             .layer(CorsLayer::new()),
     )
     .with_state(state)
+}
+
+/// Gives the body-limit and timeout layers' bare 413 and 408 answers (plain text or empty) the
+/// API's error shape `{"error":{code,message,details}}`, as every other error has.
+async fn error_shape(req: Request, next: Next) -> Response {
+    let res = next.run(req).await;
+    let json = res
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    match res.status() {
+        StatusCode::PAYLOAD_TOO_LARGE if !json => ApiError::PayloadTooLarge {
+            limit_bytes: BODY_LIMIT,
+        }
+        .into_response(),
+        StatusCode::REQUEST_TIMEOUT if !json => ApiError::Timeout {
+            seconds: REQUEST_TIMEOUT_S,
+        }
+        .into_response(),
+        _ => res,
+    }
 }
 
 /// A placeholder page until the web UI lands: links to the API.
@@ -211,6 +237,7 @@ mod tests {
             models: dir.join("models"),
             web_dir: None,
             rt_priority: 0,
+            blend_k: crate::supervisor::BLEND_K,
         })
         .unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -307,6 +334,53 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_body_over_the_limit_is_a_413_in_the_error_shape() {
+        let dir = tempfile::tempdir().unwrap();
+        let (addr, _running) = serve(20.0, dir.path()).await;
+        let check = |status: u16, body: &str| {
+            assert_eq!(status, 413, "{body}");
+            let v: Value = serde_json::from_str(body).unwrap();
+            assert_eq!(v["error"]["code"], "payload_too_large", "{v}");
+            assert_eq!(v["error"]["details"]["limit_bytes"], BODY_LIMIT, "{v}");
+            assert!(
+                v["error"]["message"].as_str().unwrap().contains("1048576"),
+                "{v}"
+            );
+        };
+        // Declared too large (Content-Length): refused before the handler.
+        let r = reqwest::Client::new()
+            .post(format!("http://{addr}/api/v1/plan/validate"))
+            .bearer_auth("t0k")
+            .header("content-type", "application/json")
+            .body(vec![b' '; BODY_LIMIT + 1])
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        check(status, &r.text().await.unwrap());
+        // Streamed too large (chunked, no length): the handler's body read hits the limit.
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut tcp = tokio::net::TcpStream::connect(&addr).await.unwrap();
+        let head = format!(
+            "POST /api/v1/plan/validate HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer t0k\r\n\
+             Content-Type: application/json\r\nTransfer-Encoding: chunked\r\nConnection: close\r\n\r\n"
+        );
+        tcp.write_all(head.as_bytes()).await.unwrap();
+        let chunk = vec![b' '; BODY_LIMIT + 1];
+        let _ = tcp
+            .write_all(format!("{:x}\r\n", chunk.len()).as_bytes())
+            .await;
+        let _ = tcp.write_all(&chunk).await;
+        let _ = tcp.write_all(b"\r\n0\r\n\r\n").await;
+        let mut raw = Vec::new();
+        let _ = tcp.read_to_end(&mut raw).await;
+        let raw = String::from_utf8_lossy(&raw);
+        let (head, body) = raw.split_once("\r\n\r\n").unwrap();
+        let status: u16 = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+        check(status, body);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn the_web_ui_is_served_with_the_index_fallback_and_the_api_keeps_json_404s() {
         use tower::ServiceExt;
         let dir = tempfile::tempdir().unwrap();
@@ -322,6 +396,7 @@ mod tests {
             models: dir.path().join("models"),
             web_dir: Some(web),
             rt_priority: 0,
+            blend_k: crate::supervisor::BLEND_K,
         })
         .unwrap();
         let get = |uri: &str| {

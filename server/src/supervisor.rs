@@ -192,6 +192,8 @@ pub struct Deps {
     pub registry: Arc<Registry>,
     /// Where recordings go.
     pub recordings_dir: PathBuf,
+    /// `k` of the (33) blend weight for learned motions ([`BLEND_K`] unless told otherwise).
+    pub blend_k: f64,
 }
 
 /// An accepted request.
@@ -729,6 +731,7 @@ impl Supervisor {
         let robot = self.control.robot.clone();
         let tx = self.internal_tx.clone();
         let registry = self.deps.registry.clone();
+        let blend_k = self.deps.blend_k;
         let plan_now = self.plan.clone();
         tokio::task::spawn_blocking(move || {
             let plan = match activity {
@@ -746,7 +749,9 @@ impl Supervisor {
                 }
                 t.validate(&robot)
                     .map_err(|e| format!("the planned trajectory was refused: {e}"))?;
-                Ok(prepare(t, activity, &plan_now, &registry, &robot, &start))
+                Ok(prepare(
+                    t, activity, &plan_now, &registry, &robot, &start, blend_k,
+                ))
             });
             let _ = tx.send(Internal::Planned {
                 token,
@@ -1258,6 +1263,7 @@ fn prepare(
     registry: &Registry,
     robot: &suture_kinematics::Robot,
     start: &ArmsState,
+    blend_k: f64,
 ) -> Prepared {
     let n = t.len();
     let mut sources = [Source::Geometric; ARMS];
@@ -1321,7 +1327,7 @@ fn prepare(
             };
             // Aligned first; when moving the ends onto the arm and the plan makes it too fast
             // (a model far from both), the model's own output is tried as it came.
-            t.blend_k = BLEND_K;
+            t.blend_k = blend_k;
             t.lfd[a] = Some(aligned);
             let mut checked = t.validate(robot);
             if checked.is_err() {
@@ -1507,6 +1513,7 @@ mod tests {
             recorder,
             registry: Arc::new(Registry::open(dir.path().join("models"), None)),
             recordings_dir,
+            blend_k: BLEND_K,
         };
         let sup = spawn(
             plan,

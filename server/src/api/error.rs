@@ -50,6 +50,18 @@ pub enum ApiError {
         /// State details.
         details: Value,
     },
+    /// 408: the request took longer than the server allows.
+    #[error("the request took longer than {seconds} s")]
+    Timeout {
+        /// The limit.
+        seconds: u64,
+    },
+    /// 413: the request body is larger than the server accepts.
+    #[error("the request body is larger than {limit_bytes} bytes")]
+    PayloadTooLarge {
+        /// The limit.
+        limit_bytes: usize,
+    },
     /// 500: a bug or an unexpected failure; the detail is logged, not returned.
     #[error("internal error: {0}")]
     Internal(String),
@@ -82,6 +94,16 @@ impl ApiError {
             ApiError::Unavailable { details, .. } => {
                 (StatusCode::SERVICE_UNAVAILABLE, "fault", details.clone())
             }
+            ApiError::Timeout { seconds } => (
+                StatusCode::REQUEST_TIMEOUT,
+                "timeout",
+                json!({"limit_s": seconds}),
+            ),
+            ApiError::PayloadTooLarge { limit_bytes } => (
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "payload_too_large",
+                json!({"limit_bytes": limit_bytes}),
+            ),
             ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", Value::Null),
         }
     }

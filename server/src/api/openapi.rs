@@ -338,6 +338,8 @@ fn status_text(code: &str) -> &'static str {
         "409" => "Not allowed in the current state (names the expected phase)",
         "422" => "Invalid (with diagnostics)",
         "503" => "The robot is in fault",
+        "408" => "The request took longer than 30 s",
+        "413" => "The request body is larger than 1 MiB",
         _ => "Response",
     }
 }
@@ -390,6 +392,9 @@ fn document() -> Value {
         }
         if o.auth {
             responses.insert("401".to_owned(), error_response("401"));
+        }
+        if o.body.is_some() {
+            responses.insert("413".to_owned(), error_response("413"));
         }
         let mut operation = json!({
             "summary": o.summary,
@@ -600,7 +605,7 @@ fn schemas() -> Value {
                     "required": ["code", "message", "details"],
                     "additionalProperties": false,
                     "properties": {
-                        "code": enumeration(&["bad_request", "unauthorized", "not_found", "conflict", "invalid", "fault", "internal"]),
+                        "code": enumeration(&["bad_request", "unauthorized", "not_found", "conflict", "invalid", "fault", "timeout", "payload_too_large", "internal"]),
                         "message": {"type": "string"},
                         "details": {"nullable": true}
                     }

@@ -56,6 +56,11 @@ pub struct Args {
     /// a real-time task, and several of them must share the cores).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=99))]
     pub rt_priority: Option<u8>,
+    /// `k` of the blend weight (33), `w = tanh(k e^d / 2)`, for learned motions: 0.1 (w = 0.05
+    /// on the reference: the plan leads, the model shapes) as the thesis; a large k (e.g. 20,
+    /// w = 1) runs the learned trajectories alone, to measure the models themselves.
+    #[arg(long, default_value_t = crate::supervisor::BLEND_K, value_name = "K")]
+    pub blend_k: f64,
 }
 
 /// The control thread's default real-time priority at `--sim-speed 1`.
@@ -78,6 +83,8 @@ pub struct CellOptions {
     pub web_dir: Option<PathBuf>,
     /// The control thread's `SCHED_FIFO` priority (0: normal scheduling).
     pub rt_priority: u8,
+    /// `k` of the (33) blend weight for learned motions (finite, >= 0).
+    pub blend_k: f64,
 }
 
 /// A started cell: the state for [`app`] and the threads behind it.
@@ -145,7 +152,11 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         models,
         web_dir,
         rt_priority,
+        blend_k,
     } = opts;
+    if !(blend_k.is_finite() && blend_k >= 0.0) {
+        anyhow::bail!("--blend-k must be finite and >= 0, not {blend_k}");
+    }
     let recordings_dir = data_dir.join("recordings");
     std::fs::create_dir_all(&recordings_dir)
         .with_context(|| format!("creating {}", recordings_dir.display()))?;
@@ -202,6 +213,7 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
             recorder: recorder.clone(),
             registry: registry.clone(),
             recordings_dir: recordings_dir.clone(),
+            blend_k,
         },
     )
     .context("starting the supervisor")?;
@@ -323,6 +335,7 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
             } else {
                 0
             }),
+            blend_k: args.blend_k,
         })
     })?;
     {
@@ -330,10 +343,11 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         writeln!(out, "suture: UI at http://{addr}/?token={token}")?;
         writeln!(
             out,
-            "suture: API at http://{addr}/api/v1 (sim backend, sim speed {}x, data dir {}, models {})",
+            "suture: API at http://{addr}/api/v1 (sim backend, sim speed {}x, data dir {}, models {}, blend k {})",
             args.sim_speed,
             args.data_dir.display(),
-            args.models.display()
+            args.models.display(),
+            args.blend_k
         )?;
         out.flush()?;
     }
