@@ -1210,6 +1210,10 @@ fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[
 /// needs more is refused (its output is far from what it was trained on).
 pub const MAX_TIME_SCALE: f64 = 2.0;
 
+/// Longest interval between the samples a learned trajectory is generated at (s): the
+/// reference is densified to it first ([`Trajectory::densified`]).
+pub const LEARNED_SAMPLE_S: f64 = 0.02;
+
 /// Margin on the slow-down, so the stretched motion is not exactly at a limit.
 const TIME_SCALE_SLACK: f64 = 1.02;
 
@@ -1265,11 +1269,17 @@ fn prepare(
     start: &ArmsState,
     blend_k: f64,
 ) -> Prepared {
-    let n = t.len();
     let mut sources = [Source::Geometric; ARMS];
     let mut refused_models = Vec::new();
     let mut time_scale = 1.0;
     if let Activity::Primitive { kind, stitch } = activity {
+        let modelled = Arm::ALL
+            .iter()
+            .any(|arm| registry.get(kind.as_str(), arm.as_str()).is_ok());
+        if modelled {
+            t = t.densified(LEARNED_SAMPLE_S);
+        }
+        let n = t.len();
         let duration = t.duration_s().max(1e-9);
         let times: Vec<f64> = t
             .t_s

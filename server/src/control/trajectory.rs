@@ -166,6 +166,38 @@ impl Trajectory {
         worst
     }
 
+    /// The same reference sampled at least every `max_dt_s`: samples inserted evenly inside
+    /// each longer segment, joints and jaw interpolated linearly, which is exactly what the loop
+    /// does between samples, so the reference's motion is unchanged. A learned trajectory is
+    /// generated at the reference's sample times; the planner's references are sparse (an
+    /// approach has 6 samples), so without this a model's shape between them would be lost.
+    /// Learned trajectories are dropped (generate them after densifying).
+    pub fn densified(&self, max_dt_s: f64) -> Self {
+        let d = self.dof;
+        let n = self.len();
+        if n < 2 || !(max_dt_s > 0.0 && max_dt_s.is_finite()) {
+            return Self::new(d, self.t_s.clone(), self.q.clone(), self.jaw.clone());
+        }
+        let mut t_s = vec![self.t_s[0]];
+        let mut q: [Vec<f64>; ARMS] = std::array::from_fn(|a| self.q_at(a, 0).to_vec());
+        let mut jaw: [Vec<f64>; ARMS] = std::array::from_fn(|a| vec![self.jaw[a][0]]);
+        for k in 1..n {
+            let (t0, t1) = (self.t_s[k - 1], self.t_s[k]);
+            let parts = (((t1 - t0) / max_dt_s).ceil() as usize).max(1);
+            for p in 1..=parts {
+                let s = p as f64 / parts as f64;
+                t_s.push(t0 + (t1 - t0) * s);
+                for a in 0..ARMS {
+                    let (x0, x1) = (self.q_at(a, k - 1), self.q_at(a, k));
+                    q[a].extend(x0.iter().zip(x1).map(|(u, v)| u + (v - u) * s));
+                    let (j0, j1) = (self.jaw[a][k - 1], self.jaw[a][k]);
+                    jaw[a].push(j0 + (j1 - j0) * s);
+                }
+            }
+        }
+        Self::new(d, t_s, q, jaw)
+    }
+
     /// Stretches time by `factor` (> 1 slows every joint of the reference and the learned
     /// trajectories down by that factor; the paths stay as they are).
     pub fn stretch(&mut self, factor: f64) {
@@ -350,6 +382,54 @@ mod tests {
             ],
             [vec![0.0, 0.5], vec![0.0, 0.0]],
         )
+    }
+
+    #[test]
+    fn densifying_keeps_the_motion_the_loop_would_run() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        // Uneven segments: 0.5 s, 0.01 s, 0.25 s.
+        let home = robot.home().to_vec();
+        let row = |dq: f64| home.iter().map(|h| h + dq).collect::<Vec<_>>();
+        let t = Trajectory::new(
+            robot.dof(),
+            vec![0.0, 0.5, 0.51, 0.76],
+            [
+                [row(0.0), row(0.2), row(0.21), row(0.0)].concat(),
+                [row(0.0), row(-0.1), row(-0.1), row(0.05)].concat(),
+            ],
+            [vec![0.0, 0.5, 0.5, 1.0], vec![0.3, 0.3, 0.0, 0.0]],
+        );
+        let dense = t.densified(0.02);
+        assert_eq!(dense.t_s.len(), 1 + 25 + 1 + 13);
+        assert!(
+            dense
+                .t_s
+                .windows(2)
+                .all(|w| w[1] - w[0] <= 0.02 + 1e-12 && w[1] > w[0])
+        );
+        // The original samples are kept.
+        for &tk in &t.t_s {
+            assert!(dense.t_s.iter().any(|&x| (x - tk).abs() < 1e-12), "{tk}");
+        }
+        // At any time both give the same joints and jaw (the loop's own interpolation).
+        let (mut ca, mut cb) = (0, 0);
+        let (mut qa, mut qb) = ([[0.0; MAX_DOF]; ARMS], [[0.0; MAX_DOF]; ARMS]);
+        let (mut ja, mut jb) = ([0.0; ARMS], [0.0; ARMS]);
+        for i in 0..=760 {
+            let time = i as f64 * 1e-3;
+            t.sample(time, &mut ca, &mut qa, &mut ja);
+            dense.sample(time, &mut cb, &mut qb, &mut jb);
+            for a in 0..ARMS {
+                for j in 0..robot.dof() {
+                    assert!(
+                        (qa[a][j] - qb[a][j]).abs() < 1e-12,
+                        "t {time} arm {a} joint {j}"
+                    );
+                }
+                assert!((ja[a] - jb[a]).abs() < 1e-12);
+            }
+        }
+        assert!(dense.validate(&robot).is_ok());
     }
 
     #[test]
