@@ -126,6 +126,15 @@ pub struct CellKinematics {
     settings: ReachSettings,
 }
 
+/// One IK result before it is reported.
+#[derive(Debug, Clone)]
+struct Solved {
+    q: Vec<f64>,
+    reached: bool,
+    position_error_m: f64,
+    orientation_error_rad: f64,
+}
+
 fn idx(arm: Arm) -> usize {
     match arm {
         Arm::Primary => 0,
@@ -203,11 +212,20 @@ impl CellKinematics {
         q_out: &mut [f64],
     ) -> Result<(bool, f64, f64)> {
         let target = to_transform(&(self.base_from_world[idx(arm)] * world_from_tip));
-        match self
-            .settings
-            .ik
-            .solve(&self.robot, &mut self.ws, &target, seed, q_out)
-        {
+        let ik = self.settings.ik;
+        self.solve_ik(&ik, &target, seed, q_out)
+    }
+
+    /// `ik` from `seed` to a base-frame target: whether it converged, and the remaining
+    /// position and orientation errors.
+    fn solve_ik(
+        &mut self,
+        ik: &PositionIk,
+        target: &suture_kinematics::Transform,
+        seed: &[f64],
+        q_out: &mut [f64],
+    ) -> Result<(bool, f64, f64)> {
+        match ik.solve(&self.robot, &mut self.ws, target, seed, q_out) {
             Ok(s) => Ok((true, s.position_error_m, s.orientation_error_rad)),
             Err(suture_kinematics::Error::IkNotConverged {
                 position_error_m,
@@ -326,7 +344,16 @@ impl CellKinematics {
                 }
             }
             let ik = self.settings.ik;
-            let rep = self.pose_from(&ik, pose, arm, world_from_tip, &start)?;
+            let target = to_transform(&(self.base_from_world[idx(arm)] * world_from_tip));
+            let mut q = vec![0.0; self.robot.dof()];
+            let (reached, pe, oe) = self.solve_ik(&ik, &target, &start, &mut q)?;
+            let solved = Solved {
+                q,
+                reached,
+                position_error_m: pe,
+                orientation_error_rad: oe,
+            };
+            let rep = self.report(pose, arm, &target, solved, true)?;
             let better = match &best {
                 None => true,
                 Some(b) => {
@@ -346,8 +373,9 @@ impl CellKinematics {
     }
 
     /// Like [`Self::pose_report`], but a function of the pose alone wherever it can be: one
-    /// local IK (no random restarts) from the robot's home, refined on `H`, taken when it
-    /// reaches the pose with `H <= max_cost`; otherwise the multi-start search from `seed`.
+    /// local IK (no random restarts) from the robot's home, taken as it is or else refined on
+    /// `H`, whichever first reaches the pose with `H <= max_cost`; otherwise the multi-start
+    /// search from `seed`.
     ///
     /// Why: the lowest-cost of several starts flips between IK branches of nearly equal cost
     /// when the pose moves a fraction of a millimetre, and the next motion inherits the flip.
@@ -369,47 +397,46 @@ impl CellKinematics {
             max_iterations: 400,
             ..self.settings.ik
         };
+        let target = to_transform(&(self.base_from_world[idx(arm)] * world_from_tip));
         let home = self.robot.home().to_vec();
-        let refine = self.settings.refine_iterations;
-        self.settings.refine_iterations = 0;
-        let plain = self.pose_from(&local, pose, arm, world_from_tip, &home);
-        self.settings.refine_iterations = refine;
-        let rep = plain?;
-        if rep.reached && rep.cost <= self.settings.max_cost {
-            return Ok(rep);
-        }
-        let rep = self.pose_from(&local, pose, arm, world_from_tip, &home)?;
-        if rep.reached && rep.cost <= self.settings.max_cost {
-            return Ok(rep);
+        let mut q = vec![0.0; self.robot.dof()];
+        let (reached, pe, oe) = self.solve_ik(&local, &target, &home, &mut q)?;
+        let solved = Solved {
+            q,
+            reached,
+            position_error_m: pe,
+            orientation_error_rad: oe,
+        };
+        // The plain solution first (least sensitive to the pose), refined on H only when it
+        // costs too much.
+        for refine in [false, true] {
+            let rep = self.report(pose, arm, &target, solved.clone(), refine)?;
+            if rep.reached && rep.cost <= self.settings.max_cost {
+                return Ok(rep);
+            }
         }
         self.pose_report(pose, arm, world_from_tip, seed)
     }
 
-    /// IK of one pose from one start with `ik`, refined on `H` when it converged.
-    fn pose_from(
+    /// The report of one IK solution, refined on `H` first when `refine` (and it converged).
+    fn report(
         &mut self,
-        ik: &PositionIk,
         pose: PoseName,
         arm: Arm,
-        world_from_tip: &Isometry3<f64>,
-        start: &[f64],
+        target: &suture_kinematics::Transform,
+        solved: Solved,
+        refine: bool,
     ) -> Result<PoseReport> {
-        let target = to_transform(&(self.base_from_world[idx(arm)] * world_from_tip));
-        let mut q = vec![0.0; self.robot.dof()];
-        let (reached, mut pe, mut oe) =
-            match ik.solve(&self.robot, &mut self.ws, &target, start, &mut q) {
-                Ok(s) => (true, s.position_error_m, s.orientation_error_rad),
-                Err(suture_kinematics::Error::IkNotConverged {
-                    position_error_m,
-                    orientation_error_rad,
-                    ..
-                }) => (false, position_error_m, orientation_error_rad),
-                Err(e) => return Err(e.into()),
-            };
-        if reached && self.settings.refine_iterations > 0 {
-            self.refine(&target, &mut q)?;
+        let Solved {
+            mut q,
+            reached,
+            position_error_m: mut pe,
+            orientation_error_rad: mut oe,
+        } = solved;
+        if reached && refine && self.settings.refine_iterations > 0 {
+            self.refine(target, &mut q)?;
             let tip = *self.robot.forward(&q, &mut self.ws)?;
-            let e = suture_kinematics::pose_error(&target, &tip);
+            let e = suture_kinematics::pose_error(target, &tip);
             pe = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
             oe = (e[3] * e[3] + e[4] * e[4] + e[5] * e[5]).sqrt();
         }
