@@ -198,8 +198,9 @@ pub fn generate(opts: &DemoOptions) -> Result<Vec<SessionReport>, DemoError> {
 }
 
 /// `count` perturbed default plans drawn as the sessions' are (stitch points and needle stand
-/// moved, each validated), written as `plan-<seed>-<i>.json` into `out`: held-out plans for
-/// evaluating models learned from demonstrations of another seed. Returns the files.
+/// moved, each validated; plan i is the one session i of `seed` draws first), written as
+/// `plan-<seed>-<i>.json` into `out`: held-out plans for evaluating models learned from
+/// demonstrations of another seed. Returns the files.
 ///
 /// # Errors
 /// I/O, or no valid perturbed plan in 20 draws.
@@ -215,21 +216,30 @@ pub fn write_plans(
     })?;
     let mut files = Vec::with_capacity(count);
     for i in 0..count {
-        let mut rng = SplitMix::new(
-            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add(i as u64 + 1),
-        );
+        // The plan session i of this seed draws first.
+        let mut rng = SplitMix::new(draw_seed(seed, i * MAX_ATTEMPTS));
         let plan = perturbed_plan(&mut rng, stitches).map_err(DemoError::Setup)?;
         let path = out.join(format!("plan-{seed}-{i:04}.json"));
         let json = serde_json::to_string_pretty(&plan)
             .map_err(|e| DemoError::Setup(format!("serialising a plan: {e}")))?;
-        std::fs::write(&path, json).map_err(|source| DemoError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        // Written aside and renamed, so a plan file is never half written.
+        let part = path.with_extension("json.part");
+        std::fs::write(&part, json)
+            .and_then(|()| std::fs::rename(&part, &path))
+            .map_err(|source| DemoError::Io {
+                path: path.clone(),
+                source,
+            })?;
         files.push(path);
     }
     Ok(files)
+}
+
+/// The seed of draw `k` of a generator seeded `seed` (session i's attempt a is draw
+/// `i * MAX_ATTEMPTS + a`).
+fn draw_seed(seed: u64, k: usize) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(k as u64 + 1)
 }
 
 /// Session `i`: drawn until one succeeds (at most [`MAX_ATTEMPTS`] draws).
@@ -238,11 +248,11 @@ fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError>
     let part = path.with_extension("mcap.part");
     let mut reasons = Vec::new();
     for attempt in 0..MAX_ATTEMPTS {
-        let draw_seed = opts
-            .seed
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add((i * MAX_ATTEMPTS + attempt) as u64 + 1);
-        match session(&part, draw_seed, opts.stitches)? {
+        match session(
+            &part,
+            draw_seed(opts.seed, i * MAX_ATTEMPTS + attempt),
+            opts.stitches,
+        )? {
             Ok(mut r) => {
                 std::fs::rename(&part, &path).map_err(|source| DemoError::Io {
                     path: path.clone(),

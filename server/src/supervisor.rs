@@ -1353,13 +1353,6 @@ fn prepare(
             }
         }
     }
-    if time_scale > 1.0 {
-        tracing::info!(
-            time_scale,
-            ?activity,
-            "a learned motion is faster than the velocity limits: the motion runs slower"
-        );
-    }
     if !refused_models.is_empty() {
         tracing::warn!(
             ?refused_models,

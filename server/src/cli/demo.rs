@@ -50,6 +50,17 @@ pub enum Command {
     },
 }
 
+/// `--count` and `--stitches` must be at least 1.
+fn check_sizes(count: usize, stitches: Option<usize>) -> anyhow::Result<()> {
+    if count == 0 {
+        anyhow::bail!("--count must be at least 1");
+    }
+    if stitches == Some(0) {
+        anyhow::bail!("--stitches must be at least 1");
+    }
+    Ok(())
+}
+
 /// Runs `suture demo ...`.
 ///
 /// # Errors
@@ -62,12 +73,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             out,
             stitches,
         } => {
-            if count == 0 {
-                anyhow::bail!("--count must be at least 1");
-            }
-            if stitches == Some(0) {
-                anyhow::bail!("--stitches must be at least 1");
-            }
+            check_sizes(count, stitches)?;
             for f in crate::demo::write_plans(count, seed, &out, stitches)? {
                 println!("{}", f.display());
             }
@@ -80,12 +86,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             stitches,
             json,
         } => {
-            if count == 0 {
-                anyhow::bail!("--count must be at least 1");
-            }
-            if stitches == Some(0) {
-                anyhow::bail!("--stitches must be at least 1");
-            }
+            check_sizes(count, stitches)?;
             let t0 = Instant::now();
             let reports = generate(&DemoOptions {
                 count,
