@@ -51,7 +51,10 @@ class Server:
             stdout=subprocess.PIPE, stderr=self.log, text=True,
             env={**os.environ, "RUST_LOG": "info", "SUTURE_TOKEN": "sim-eval"})
         first = self.proc.stdout.readline()
-        url = next(w for w in first.split() if w.startswith("http://"))
+        url = next((w for w in first.split() if w.startswith("http://")), None)
+        if url is None:
+            self.proc.kill()
+            sys.exit(f"sim-eval: `suture serve` did not start (first line {first!r}; see {log})")
         self.base = url.split("/?token=")[0] + "/api/v1"
         self.token = "sim-eval"
         self.offset = 0
@@ -95,8 +98,10 @@ def run_plan(srv, plan, timeout_s):
     until = time.time() + timeout_s
     while True:
         _, t = srv.call("GET", "/task")
-        if t["phase"] == "done" or t["meta_state"] == "fault" or time.time() > until:
+        if t["phase"] == "done" or t["meta_state"] == "fault":
             break
+        if time.time() > until:
+            raise RuntimeError(f"the run did not finish in {timeout_s} s: {t}")
         time.sleep(0.2)
     done = t["phase"] == "done"
     executions = []

@@ -22,7 +22,8 @@ const ITERATIONS: usize = 3000;
 const PAIRS: [(&str, &str); 9] = suture_tests::PRIMITIVE_ARMS;
 
 /// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
-/// test (`cargo test --workspace` builds it in the same invocation).
+/// test. `cargo test --workspace` (make test) builds it in the same invocation; a bare `cargo
+/// test -p suture-tests` does not, and would run whatever binary the last build left there.
 fn suture_bin() -> PathBuf {
     if let Some(p) = std::env::var_os("SUTURE_BIN") {
         return p.into();
