@@ -253,11 +253,17 @@ impl Robot {
             });
         }
         let n = joints.len();
-        let wrist_start = (n >= 3
-            && joints[n - 3].name == "instrument_roll"
-            && joints[n - 2].name == "instrument_pitch"
-            && joints[n - 1].name == "instrument_yaw")
-            .then_some(n - 3);
+        // `n - 3` only when n >= 3 (an eager `then_some(n - 3)` underflows on shorter chains).
+        let wrist_start = match joints.as_slice() {
+            [.., roll, pitch, yaw]
+                if roll.name == "instrument_roll"
+                    && pitch.name == "instrument_pitch"
+                    && yaw.name == "instrument_yaw" =>
+            {
+                Some(n - 3)
+            }
+            _ => None,
+        };
         let limits: Vec<JointLimits> = joints.iter().map(|j| j.limits).collect();
         Ok(Self {
             id: NEXT_MODEL_ID.fetch_add(1, Ordering::Relaxed),
