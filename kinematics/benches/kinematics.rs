@@ -8,7 +8,11 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use suture_kinematics::{ActiveSet, PositionIk, Robot, VelocityIk};
+use nalgebra::Vector3;
+use suture_kinematics::{
+    ActiveSet, Arm, CellCollision, Counterpart, Obstacle, PositionIk, Robot, Transform, VelocityIk,
+    rot_z,
+};
 
 fn random_q(robot: &Robot, seed: &mut u64) -> Vec<f64> {
     robot
@@ -185,11 +189,108 @@ fn position_ik(c: &mut Criterion) {
     });
 }
 
+/// Two facing panda-wrist arms 0.6 m apart (y = -0.3 with yaw +90 deg, y = +0.3 with yaw
+/// -90 deg, base z = 0), the table z <= 0 and a 12 x 8 x 1 cm tissue pad with its top at
+/// z = 0.12, centred at the origin; every arm-arm pair and every moving body checked.
+fn collision(c: &mut Criterion) {
+    let robot = Robot::builtin("panda-wrist").expect("built-in");
+    let a = Transform::from_parts(
+        rot_z(std::f64::consts::FRAC_PI_2),
+        Vector3::new(0.0, -0.3, 0.0),
+    );
+    let b = Transform::from_parts(
+        rot_z(-std::f64::consts::FRAC_PI_2),
+        Vector3::new(0.0, 0.3, 0.0),
+    );
+    let mut cell = CellCollision::for_robots(&robot, a, &robot, b).expect("cell");
+    cell.add_obstacle(Obstacle::HalfSpace {
+        point: [0.0; 3],
+        normal: [0.0, 0.0, 1.0],
+    })
+    .expect("table");
+    cell.add_obstacle(Obstacle::Box {
+        world_from_box: Transform::from_translation(0.0, 0.0, 0.115),
+        half_extents_m: [0.06, 0.04, 0.005],
+    })
+    .expect("tissue");
+    let mut ws = cell.workspace();
+    // Home and three configurations around it (+-0.3 rad per joint, inside the limits).
+    let home = robot.home().to_vec();
+    let mut seed = 4;
+    let mut around = || -> Vec<f64> {
+        random_q(&robot, &mut seed)
+            .iter()
+            .zip(&home)
+            .zip(robot.limits())
+            .map(|((r, h), l)| {
+                let u = (r - l.lower) / (l.upper - l.lower);
+                (h + 0.6 * (u - 0.5)).clamp(l.lower, l.upper)
+            })
+            .collect()
+    };
+    let mut configs = vec![(home.clone(), home.clone())];
+    for _ in 0..3 {
+        configs.push((around(), around()));
+    }
+    for (qa, qb) in &configs {
+        let r = cell.clearance(qa, qb, &mut ws).expect("valid q");
+        let name = |arm: Arm, i: usize| cell.bodies(arm).bodies()[i].name.as_str();
+        let arms = r.arms.closest.expect("pairs are checked");
+        let env = r.environment.closest.expect("obstacles are checked");
+        let (Counterpart::Body(j), Counterpart::Obstacle(k)) = (arms.other, env.other) else {
+            unreachable!("arm-arm names a body, environment an obstacle")
+        };
+        println!(
+            "clearance: arms {:+.4} m ({} - {}), environment {:+.4} m ({:?} {} - obstacle {k})",
+            r.arms.distance_m,
+            name(Arm::Primary, arms.body),
+            name(Arm::Secondary, j),
+            r.environment.distance_m,
+            env.arm,
+            name(env.arm, env.body),
+        );
+    }
+    let mut g = c.benchmark_group("collision");
+    let mut i = 0;
+    g.bench_function("clearance/panda-wrist-x2", |bench| {
+        bench.iter(|| {
+            i = (i + 1) % configs.len();
+            let (qa, qb) = &configs[i];
+            let r = cell
+                .clearance(black_box(qa), black_box(qb), &mut ws)
+                .expect("valid q");
+            black_box(r.arms.distance_m + r.environment.distance_m)
+        })
+    });
+    g.bench_function("clearance/panda-wrist-x2/home", |bench| {
+        bench.iter(|| {
+            let r = cell
+                .clearance(black_box(&home), black_box(&home), &mut ws)
+                .expect("valid q");
+            black_box(r.arms.distance_m + r.environment.distance_m)
+        })
+    });
+    // FK of both arms alone, for the share of the query that is kinematics.
+    let mut ws_a = robot.workspace();
+    let mut ws_b = robot.workspace();
+    g.bench_function("fk-only/panda-wrist-x2", |bench| {
+        bench.iter(|| {
+            i = (i + 1) % configs.len();
+            let (qa, qb) = &configs[i];
+            robot.forward(black_box(qa), &mut ws_a).expect("valid q");
+            robot.forward(black_box(qb), &mut ws_b).expect("valid q");
+            black_box(ws_a.tip().translation[0] + ws_b.tip().translation[0])
+        })
+    });
+    g.finish();
+}
+
 criterion_group!(
     benches,
     fk_jacobian,
     hessian_gradient,
     manipulability_step,
-    position_ik
+    position_ik,
+    collision
 );
 criterion_main!(benches);

@@ -27,9 +27,21 @@ impl Robot {
     }
 
     /// FK without validation; `q` and `ws` must fit this model.
+    #[inline]
     pub(crate) fn fk_unchecked(&self, q: &[f64], ws: &mut Workspace) {
-        let mut r = nalgebra::Matrix3::<f64>::identity();
-        let mut p = nalgebra::Vector3::<f64>::zeros();
+        self.fk_unchecked_from(&crate::Transform::identity(), q, ws);
+    }
+
+    /// FK without validation starting from `x_from_base` instead of the identity: the frames,
+    /// axes and tip in `ws` come out in frame `x` (the collision cell passes `world_from_base`).
+    pub(crate) fn fk_unchecked_from(
+        &self,
+        x_from_base: &crate::Transform,
+        q: &[f64],
+        ws: &mut Workspace,
+    ) {
+        let mut r = x_from_base.rotation;
+        let mut p = x_from_base.translation;
         for (i, j) in self.joints.iter().enumerate() {
             p += r * j.origin.translation;
             if !j.origin_rot_identity {

@@ -87,6 +87,24 @@ pub enum Error {
         /// What it should be.
         reason: &'static str,
     },
+    /// An index (of a body, an obstacle, a joint) beyond what exists.
+    #[error("{what} index {index} is out of range (there are {len})")]
+    IndexOutOfRange {
+        /// What was indexed.
+        what: &'static str,
+        /// The index given.
+        index: usize,
+        /// How many there are.
+        len: usize,
+    },
+    /// A fixed-capacity list is full (e.g. the obstacles of a collision cell).
+    #[error("too many {what}: at most {capacity}")]
+    CapacityExceeded {
+        /// What overflowed.
+        what: &'static str,
+        /// The capacity.
+        capacity: usize,
+    },
     /// The robot has no instrument wrist, so wrist mode is unavailable.
     #[error("robot has no instrument wrist (joints named instrument_roll/pitch/yaw)")]
     NoWrist,

@@ -7,6 +7,9 @@
 //! manipulability maximisation (27)-(28) (also passive), adaptive IK (4.2, Algorithms 1 and 2,
 //! wrist mode), the configuration search of 4.2.2, position-level IK with restarts, haptic
 //! costs and force cues (21)-(24), instrument decoupling (8) and the control laws (1)-(7).
+//! Collision geometry for a two-arm cell: capsules on the links, the minimum signed distance
+//! between the arms and to obstacles (table, tissue box) with its joint gradient
+//! ([`CellCollision::clearance`], allocation-free).
 //! Equation numbers are the thesis's (`../shared/seed/thesis.txt`).
 //!
 //! What it deliberately is not: it does no I/O (a URDF is parsed from a string the caller
@@ -44,6 +47,7 @@
 #![deny(missing_docs)]
 
 mod chain;
+mod collision;
 mod control;
 mod cost;
 mod error;
@@ -56,6 +60,12 @@ mod robot;
 mod transform;
 mod workspace;
 
+pub use collision::{
+    Arm, ArmBodies, Attachment, Body, BodyKind, Capsule, CellCollision, Clearance, Closest,
+    CollisionWorkspace, Counterpart, DEFAULT_LINK_RADIUS_M, JAW_RADIUS_M, MAX_BODIES, MAX_JOINTS,
+    MAX_OBSTACLES, Obstacle, Proximity, SHAFT_RADIUS_M, SegmentClosest, Separation, WRIST_RADIUS_M,
+    capsule_distance, distance_between_segments,
+};
 pub use control::{BackwardDifference, JointImpedance, JointTargetFilter, VelocityFilter};
 pub use cost::{CostTerms, ForceCue, HapticCost};
 pub use error::{Error, Result};

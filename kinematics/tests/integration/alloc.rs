@@ -4,8 +4,10 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+use nalgebra::Vector3;
 use suture_kinematics::{
-    ActiveSet, AdaptiveIk, HapticCost, JointImpedance, PositionIk, Robot, VelocityIk,
+    ActiveSet, AdaptiveIk, BodyKind, CellCollision, HapticCost, JointImpedance, Obstacle,
+    PositionIk, Robot, Transform, VelocityIk, rot_z,
 };
 
 struct Counting;
@@ -104,6 +106,61 @@ fn a_control_tick_allocates_nothing_after_setup() {
         after - before,
         0,
         "{} allocations in 10 ticks",
+        after - before
+    );
+}
+
+#[test]
+fn collision_clearance_allocates_nothing_after_setup() {
+    // Setup: the facing two-arm cell with the table and the tissue pad.
+    let robot = Robot::builtin("panda-wrist").unwrap();
+    let a = Transform::from_parts(
+        rot_z(std::f64::consts::FRAC_PI_2),
+        Vector3::new(0.0, -0.3, 0.0),
+    );
+    let b = Transform::from_parts(
+        rot_z(-std::f64::consts::FRAC_PI_2),
+        Vector3::new(0.0, 0.3, 0.0),
+    );
+    let mut cell = CellCollision::for_robots(&robot, a, &robot, b).unwrap();
+    cell.add_obstacle(Obstacle::HalfSpace {
+        point: [0.0; 3],
+        normal: [0.0, 0.0, 1.0],
+    })
+    .unwrap();
+    let tissue = cell
+        .add_obstacle(Obstacle::Box {
+            world_from_box: Transform::from_translation(0.0, 0.0, 0.115),
+            half_extents_m: [0.06, 0.04, 0.005],
+        })
+        .unwrap();
+    cell.set_allowed_kinds(BodyKind::Jaw, BodyKind::Jaw, true);
+    let mut ws = cell.workspace();
+    let home = robot.home().to_vec();
+    let mut qa = home.clone();
+    let mut qb = home.clone();
+    let bad = vec![f64::NAN; 10];
+
+    let before = allocations();
+    let mut sum = 0.0;
+    for k in 0..50 {
+        qa[1] = home[1] + 0.01 * k as f64;
+        qb[3] = home[3] - 0.01 * k as f64;
+        let c = cell.clearance(&qa, &qb, &mut ws).unwrap();
+        sum += c.arms.distance_m + c.environment.gradient(suture_kinematics::Arm::Primary)[0];
+        // Policy changes between ticks and errors do not allocate either.
+        cell.set_obstacle_check_kind(BodyKind::Jaw, tissue, k % 2 == 0)
+            .unwrap();
+        let _ = cell.clearance(&bad, &qb, &mut ws);
+        let _ = cell.clearance(&qa[..3], &qb, &mut ws);
+        let _ = cell.set_allowed(99, 0, true);
+    }
+    let after = allocations();
+    assert!(sum.is_finite());
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations in 50 clearance queries",
         after - before
     );
 }

@@ -3,6 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
 mod alloc;
+mod collision;
 mod derivatives;
 mod ik;
 mod reference;
