@@ -90,6 +90,17 @@ const PANDA_HOME: [f64; 7] = [
     std::f64::consts::FRAC_PI_4,
 ];
 
+/// The Panda + instrument's home: the tool tip pointing down as in Franka's ready pose, drawn
+/// back to 15 cm in front of the base and 20 cm up, the arm leaning sideways (flange 6 cm off
+/// the tip's vertical). Found by IK from the ready pose; why not the ready pose itself: with two
+/// arms facing each other 0.6 m apart (the default cell), both flanges of the ready pose sit in
+/// the same place and the wrists' capsules overlap by 90 mm; here the arms are 0.16 m apart,
+/// the tips 8 cm above the default tissue surface, and every planned motion of the default plan
+/// keeps the cell's clearance (`suture_planner::CellClearance`).
+const PANDA_WRIST_HOME: [f64; 10] = [
+    0.042, -1.068, 0.123, -2.345, -0.004, 1.194, 0.832, 0.047, -0.031, 0.138,
+];
+
 /// A UR3 pose with the instrument pointing down in front of the base, elbow up (the best
 /// manipulability of the six UR3 joints among tool-down poses at that height).
 const UR3_HOME: [f64; 6] = [0.0, -1.0, 1.2, -1.9, -std::f64::consts::FRAC_PI_2, 0.0];
@@ -103,7 +114,7 @@ impl Robot {
     pub fn builtin(name: &str) -> Result<Self> {
         let (urdf, tip, arm_home): (&str, &str, &[f64]) = match name {
             "panda" => (PANDA_URDF, "panda_flange", &PANDA_HOME),
-            "panda-wrist" => (PANDA_WRIST_URDF, "tool_tip", &PANDA_HOME),
+            "panda-wrist" => (PANDA_WRIST_URDF, "tool_tip", &PANDA_WRIST_HOME),
             "ur3-wrist" => (UR3_WRIST_URDF, "tool_tip", &UR3_HOME),
             _ => {
                 return Err(Error::UnknownRobot {

@@ -6,7 +6,15 @@
 //!   [`Stitch`]es (insertion and exit points in image cm). [`Plan::default_plan`] gives 10
 //!   equidistant stitches with mirrored exits; edits redistribute, move, add and remove.
 //! - [`validate`]: per-stitch [`Diagnostic`]s with stable snake_case [`Code`]s: geometry
-//!   ([`check_geometry`]) and reachability ([`check_reachability`]).
+//!   ([`check_geometry`]), reachability of the key poses ([`check_reachability`]) and the
+//!   rehearsal ([`rehearse`]: every primitive planned as a run at Go plans it, and checked), so
+//!   a plan that validates is a plan whose every motion can be planned.
+//! - [`CellClearance`]: the capsule model of both arms, the tissue pad and the table, with the
+//!   clearance policy (10 mm between the arms except the instrument tips in the handover and
+//!   knot, 5 mm to the pad and table) that validation, the control loop and teleoperation share.
+//! - [`PlanDistribution`]: random plans drawn as a user makes them on the plan page (incision
+//!   anywhere on the pad, any direction, 1-12 stitches, the page's bite range, the needle
+//!   stand moved), for property tests, held-out evaluation plans and demonstrations.
 //! - [`optimize`]: moves stitches along the incision and turns their bites within bounds to lower
 //!   the arms' summed haptic cost `H` (after Thananjeyan et al., ISMR 2019), reporting
 //!   before/after per stitch.
@@ -37,15 +45,21 @@
 //! ```
 #![deny(missing_docs)]
 
+mod clearance;
 mod error;
 mod geometry;
 mod motion;
 mod optimize;
 mod plan;
 mod reach;
+mod rehearse;
+mod sample;
 mod task;
 mod validate;
 
+pub use clearance::{
+    CellClearance, ClearancePolicy, Contact, OBSTACLE_PAD, OBSTACLE_TABLE, Violation,
+};
 pub use error::{Error, Result};
 pub use geometry::{StitchGeometry, needle_from_grasp, to_isometry, to_transform};
 pub use motion::{ArmsState, MotionPlan, MotionPlanner, MotionSettings, Target};
@@ -58,8 +72,12 @@ pub use reach::{
     CellKinematics, PLAN_LIMIT_MARGIN_RAD, PoseName, PoseReport, ReachSettings, Reachability,
     StitchReach, check_reachability,
 };
+pub use rehearse::{MotionCheck, Rehearsal, rehearse};
+pub use sample::{PlanDistribution, SplitMix};
 pub use task::{
     Activity, Command, Event, EventKind, LogEntry, MetaState, NeedleHolder, Phase, PrimitiveKind,
     Rejected, Status, Task, TaskState, Transition,
 };
-pub use validate::{Code, Diagnostic, MIN_SPACING_CM, Report, check_geometry, validate};
+pub use validate::{
+    Code, Diagnostic, MIN_SPACING_CM, Report, check_geometry, validate, validate_with,
+};

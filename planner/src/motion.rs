@@ -381,6 +381,10 @@ impl MotionPlanner {
         let out_end = insert_end.max(2.0 * std::f64::consts::PI - g.enter_rad + 15f64.to_radians());
         match kind {
             PrimitiveKind::Approach => {
+                // Both arms first go home, the driver first, out of each other's way (the last
+                // knot left them crossed by the previous stitch).
+                self.move_home(&mut b, s);
+                self.move_home(&mut b, p);
                 let grasp = n.stand.to_isometry() * drive;
                 let pre = back(&grasp, c);
                 self.move_to(&mut b, p, &pre, open, kind, stitch)?;
@@ -475,7 +479,8 @@ impl MotionPlanner {
     /// Instrument tie: the secondary's jaw waits above the stitch pointing down; the primary
     /// (holding the needle and thread) winds `knot_loops` loops around it in a horizontal circle
     /// keeping its orientation; the secondary then takes the short tail at the insertion point
-    /// and both pull apart along the bite; both jaws open (the thread is cut).
+    /// and both pull apart along the bite; both jaws open (the thread is cut); both arms go
+    /// home, the secondary first.
     fn knot(&mut self, b: &mut Builder, g: &StitchGeometry, stitch: usize) -> Result<()> {
         let kind = PrimitiveKind::Knot;
         let (p, s) = (self.plan.assignment.driver, self.plan.assignment.receiver);
@@ -528,29 +533,38 @@ impl MotionPlanner {
         b.target(p, "pulled", &p_end);
         self.jaw(b, s, st.jaw_open_rad);
         self.jaw(b, p, st.jaw_open_rad);
+        // Both arms go home, the receiver first: the next stitch starts with the instruments
+        // apart (the tie leaves them crossed).
+        self.move_home(b, s);
+        self.move_home(b, p);
         Ok(())
+    }
+
+    /// A joint-space move of `arm` to home, its jaw closing (one sample when it is there).
+    fn move_home(&self, b: &mut Builder, arm: Arm) {
+        let home = self.cell.robot().home();
+        let from = b.last(arm).to_vec();
+        let max_dq = from
+            .iter()
+            .zip(home)
+            .fold(0.0f64, |m, (a, c)| m.max((a - c).abs()));
+        let jaw0 = b.last_jaw(arm);
+        let n = ((max_dq / self.settings.max_step_rad).ceil() as usize).max(1);
+        let mut q = vec![0.0; home.len()];
+        for k in 1..=n {
+            let s = k as f64 / n as f64;
+            for ((qi, a), c) in q.iter_mut().zip(&from).zip(home) {
+                *qi = a + (c - a) * s;
+            }
+            b.push(arm, &q, jaw0 * (1.0 - s));
+        }
     }
 
     /// Homing: a joint-space move of both arms to home, jaws closed.
     pub fn home(&self, start: &ArmsState) -> MotionPlan {
         let mut b = Builder::new(start);
-        let home = self.cell.robot().home().to_vec();
         for arm in Arm::ALL {
-            let from = b.last(arm).to_vec();
-            let max_dq = from
-                .iter()
-                .zip(&home)
-                .fold(0.0f64, |m, (a, c)| m.max((a - c).abs()));
-            let n = ((max_dq / self.settings.max_step_rad).ceil() as usize).max(1);
-            let jaw0 = b.last_jaw(arm);
-            let mut q = vec![0.0; home.len()];
-            for k in 1..=n {
-                let s = k as f64 / n as f64;
-                for ((qi, a), c) in q.iter_mut().zip(&from).zip(&home) {
-                    *qi = a + (c - a) * s;
-                }
-                b.push(arm, &q, jaw0 * (1.0 - s));
-            }
+            self.move_home(&mut b, arm);
         }
         self.time(None, 0, b)
     }

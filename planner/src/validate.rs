@@ -45,6 +45,13 @@ pub enum Code {
     /// The arm reaches the pose only near its joint limits or a singularity (H above the
     /// threshold).
     HighCost,
+    /// A planned motion leaves the joint limits (or its time does not advance).
+    JointLimit,
+    /// A planned motion is faster than the joint velocity limits.
+    VelocityLimit,
+    /// A planned motion brings the arms closer to each other, or to the tissue pad or table,
+    /// than the cell's clearance.
+    Collision,
 }
 
 impl Code {
@@ -67,6 +74,9 @@ impl Code {
             Code::Unreachable => "unreachable",
             Code::NearSingular => "near_singular",
             Code::HighCost => "high_cost",
+            Code::JointLimit => "joint_limit",
+            Code::VelocityLimit => "velocity_limit",
+            Code::Collision => "collision",
         }
     }
 }
@@ -78,11 +88,16 @@ impl std::fmt::Display for Code {
 }
 
 /// One finding: which stitch (or `None` for the plan as a whole), which field, a stable code
-/// and a readable message.
+/// and a readable message; for a motion that cannot be planned or fails its checks, which
+/// primitive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Diagnostic {
     /// Stitch index, or `None` (JSON `null`) for plan-wide findings.
     pub stitch: Option<usize>,
+    /// The primitive whose planned motion fails (`null` for findings about the plan's
+    /// geometry or key poses).
+    #[serde(default)]
+    pub primitive: Option<crate::task::PrimitiveKind>,
     /// The JSON field concerned, e.g. `insertion_cm` or `tissue.width_cm`.
     pub field: String,
     /// Stable machine-readable code.
@@ -100,9 +115,23 @@ impl Diagnostic {
     ) -> Self {
         Self {
             stitch,
+            primitive: None,
             field: field.into(),
             code,
             message: message.into(),
+        }
+    }
+
+    pub(crate) fn for_primitive(
+        stitch: usize,
+        primitive: crate::task::PrimitiveKind,
+        field: impl Into<String>,
+        code: Code,
+        message: impl Into<String>,
+    ) -> Self {
+        Self {
+            primitive: Some(primitive),
+            ..Self::new(Some(stitch), field, code, message)
         }
     }
 }
@@ -127,19 +156,57 @@ impl Report {
     }
 }
 
-/// Full validation: [`check_geometry`], then (when nothing plan-wide is wrong)
-/// [`crate::check_reachability`] with `settings`.
+/// Full validation with the default motion settings and the default cell clearance
+/// ([`crate::ClearancePolicy`]): see [`validate_with`].
+///
+/// # Errors
+/// As [`validate_with`].
+pub fn validate(plan: &Plan, settings: crate::ReachSettings) -> crate::Result<Report> {
+    validate_with(
+        plan,
+        settings,
+        crate::MotionSettings::default(),
+        Some(crate::ClearancePolicy::default()),
+    )
+}
+
+/// Full validation: [`check_geometry`]; then, when nothing plan-wide is wrong,
+/// [`crate::check_reachability`] of the key poses with `reach`; then the rehearsal
+/// ([`crate::rehearse`]): every primitive of every stitch planned as a run plans it with
+/// `motion`, each motion checked for limits, velocity and, with `clearance`, the cell's
+/// collision clearance ([`crate::CellClearance`]) along its whole joint path. A stitch that
+/// already has a finding gets no rehearsal finding on top.
 ///
 /// # Errors
 /// Kinematics input errors that the geometric checks did not already catch (none known).
-pub fn validate(plan: &Plan, settings: crate::ReachSettings) -> crate::Result<Report> {
+pub fn validate_with(
+    plan: &Plan,
+    reach: crate::ReachSettings,
+    motion: crate::MotionSettings,
+    clearance: Option<crate::ClearancePolicy>,
+) -> crate::Result<Report> {
     let mut diags = check_geometry(plan);
     if diags
         .iter()
         .all(|d| d.stitch.is_some() || d.code == Code::NoStitches)
     {
-        let (reach, _) = crate::check_reachability(plan, settings)?;
-        diags.extend(reach);
+        let (found, cell) = crate::check_reachability(plan, reach)?;
+        diags.extend(found);
+        if cell.is_some() && !diags.iter().any(|d| d.stitch.is_none()) {
+            let mut check = match clearance {
+                Some(policy) => Some(crate::CellClearance::new(plan, policy)?),
+                None => None,
+            };
+            let extra = check.as_mut().map(|c| c as &mut dyn crate::MotionCheck);
+            let rehearsal = crate::rehearse(plan, motion, extra)?;
+            let known: Vec<Option<usize>> = diags.iter().map(|d| d.stitch).collect();
+            diags.extend(
+                rehearsal
+                    .diagnostics
+                    .into_iter()
+                    .filter(|d| !known.contains(&d.stitch)),
+            );
+        }
     }
     Ok(Report::from_diagnostics(diags))
 }
@@ -531,7 +598,7 @@ mod tests {
         let v = serde_json::to_value(&d).unwrap();
         assert_eq!(
             v,
-            serde_json::json!({"stitch": 1, "field": "exit_cm", "code": "too_close", "message": "m"})
+            serde_json::json!({"stitch": 1, "primitive": null, "field": "exit_cm", "code": "too_close", "message": "m"})
         );
         for c in [
             Code::NotFinite,

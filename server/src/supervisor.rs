@@ -49,15 +49,16 @@ use std::sync::Arc;
 use serde::Serialize;
 use suture_lfd::{Registry, TrajectoryModel};
 use suture_planner::{
-    Activity, Arm, ArmsState, Command as TaskCommand, Event, MetaState, MotionPlanner,
-    MotionSettings, Phase, Plan, PrimitiveKind, Rejected, Status, Task, Transition,
+    Activity, Arm, ArmsState, CellClearance, ClearancePolicy, Command as TaskCommand, Event,
+    MetaState, MotionPlanner, MotionSettings, Phase, Plan, PrimitiveKind, Rejected, Status, Task,
+    Transition,
 };
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TaskTransition};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
 use crate::control::{Command, ControlHandle, LoopEvent, Telemetry, Trajectory};
 use crate::recorder::RecorderHandle;
-use crate::sim::{ARMS, Scene, TipImage, WorldCheck};
+use crate::sim::{ARMS, BackendError, RobotBackend, Scene, TipImage, WorldCheck};
 use crate::store::Store;
 
 /// `k` of the (33) blend weight for learned trajectories (w(0) = tanh(k/2) = 0.05).
@@ -181,9 +182,44 @@ pub enum ServerEvent {
     },
 }
 
+/// Builds a robot backend laid out as a plan's cell, calibration and tissue say. The simulator
+/// has one; a backend whose bases cannot move (a real robot) has none, and a plan with another
+/// cell layout is refused.
+#[derive(Clone)]
+pub struct CellBuilder(
+    #[allow(clippy::type_complexity)]
+    pub  Arc<dyn Fn(&Plan) -> Result<Box<dyn RobotBackend>, BackendError> + Send + Sync>,
+);
+
+impl std::fmt::Debug for CellBuilder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("CellBuilder")
+    }
+}
+
+/// Whether two plans lay out the cell differently: robot, bases, calibration (the tissue
+/// surface height is its origin's z) or tissue pad.
+pub fn cell_differs(a: &Plan, b: &Plan) -> bool {
+    a.cell != b.cell || a.calibration != b.calibration || a.tissue != b.tissue
+}
+
+/// The control loop's clearance check for `plan`'s cell (`None`, logged, when it cannot be
+/// built: validation refuses such a plan before it gets here).
+pub fn clearance_for(plan: &Plan) -> Option<Box<CellClearance>> {
+    match CellClearance::new(plan, ClearancePolicy::default()) {
+        Ok(c) => Some(Box::new(c)),
+        Err(e) => {
+            tracing::error!(error = %e, "no clearance model for the cell");
+            None
+        }
+    }
+}
+
 /// What the supervisor needs besides the plan and the loop.
 #[derive(Debug, Clone)]
 pub struct Deps {
+    /// Rebuilds the cell for a plan with another layout (`None`: the cell cannot change).
+    pub cell_builder: Option<CellBuilder>,
     /// The database.
     pub store: Arc<Store>,
     /// The recording thread.
@@ -476,26 +512,78 @@ impl Supervisor {
         }
     }
 
+    fn load_refusal(&self, plan: &Plan, reason: &'static str) -> Refusal {
+        self.refusal(Rejected {
+            expected: self.task.allowed(),
+            got: Event::Load {
+                total_stitches: plan.stitches.len(),
+            },
+            reason,
+        })
+    }
+
+    /// A new backend for `plan` when its cell differs from the running one's (`None` when it
+    /// does not), or the refusal: another robot model, a backend that cannot move its bases,
+    /// an arm under teleoperation.
+    fn rebuilt_cell(&mut self, plan: &Plan) -> Result<Option<Box<dyn RobotBackend>>, Refusal> {
+        if !cell_differs(plan, &self.plan) {
+            return Ok(None);
+        }
+        if plan.cell.robot != self.plan.cell.robot {
+            return Err(self.load_refusal(
+                plan,
+                "the plan's robot model differs from the running cell's: the cell's robot is fixed when the server starts",
+            ));
+        }
+        let Some(builder) = self.deps.cell_builder.clone() else {
+            return Err(self.load_refusal(
+                plan,
+                "this robot cannot move its bases or tissue: the plan's cell, calibration and tissue must match the running cell's",
+            ));
+        };
+        if self.telemetry.borrow().teleop.iter().any(|t| *t) {
+            return Err(self.load_refusal(
+                plan,
+                "teleoperation is active: release both arms before loading a plan with another cell layout",
+            ));
+        }
+        if self.pending.is_some() || self.current.is_some() {
+            return Err(self.load_refusal(
+                plan,
+                "a motion is running: a plan with another cell layout can be loaded only when idle",
+            ));
+        }
+        match (builder.0)(plan) {
+            Ok(b) => Ok(Some(b)),
+            Err(e) => {
+                self.last_error = Some(format!("building the cell for the plan: {e}"));
+                Err(self.load_refusal(plan, "the cell for the plan could not be built"))
+            }
+        }
+    }
+
     fn load(&mut self, plan: Plan) -> Result<Accepted, Refusal> {
         let planner = match MotionPlanner::new(&plan, self.settings) {
             Ok(p) => p,
             Err(e) => {
-                let rejected = Rejected {
-                    expected: self.task.allowed(),
-                    got: Event::Load {
-                        total_stitches: plan.stitches.len(),
-                    },
-                    reason: "the plan's robot model is unknown",
-                };
                 self.last_error = Some(e.to_string());
-                return Err(self.refusal(rejected));
+                return Err(self.load_refusal(&plan, "the plan's robot model is unknown"));
             }
         };
+        let rebuilt = self.rebuilt_cell(&plan)?;
         let transition = self
             .feed(Event::Load {
                 total_stitches: plan.stitches.len(),
             })
             .map_err(|r| self.refusal(r))?;
+        if let Some(backend) = rebuilt {
+            // The loop takes it before any later command (commands run in order), so the next
+            // motion starts at the new cell's home.
+            tracing::info!("the plan lays out the cell differently: rebuilding the cell");
+            self.send(Command::Replace(backend));
+            self.send(Command::SetClearance(clearance_for(&plan)));
+            self.settled = Some(planner.home_state());
+        }
         self.generation += 1;
         self.planner = Some(Box::new(planner));
         let _ = self.events.send(ServerEvent::PlanLoaded {
@@ -858,7 +946,7 @@ impl Supervisor {
                     jaw: settled.jaw,
                 });
             }
-            LoopEvent::TipImaged { .. } => {}
+            LoopEvent::TipImaged { .. } | LoopEvent::CellRebuilt => {}
             _ => self.settled = None,
         }
         match ev {
@@ -921,6 +1009,15 @@ impl Supervisor {
                 if let Some(c) = self.current.take() {
                     self.record_primitive(c.activity, PrimitiveEventKind::Abort);
                 }
+            }
+            LoopEvent::CellRebuilt => tracing::info!("the cell follows the loaded plan"),
+            LoopEvent::CellRefused { why } => {
+                let message = format!(
+                    "the cell was not rebuilt for the loaded plan ({}): load it again when idle",
+                    serde_json::to_string(&why).unwrap_or_default()
+                );
+                tracing::error!(%message);
+                self.last_error = Some(message);
             }
             LoopEvent::Started { .. }
             | LoopEvent::BrakesReleased
@@ -1512,6 +1609,7 @@ mod tests {
         let recordings_dir = dir.path().join("recordings");
         std::fs::create_dir_all(&recordings_dir).unwrap();
         let deps = Deps {
+            cell_builder: None,
             store: Arc::new(Store::open(&dir.path().join("db.sqlite")).unwrap()),
             recorder,
             registry: Arc::new(Registry::open(dir.path().join("models"), None)),

@@ -970,3 +970,77 @@ async fn models_are_listed_and_reloaded_and_plans_optimised() {
             .any(|d| d["stitch"] == 1)
     );
 }
+
+/// [plan-truth] teleop: driving the primary's tip straight at the secondary arm, the session
+/// holds the arm at the cell's clearance (10 mm between the arms): it never gets closer, the
+/// replies say it was held and why, and the clearance part of the force cue pushes back
+/// (towards the primary's side, world -y) harder the closer it gets.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn teleop_into_the_other_arm_stops_at_the_clearance_and_the_cue_pushes_back() {
+    let srv = start(1.0, &[], None);
+    let url = format!(
+        "{}?token={}",
+        srv.url("/teleop").replace("http://", "ws://"),
+        srv.token
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+    let hello = ws_json(ws.next().await.unwrap().unwrap()).unwrap();
+    assert_eq!(hello["type"], "hello");
+    let mut tick = tokio::time::interval(Duration::from_millis(5));
+    let mut closest = f64::INFINITY;
+    let mut held = 0;
+    let mut cues: Vec<(f64, f64)> = Vec::new();
+    // Up to 10 s at 8 cm/s towards the secondary (it stands at world y = +0.3).
+    for _ in 0..2000 {
+        tick.tick().await;
+        let input = json!({"type": "input", "arm": "primary", "linear": [0.0, 0.08, 0.0]});
+        ws.send(WsMessage::Text(input.to_string().into()))
+            .await
+            .unwrap();
+        let m = ws_json(ws.next().await.unwrap().unwrap()).unwrap();
+        assert_eq!(m["type"], "state", "{m}");
+        let c = &m["clearance"];
+        let arms = c["arms_m"].as_f64().unwrap();
+        closest = closest.min(arms);
+        if !c["held"].is_null() {
+            held += 1;
+            assert!(
+                m["ik_error"].as_str().unwrap_or("").contains("clearance"),
+                "{m}"
+            );
+        }
+        let margin = arms - 0.010;
+        if margin < 0.03 {
+            cues.push((margin, c["cue_n"][1].as_f64().unwrap()));
+        }
+        if held > 50 {
+            break;
+        }
+    }
+    eprintln!("closest {:.1} mm, held {held} times", closest * 1e3);
+    assert!(held > 50, "the arm was never held (closest {closest} m)");
+    assert!(
+        closest >= 0.010 - 1e-4,
+        "got inside the clearance: {closest} m"
+    );
+    // The loop saw nothing inside the clearance either: the arm is still engaged, not refused.
+    let (_, d) = srv.get("/robot").await;
+    assert_eq!(d["braked"], false, "{d}");
+    // Inside the cue's range the cue points back (world -y) and grows as the margin shrinks.
+    assert!(cues.len() > 10, "{cues:?}");
+    assert!(cues.iter().all(|(_, y)| *y <= 0.0), "{cues:?}");
+    let far = cues
+        .iter()
+        .filter(|(m, _)| *m > 0.02)
+        .map(|(_, y)| -y)
+        .fold(0.0, f64::max);
+    let near = cues
+        .iter()
+        .filter(|(m, _)| *m < 0.002)
+        .map(|(_, y)| -y)
+        .fold(0.0, f64::max);
+    assert!(
+        near > 1.0 && near > 1.5 * far,
+        "cue near {near} N, far {far} N: {cues:?}"
+    );
+}

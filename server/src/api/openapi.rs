@@ -751,6 +751,7 @@ fn schemas() -> Value {
             "Diagnostic",
             obj(json!({
                 "stitch": opt_int, "field": string, "code": string, "message": string,
+                "primitive": nullable(json!({"type": "string", "enum": suture_planner::PrimitiveKind::ALL.map(suture_planner::PrimitiveKind::as_str)})),
             })),
         ),
         (

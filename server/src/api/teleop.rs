@@ -21,6 +21,15 @@
 //! Each input runs one IK step on this connection's task ([`VelocityIk`] or [`AdaptiveIk`],
 //! with their own [`Workspace`]); the checked joints go to the control loop as
 //! [`Command::Teleop`], which checks them again and holds the arm when input stops for 200 ms.
+//!
+//! Clearance ([`CellClearance`], the same policy as validation and the control loop, with the
+//! instrument tips of the two arms allowed to meet as in a handover): a step that would bring
+//! the arm inside the clearance of the other arm, the table or the tissue pad is held (the arm
+//! stays, the reply's `ik_error` and `clearance.held` say why) unless it moves out of it; the
+//! force cue gains a push away from the other arm that grows linearly from 0 at
+//! [`CLEARANCE_CUE_RANGE_M`] outside the clearance to [`CLEARANCE_CUE_N`] at it (added to
+//! `force_cue`). Each `state` carries `clearance: {arms_m, environment_m, margin_m, held,
+//! cue_n}` (`held`: why the step was held, or null; `cue_n`: the clearance part of the cue).
 
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::Duration;
@@ -34,7 +43,7 @@ use serde_json::{Value, json};
 use suture_kinematics::{
     ActiveSet, AdaptiveIk, HapticCost, Robot, Speed, Transform, VelocityIk, Workspace,
 };
-use suture_planner::{Arm, MetaState};
+use suture_planner::{Arm, CellClearance, ClearancePolicy, Contact, MetaState};
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TeleopInput};
 use tokio::time::Instant;
 
@@ -48,6 +57,12 @@ pub const WATCHDOG: Duration = Duration::from_millis(TELEOP_WATCHDOG_TICKS);
 pub const MAX_LINEAR_M_S: f64 = 0.5;
 /// Largest accepted angular input speed (rad/s).
 pub const MAX_ANGULAR_RAD_S: f64 = 3.0;
+/// Distance margin (m, beyond the cell's clearance) inside which the force cue pushes the arm
+/// away from the other arm or the environment.
+pub const CLEARANCE_CUE_RANGE_M: f64 = 0.03;
+/// The clearance cue's magnitude at the clearance itself (N), growing linearly from 0 at
+/// [`CLEARANCE_CUE_RANGE_M`] outside it.
+pub const CLEARANCE_CUE_N: f64 = 3.0;
 
 /// The IK mode of teleoperation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -153,6 +168,9 @@ struct Session {
     adaptive: Option<AdaptiveIk>,
     nullspace_gain: f64,
     seq: u64,
+    /// The cell's clearance (the plan's cell at session start; a plan with another cell is
+    /// refused while teleoperating).
+    clearance: Option<CellClearance>,
 }
 
 /// Upgrades to a teleoperation session.
@@ -196,6 +214,13 @@ async fn run(st: AppState, mut socket: WebSocket) {
         })
         .collect();
     let adaptive = AdaptiveIk::for_robot(&robot).ok();
+    let clearance = match CellClearance::new(&plan, ClearancePolicy::default()) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            tracing::error!(error = %e, "no clearance model for teleoperation: the loop still checks");
+            None
+        }
+    };
     let mut s = Session {
         st,
         robot,
@@ -203,6 +228,7 @@ async fn run(st: AppState, mut socket: WebSocket) {
         adaptive,
         nullspace_gain: 0.5,
         seq: 0,
+        clearance,
     };
     let hello = json!({
         "type": "hello",
@@ -439,6 +465,7 @@ impl Session {
         let twist = [lv.x, lv.y, lv.z, av.x, av.y, av.z];
         let mut adaptive_report = Value::Null;
         let mut ik_error = Value::Null;
+        let mut clearance_hold = Value::Null;
         if !input.clutch {
             let target = a.target.integrate_twist(&twist, dt);
             let mut q = a.q.clone();
@@ -484,6 +511,37 @@ impl Session {
                     None => Ok(()),
                 },
             };
+            let step = step.map_err(|e| e.to_string()).and_then(|()| {
+                // Held at the clearance: a step into it is refused unless it moves out.
+                let Some(c) = self.clearance.as_mut() else {
+                    return Ok(());
+                };
+                let other = telemetry.arms[1 - k].q().to_vec();
+                let pair = |mine: &[f64]| -> (Vec<f64>, Vec<f64>) {
+                    if k == 0 {
+                        (mine.to_vec(), other.clone())
+                    } else {
+                        (other.clone(), mine.to_vec())
+                    }
+                };
+                let (p1, s1) = pair(&q);
+                let Err(v) = c.check(Contact::Instruments, &p1, &s1) else {
+                    return Ok(());
+                };
+                let after = c.last_margin_m();
+                let message = c.describe(&v);
+                let (p0, s0) = pair(&a.q);
+                let before = match c.check(Contact::Instruments, &p0, &s0) {
+                    Ok(()) => f64::INFINITY,
+                    Err(_) => c.last_margin_m(),
+                };
+                if after > before {
+                    Ok(())
+                } else {
+                    clearance_hold = json!(message);
+                    Err(format!("held at the clearance: {message}"))
+                }
+            });
             match step {
                 Ok(()) => {
                     a.q = q;
@@ -494,7 +552,7 @@ impl Session {
                     if let Ok(t) = robot.forward(&a.q, &mut a.ws) {
                         a.target = *t;
                     }
-                    ik_error = json!(e.to_string());
+                    ik_error = json!(e);
                 }
             }
         }
@@ -528,6 +586,39 @@ impl Session {
             }
             Err(e) => ([0.0; 3], [0.0; 3], json!({"error": e.to_string()})),
         };
+        // The clearance cue: pushes the tip away from the closest body of the other arm (or the
+        // environment) as the arm nears it, from 0 at CLEARANCE_CUE_RANGE_M outside the
+        // clearance to CLEARANCE_CUE_N at it.
+        let mut force = force;
+        let mut clearance_info = Value::Null;
+        let mut cue_n = [0.0; 3];
+        if let Some(c) = self.clearance.as_mut() {
+            let other = telemetry.arms[1 - k].q().to_vec();
+            let (p, s2) = if k == 0 {
+                (a.q.clone(), other)
+            } else {
+                (other, a.q.clone())
+            };
+            let _ = c.check(Contact::Instruments, &p, &s2);
+            let margin = c.last_margin_m();
+            let [arms_m, env_m] = c.last_distances_m();
+            let arms_margin = arms_m - c.policy().arms_m;
+            if arms_margin.is_finite() && arms_margin < CLEARANCE_CUE_RANGE_M {
+                let push = CLEARANCE_CUE_N * (1.0 - arms_margin / CLEARANCE_CUE_RANGE_M).min(1.0);
+                if let Some((_, _, n)) = c.arms_witness(Contact::Instruments) {
+                    // `n` points from the secondary's body to the primary's.
+                    let sign = if k == 0 { 1.0 } else { -1.0 };
+                    for i in 0..3 {
+                        cue_n[i] = sign * push * n[i];
+                        force[i] += cue_n[i];
+                    }
+                }
+            }
+            clearance_info = json!({
+                "arms_m": arms_m, "environment_m": env_m, "margin_m": margin,
+                "held": clearance_hold, "cue_n": cue_n,
+            });
+        }
         let tip_base = a.target;
         let tip_world_p = a.world_from_base * tip_base.translation + a.base_translation;
         let tip_world_r = a.world_from_base * tip_base.rotation;
@@ -568,6 +659,7 @@ impl Session {
             "cost": cost,
             "adaptive": adaptive_report,
             "ik_error": ik_error,
+            "clearance": clearance_info,
             "held": false,
         })
     }

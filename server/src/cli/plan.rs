@@ -1,4 +1,4 @@
-//! `suture plan default|validate|optimize`: suture plan files.
+//! `suture plan default|validate|optimize|random`: suture plan files.
 //!
 //! Exit codes: `validate` exits 0 for a valid plan, 1 for an invalid one, 2 when the file is
 //! not a plan (unreadable, not JSON, wrong shape or version). `default` and `optimize` exit 0,
@@ -9,14 +9,20 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use suture_planner::{OptimizeSettings, Plan, ReachSettings, Report, optimize, validate};
+use suture_planner::{
+    OptimizeSettings, Plan, PlanDistribution, ReachSettings, Report, optimize, validate,
+};
+
+/// Draws before `plan random --valid-only` gives up (per plan asked for).
+const MAX_DRAWS_PER_PLAN: u64 = 200;
 
 /// Plan subcommands.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
     /// Print the default plan (10 stitches along a 10 cm incision) as JSON.
     Default,
-    /// Check a plan: geometry, then reachability of every stitch for its arms.
+    /// Check a plan: geometry, reachability of every stitch's key poses, then every primitive
+    /// of every stitch planned as a run at Go plans it (limits, velocity, clearance).
     Validate {
         /// Plan file (JSON).
         file: PathBuf,
@@ -32,6 +38,24 @@ pub enum Command {
         /// Print one JSON object `{"plan", "costs", "before_total", "after_total"}` instead.
         #[arg(long)]
         json: bool,
+    },
+    /// Draw random plans the way a user makes them on the plan page (incision anywhere on the
+    /// pad, any direction, 1-12 stitches, the page's bite range, the needle stand moved by up
+    /// to 1 cm / 15 degrees) into `OUT/plan-<seed>-<i>.json`, each with its validation report
+    /// beside it (`.report.json`); prints one line per plan.
+    Random {
+        /// Plans to draw.
+        #[arg(long, default_value_t = 10)]
+        count: usize,
+        /// Seed of the first draw (plan i uses seed + i).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep drawing until `count` plans validate, and write only those.
+        #[arg(long)]
+        valid_only: bool,
     },
 }
 
@@ -63,6 +87,47 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             } else {
                 ExitCode::from(1)
             })
+        }
+        Command::Random {
+            count,
+            seed,
+            out: dir,
+            valid_only,
+        } => {
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            let dist = PlanDistribution::default();
+            let mut written = 0;
+            let mut k = 0u64;
+            while written < count {
+                if valid_only && k >= MAX_DRAWS_PER_PLAN * count.max(1) as u64 {
+                    anyhow::bail!("only {written} of {count} drawn plans validated in {k} draws");
+                }
+                let s = seed.wrapping_add(k);
+                k += 1;
+                let plan = dist.draw(s);
+                let report =
+                    validate(&plan, ReachSettings::default()).context("validating the plan")?;
+                if valid_only && !report.valid {
+                    continue;
+                }
+                let path = dir.join(format!("plan-{s}.json"));
+                write_atomically(&path, &plan.to_json_pretty()?)?;
+                write_atomically(
+                    &dir.join(format!("plan-{s}.report.json")),
+                    &serde_json::to_string_pretty(&report)?,
+                )?;
+                let codes: Vec<&str> = report.diagnostics.iter().map(|d| d.code.as_str()).collect();
+                writeln!(
+                    out,
+                    "{}\t{}\t{} stitches\t{}",
+                    path.display(),
+                    if report.valid { "valid" } else { "invalid" },
+                    plan.stitches.len(),
+                    codes.join(",")
+                )?;
+                written += 1;
+            }
+            Ok(ExitCode::SUCCESS)
         }
         Command::Optimize { file, json } => {
             let plan = read_plan(&file)?;
@@ -97,6 +162,14 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Writes `text` to `path` through a `.part` file renamed when complete.
+fn write_atomically(path: &Path, text: &str) -> anyhow::Result<()> {
+    let part = path.with_extension("part");
+    std::fs::write(&part, text).with_context(|| format!("writing {}", part.display()))?;
+    std::fs::rename(&part, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
 }
 
 fn print_report(

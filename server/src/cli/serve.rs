@@ -173,6 +173,11 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
     };
     let (handle, outputs, control_thread) =
         control::spawn(Box::new(sim), cfg).context("starting the control thread")?;
+    // Every commanded target is checked against the cell's clearance.
+    handle
+        .send(Command::SetClearance(supervisor::clearance_for(&plan)))
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .context("setting the cell's clearance")?;
     // The first frame: read once, before anything moves.
     let first = outputs
         .telemetry
@@ -209,6 +214,10 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         tel_rx.clone(),
         ev_rx,
         supervisor::Deps {
+            cell_builder: Some(supervisor::CellBuilder(Arc::new(|plan: &Plan| {
+                SimCell::new(plan, SimParams::default())
+                    .map(|c| Box::new(c) as Box<dyn crate::sim::RobotBackend>)
+            }))),
             store: store.clone(),
             recorder: recorder.clone(),
             registry: registry.clone(),

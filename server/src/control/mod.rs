@@ -47,6 +47,8 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use suture_lfd::blend::{blend, blend_weight, joint_distance};
 
+use suture_planner::{CellClearance, Contact};
+
 use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend, Scene, TipImage, WorldCheck, WorldState};
 
 /// Real ticks (1 ms) without a teleop target after which the arm is held: 200 ms.
@@ -92,6 +94,15 @@ pub enum Command {
     LoadNeedle(Scene),
     /// Image the needle tip now; answered by [`LoopEvent::TipImaged`].
     ImageTip,
+    /// Check every commanded target of both arms against this cell clearance from now on
+    /// (`None`: no clearance check). A target that violates it is refused like a joint-limit
+    /// violation ([`FailReason::Clearance`]).
+    SetClearance(Option<Box<CellClearance>>),
+    /// Replace the robot backend with one built for a new plan's cell (bases, tissue):
+    /// honoured only while nothing executes and no arm is teleoperated, answered by
+    /// [`LoopEvent::CellRebuilt`] or [`LoopEvent::CellRefused`]. The new backend must have the
+    /// same robot model (joint count); it takes over the loop's brake state.
+    Replace(Box<dyn RobotBackend>),
     /// End the loop.
     Shutdown,
 }
@@ -117,6 +128,12 @@ pub enum FailReason {
     },
     /// The arms did not settle at the end within the timeout.
     SettleTimeout,
+    /// A target that brings the arms closer to each other (or to the table or tissue pad)
+    /// than the cell's clearance.
+    Clearance {
+        /// Arm index of the first body of the closest pair.
+        arm: usize,
+    },
     /// The brakes are engaged (e-stop).
     Braked,
     /// Another trajectory is running.
@@ -181,6 +198,14 @@ pub enum LoopEvent {
     },
     /// The brakes were released.
     BrakesReleased,
+    /// [`Command::Replace`] took effect: the cell now has the new layout, arms where the new
+    /// backend put them (home, for the simulator).
+    CellRebuilt,
+    /// [`Command::Replace`] was refused (busy, teleoperated, or another robot model).
+    CellRefused {
+        /// Why.
+        why: FailReason,
+    },
     /// Teleoperation of an arm started (its first accepted target).
     TeleopEngaged {
         /// Arm index.
@@ -246,6 +271,8 @@ pub struct Telemetry {
     pub progress: f64,
     /// Whether it is held (paused).
     pub held: bool,
+    /// Per arm, whether teleoperation drives it now.
+    pub teleop: [bool; ARMS],
     /// The simulated world, when the backend has one.
     pub world: Option<WorldState>,
     /// Per arm, manipulability, cost and force cue: filled in by the telemetry bridge at stream
@@ -407,6 +434,7 @@ struct Loop {
     held: bool,
     braked: bool,
     teleop: [Option<TeleopArm>; ARMS],
+    clearance: Option<Box<CellClearance>>,
     ref_target: [[f64; MAX_DOF]; ARMS],
     lfd_target: [f64; MAX_DOF],
     target: [[f64; MAX_DOF]; ARMS],
@@ -460,6 +488,7 @@ fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, 
         held: false,
         braked: false,
         teleop: [None; ARMS],
+        clearance: None,
         ref_target: [[0.0; MAX_DOF]; ARMS],
         lfd_target: [0.0; MAX_DOF],
         target: [[0.0; MAX_DOF]; ARMS],
@@ -628,6 +657,7 @@ impl Loop {
             executing,
             progress,
             held: self.held,
+            teleop: [self.teleop[0].is_some(), self.teleop[1].is_some()],
             world: self.backend.world().copied(),
             cues: [ArmCues::NONE; ARMS],
         };
@@ -709,6 +739,28 @@ impl Loop {
                 let image = self.backend.image_tip();
                 self.emit(LoopEvent::TipImaged { image });
             }
+            Command::SetClearance(c) => self.clearance = c,
+            Command::Replace(mut backend) => {
+                let why = if self.exec.is_some() || self.teleop.iter().any(Option::is_some) {
+                    Some(FailReason::Busy)
+                } else if backend.robot().dof() != self.backend.robot().dof() {
+                    Some(FailReason::Backend)
+                } else {
+                    None
+                };
+                if let Some(why) = why {
+                    self.emit(LoopEvent::CellRefused { why });
+                    return;
+                }
+                backend.set_brakes(self.braked);
+                for a in 0..ARMS {
+                    backend.hold(a);
+                }
+                // The old backend is freed here: a rare command, not a tick's work.
+                self.backend = backend;
+                self.held = false;
+                self.emit(LoopEvent::CellRebuilt);
+            }
             Command::Shutdown => self.shutdown = true,
         }
     }
@@ -766,6 +818,37 @@ impl Loop {
             }
             if robot.check_velocity(&self.dq[..n]).is_err() {
                 return refuse(self, FailReason::VelocityLimit { arm });
+            }
+        }
+        if let Some(c) = self.clearance.as_mut() {
+            let other = 1 - arm;
+            let q_other = match self.teleop[other] {
+                Some(t) => t.q,
+                None => self.backend.state(other).q,
+            };
+            let (p, s) = if arm == 0 {
+                (&q[..n], &q_other[..n])
+            } else {
+                (&q_other[..n], &q[..n])
+            };
+            // Teleoperation may bring the instrument tips together (handover, knot). A target
+            // inside the clearance is refused unless it moves out of it (an arm that is inside
+            // can always back away).
+            if c.check(Contact::Instruments, p, s).is_err() {
+                let after = c.last_margin_m();
+                let q_prev = self.teleop[arm].map_or(self.backend.state(arm).q, |t| t.q);
+                let (p0, s0) = if arm == 0 {
+                    (&q_prev[..n], &q_other[..n])
+                } else {
+                    (&q_other[..n], &q_prev[..n])
+                };
+                let before = match c.check(Contact::Instruments, p0, s0) {
+                    Ok(()) => f64::INFINITY,
+                    Err(_) => c.last_margin_m(),
+                };
+                if after.is_nan() || after <= before {
+                    return refuse(self, FailReason::Clearance { arm });
+                }
             }
         }
         if self.backend.set_target(arm, &q[..n], jaw).is_err() {
@@ -880,6 +963,17 @@ impl Loop {
             if robot.check_velocity(&self.dq[..n]).is_err() {
                 return Some(FailReason::VelocityLimit { arm: a });
             }
+        }
+        if let Some(c) = self.clearance.as_mut()
+            && let Err(v) = c.check(
+                exec.trajectory.contact,
+                &self.target[0][..n],
+                &self.target[1][..n],
+            )
+        {
+            return Some(FailReason::Clearance {
+                arm: usize::from(v.arm == suture_planner::Arm::Secondary),
+            });
         }
         for a in 0..ARMS {
             if self
@@ -1115,6 +1209,72 @@ mod tests {
         for (i, (a, b)) in t.arms[0].q().iter().zip(end).enumerate() {
             assert!((a - b).abs() < 6e-3, "joint {i}: {a} vs {b}");
         }
+        h.send(Command::Shutdown).unwrap();
+        join.join().unwrap();
+    }
+
+    /// [plan-truth] the loop's safety layer: a trajectory that drives the primary through the
+    /// secondary is abandoned at the first target inside the clearance, before it reaches the
+    /// robot; the arm stops short of the collision (checked with the same capsule model,
+    /// independently of the loop, on the arm's measured joints).
+    #[test]
+    fn a_trajectory_into_the_other_arm_is_stopped_at_the_clearance() {
+        let (h, out, join) = start(5.0);
+        let plan = Plan::default_plan();
+        let policy = suture_planner::ClearancePolicy::default();
+        let guard = suture_planner::CellClearance::new(&plan, policy).unwrap();
+        h.send(Command::SetClearance(Some(Box::new(guard))))
+            .unwrap();
+        let robot = h.robot.clone();
+        let home = robot.home().to_vec();
+        let mut into = home.clone();
+        into[0] = 0.0;
+        into[1] = 1.2;
+        into[3] = -0.3;
+        let mut check = suture_planner::CellClearance::new(&plan, policy).unwrap();
+        assert!(
+            check.check(Contact::None, &into, &home).is_err(),
+            "the end collides"
+        );
+        let traj = Trajectory::new(
+            robot.dof(),
+            vec![0.0, 4.0],
+            [
+                [home.clone(), into.clone()].concat(),
+                [home.clone(), home.clone()].concat(),
+            ],
+            [vec![0.0, 0.0], vec![0.0, 0.0]],
+        );
+        traj.validate(&robot).unwrap();
+        h.send(Command::Execute {
+            id: 3,
+            trajectory: Box::new(traj),
+        })
+        .unwrap();
+        let ev = wait_event(&out, |e| {
+            matches!(
+                e,
+                LoopEvent::Completed { .. } | LoopEvent::Failed { .. } | LoopEvent::Refused { .. }
+            )
+        });
+        assert!(
+            matches!(
+                ev,
+                LoopEvent::Failed {
+                    id: 3,
+                    why: FailReason::Clearance { .. }
+                }
+            ),
+            "{ev:?}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+        let t = latest(&out);
+        let q = t.arms[0].q().to_vec();
+        check
+            .check(Contact::None, &q, t.arms[1].q())
+            .unwrap_or_else(|v| panic!("the arm went into the clearance: {}", check.describe(&v)));
+        let moved = (q[1] - home[1]).abs();
+        assert!(moved > 0.1, "it moved before being stopped ({moved} rad)");
         h.send(Command::Shutdown).unwrap();
         join.join().unwrap();
     }
@@ -1420,6 +1580,12 @@ mod alloc_tests {
             ..ControlConfig::default()
         };
         let (h, out, mut lp) = build(Box::new(sim), cfg);
+        // Every target also passes the cell's clearance check.
+        h.send(Command::SetClearance(Some(Box::new(
+            suture_planner::CellClearance::new(&plan, suture_planner::ClearancePolicy::default())
+                .unwrap(),
+        ))))
+        .unwrap();
         let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
         let home = mp.home_state();
         let a = mp.plan(PrimitiveKind::Approach, 0, &home).unwrap();
@@ -1454,6 +1620,10 @@ mod alloc_tests {
             while out.retired.try_recv().is_ok() {}
         }
         assert_eq!(allocated, 0, "{allocated} allocations in {ticks} ticks");
+        assert!(
+            lp.clearance.is_some(),
+            "the clearance check ran in those ticks"
+        );
         let w = lp.backend.world().unwrap();
         assert_eq!(w.check.holder, Some(0), "the grasp attached the needle");
         assert!(ticks > 20, "{ticks}");

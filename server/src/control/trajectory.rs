@@ -8,7 +8,7 @@
 //! `w = -1 + 2 / (1 + exp(-k exp(d)))`, `d = ||q_current - q_ref(t)||`.
 
 use suture_kinematics::Robot;
-use suture_planner::{Arm, MotionPlan};
+use suture_planner::{Arm, Contact, MotionPlan};
 
 use crate::sim::{ARMS, MAX_DOF};
 
@@ -96,17 +96,21 @@ pub struct Trajectory {
     pub lfd: [Option<Vec<f64>>; ARMS],
     /// `k` of (33).
     pub blend_k: f64,
+    /// Which contacts between the arms this motion allows (the loop's clearance check).
+    pub contact: Contact,
 }
 
 impl Trajectory {
-    /// From the planner's motion plan.
+    /// From the planner's motion plan (its primitive's contact set).
     pub fn from_motion_plan(plan: &MotionPlan) -> Self {
-        Self::new(
+        let mut t = Self::new(
             plan.dof,
             plan.t_s.clone(),
             [plan.primary_q.clone(), plan.secondary_q.clone()],
             [plan.primary_jaw.clone(), plan.secondary_jaw.clone()],
-        )
+        );
+        t.contact = plan.primitive.map_or(Contact::None, Contact::for_primitive);
+        t
     }
 
     /// A reference-only trajectory.
@@ -118,6 +122,7 @@ impl Trajectory {
             jaw,
             lfd: [None, None],
             blend_k: 0.0,
+            contact: Contact::None,
         }
     }
 
@@ -176,7 +181,9 @@ impl Trajectory {
         let d = self.dof;
         let n = self.len();
         if n < 2 || !(max_dt_s > 0.0 && max_dt_s.is_finite()) {
-            return Self::new(d, self.t_s.clone(), self.q.clone(), self.jaw.clone());
+            let mut t = Self::new(d, self.t_s.clone(), self.q.clone(), self.jaw.clone());
+            t.contact = self.contact;
+            return t;
         }
         let mut t_s = vec![self.t_s[0]];
         let mut q: [Vec<f64>; ARMS] = std::array::from_fn(|a| self.q_at(a, 0).to_vec());
@@ -195,7 +202,9 @@ impl Trajectory {
                 }
             }
         }
-        Self::new(d, t_s, q, jaw)
+        let mut t = Self::new(d, t_s, q, jaw);
+        t.contact = self.contact;
+        t
     }
 
     /// Stretches time by `factor` (> 1 slows every joint of the reference and the learned

@@ -254,7 +254,6 @@ pub struct SimCell {
     params: SimParams,
     arms: [SimArm; ARMS],
     coupling: InstrumentCoupling,
-    surface_z_m: f64,
     brakes: bool,
     tau_jd: [f64; MAX_DOF],
     noise: u64,
@@ -301,7 +300,6 @@ impl SimCell {
             params,
             arms,
             coupling: InstrumentCoupling::default(),
-            surface_z_m: plan.calibration.surface_z_m(),
             brakes: false,
             tau_jd: [0.0; MAX_DOF],
             noise: 0x9E37_79B9_7F4A_7C15,
@@ -459,6 +457,9 @@ impl RobotBackend for SimCell {
             *v = self.noise();
         }
         let p = &self.params;
+        // The tissue surface has one source of truth, the world's (the plan's calibration,
+        // updated with each scene).
+        let surface_z_m = self.world.surface_z_m();
         for (k, a) in self.arms.iter_mut().enumerate() {
             let q = &a.state.q[..n];
             self.robot.jacobian(q, &mut a.ws)?;
@@ -473,7 +474,7 @@ impl RobotBackend for SimCell {
             a.state.flange = PoseXyzw::from_isometry(&(a.world_from_base * iso(&flange)));
             // Tissue contact: a spring pushing the tip up out of the surface.
             let z = world_from_tip.translation.vector.z;
-            let pen = self.surface_z_m - z;
+            let pen = surface_z_m - z;
             let mut f_world = Vector6::zeros();
             if pen > 0.0 {
                 f_world[2] = p.tissue_stiffness_n_m * pen;
@@ -566,7 +567,9 @@ mod tests {
         assert!(sim.set_target(0, &bad, 0.0).is_err());
         // The wrist motors follow (8).
         let m = InstrumentCoupling::default().motors(&[q[7], q[8], q[9]]);
-        assert_eq!(s.tool_motors, m);
+        for (a, b) in s.tool_motors.iter().zip(&m) {
+            assert!((a - b).abs() < 1e-12, "{:?} vs {m:?}", s.tool_motors);
+        }
     }
 
     #[test]

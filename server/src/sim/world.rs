@@ -246,6 +246,11 @@ impl World {
         self.tissue = scene.tissue;
     }
 
+    /// Height of the tissue surface (world z, m): the calibration origin's z.
+    pub fn surface_z_m(&self) -> f64 {
+        self.surface_z_m
+    }
+
     /// The state for telemetry.
     pub fn state(&self) -> &WorldState {
         &self.state

@@ -5,13 +5,15 @@
 //! come from a learned model (not the geometric fallback) and succeed in the sim's own world
 //! checks; the run's recording must export again.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
+
+use crate::util::{Server, run, suture_bin};
 
 /// Sessions of demonstrations, stitches per session and per run, CNMP iterations: small enough
 /// for `make test`, large enough that the models run a plan.
@@ -20,103 +22,6 @@ const STITCHES: usize = 3;
 const ITERATIONS: usize = 3000;
 
 const PAIRS: [(&str, &str); 9] = suture_tests::PRIMITIVE_ARMS;
-
-/// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
-/// test. `cargo test --workspace` (make test) builds it in the same invocation; a bare `cargo
-/// test -p suture-tests` does not, and would run whatever binary the last build left there.
-fn suture_bin() -> PathBuf {
-    if let Some(p) = std::env::var_os("SUTURE_BIN") {
-        return p.into();
-    }
-    let exe = std::env::current_exe().unwrap();
-    // target/<profile>/deps/e2e-<hash>
-    let bin = exe
-        .parent()
-        .and_then(Path::parent)
-        .map(|d| d.join("suture"))
-        .unwrap();
-    assert!(
-        bin.is_file(),
-        "{} is missing: run this through `cargo test --workspace --features suture-server/torch,suture-lfd/torch,suture-tests/torch` (make test), or set SUTURE_BIN",
-        bin.display()
-    );
-    bin
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(suture_bin()).args(args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "suture {args:?}: exit {:?}\nstdout: {}\nstderr: {}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-struct Server {
-    child: Child,
-    base: String,
-    token: String,
-    http: reqwest::Client,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Server {
-    fn start(data: &Path, models: &Path) -> Self {
-        let mut cmd = Command::new(suture_bin());
-        cmd.args(["serve", "--addr", "127.0.0.1:0", "--sim-speed", "50"])
-            .arg("--data-dir")
-            .arg(data)
-            .arg("--models")
-            .arg(models)
-            .env_remove("SUTURE_TOKEN")
-            .env("RUST_LOG", "warn")
-            .stderr(Stdio::inherit());
-        let s = suture_tests::spawn_server(cmd).unwrap();
-        Self {
-            child: s.child,
-            base: s.base,
-            token: s.token,
-            http: reqwest::Client::new(),
-        }
-    }
-
-    fn url(&self, path: &str) -> String {
-        format!("{}/api/v1{path}", self.base)
-    }
-
-    async fn call(
-        &self,
-        method: reqwest::Method,
-        path: &str,
-        body: Option<&Value>,
-    ) -> (u16, Value) {
-        let mut req = self
-            .http
-            .request(method, self.url(path))
-            .bearer_auth(&self.token);
-        if let Some(b) = body {
-            req = req.json(b);
-        }
-        let r = req.send().await.unwrap();
-        let s = r.status().as_u16();
-        (s, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn get(&self, path: &str) -> Value {
-        let (s, v) = self.call(reqwest::Method::GET, path, None).await;
-        assert_eq!(s, 200, "GET {path}: {v}");
-        v
-    }
-}
 
 /// Trains the CNMPs two at a time (the machine of `make test` has two cores).
 fn train_all(export: &Path, models: &Path) {
@@ -205,7 +110,7 @@ async fn demonstrations_train_models_that_run_a_whole_plan() {
 
     // 4. A server with those models runs the first STITCHES stitches of the default plan.
     let data = tmp.join("data");
-    let srv = Server::start(&data, &models);
+    let srv = Server::start(&data, &models, 50.0);
     let listed = srv.get("/models").await;
     let available: Vec<String> = listed["models"]
         .as_array()

@@ -2,3 +2,5 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod learned_run;
+mod plan_truth;
+mod util;

@@ -57,6 +57,8 @@ export const ARMS: ArmName[] = ["primary", "secondary"];
 /** One validation finding (planner/src/validate.rs). */
 export interface Diagnostic {
   stitch: number | null;
+  /** The primitive whose planned motion fails (null for geometry and key-pose findings). */
+  primitive?: string | null;
   field: string;
   code: string;
   message: string;

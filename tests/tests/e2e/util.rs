@@ -1,0 +1,112 @@
+//! What the e2e tests share: the binary under test, running it, and a started server.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+
+use serde_json::Value;
+
+/// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
+/// test. `cargo test --workspace` (make test) builds it in the same invocation; a bare `cargo
+/// test -p suture-tests` does not, and would run whatever binary the last build left there.
+pub fn suture_bin() -> PathBuf {
+    if let Some(p) = std::env::var_os("SUTURE_BIN") {
+        return p.into();
+    }
+    let exe = std::env::current_exe().unwrap();
+    // target/<profile>/deps/e2e-<hash>
+    let bin = exe
+        .parent()
+        .and_then(Path::parent)
+        .map(|d| d.join("suture"))
+        .unwrap();
+    assert!(
+        bin.is_file(),
+        "{} is missing: run this through `cargo test --workspace --features suture-server/torch,suture-lfd/torch,suture-tests/torch` (make test), or set SUTURE_BIN",
+        bin.display()
+    );
+    bin
+}
+
+/// Runs `suture ARGS` and asserts it succeeded.
+pub fn run(args: &[&str]) -> Output {
+    let out = Command::new(suture_bin()).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "suture {args:?}: exit {:?}\nstdout: {}\nstderr: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A started `suture serve` (killed on drop) and an HTTP client for it.
+pub struct Server {
+    child: Child,
+    /// `http://HOST:PORT`.
+    pub base: String,
+    /// The API token.
+    pub token: String,
+    http: reqwest::Client,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Server {
+    /// `suture serve --addr 127.0.0.1:0 --sim-speed SPEED --data-dir DATA --models MODELS`.
+    pub fn start(data: &Path, models: &Path, sim_speed: f64) -> Self {
+        let mut cmd = Command::new(suture_bin());
+        cmd.args(["serve", "--addr", "127.0.0.1:0", "--sim-speed"])
+            .arg(sim_speed.to_string())
+            .arg("--data-dir")
+            .arg(data)
+            .arg("--models")
+            .arg(models)
+            .env_remove("SUTURE_TOKEN")
+            .env("RUST_LOG", "warn")
+            .stderr(Stdio::inherit());
+        let s = suture_tests::spawn_server(cmd).unwrap();
+        Self {
+            child: s.child,
+            base: s.base,
+            token: s.token,
+            http: reqwest::Client::new(),
+        }
+    }
+
+    /// `BASE/api/v1PATH`.
+    pub fn url(&self, path: &str) -> String {
+        format!("{}/api/v1{path}", self.base)
+    }
+
+    /// One request; the status and the JSON body (`null` when there is none).
+    pub async fn call(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<&Value>,
+    ) -> (u16, Value) {
+        let mut req = self
+            .http
+            .request(method, self.url(path))
+            .bearer_auth(&self.token);
+        if let Some(b) = body {
+            req = req.json(b);
+        }
+        let r = req.send().await.unwrap();
+        let s = r.status().as_u16();
+        (s, r.json().await.unwrap_or(Value::Null))
+    }
+
+    /// `GET path`, asserting 200.
+    pub async fn get(&self, path: &str) -> Value {
+        let (s, v) = self.call(reqwest::Method::GET, path, None).await;
+        assert_eq!(s, 200, "GET {path}: {v}");
+        v
+    }
+}
