@@ -304,11 +304,13 @@ fn pad_box(plan: &Plan) -> Obstacle {
     let h = plan.tissue.height_cm;
     let t_m = plan.tissue.thickness_mm * 1e-3;
     let centre = plan.calibration.image_to_world([w / 2.0, h / 2.0]);
-    let x = plan.calibration.image_dir_to_world([1.0, 0.0]);
-    let y = plan.calibration.image_dir_to_world([0.0, -1.0]);
-    let z = x.cross(&y);
-    // Unit vectors: the calibration only turns the image axes about the vertical.
-    let rotation = nalgebra::Matrix3::from_columns(&[x, y, z]);
+    // The pad's axes: image x and image "up" (-y) on the surface, the normal up: the
+    // calibration's turn about the vertical.
+    let rotation = *nalgebra::Rotation3::from_axis_angle(
+        &nalgebra::Vector3::z_axis(),
+        plan.calibration.yaw_rad,
+    )
+    .matrix();
     let world_from_box = Transform::from_parts(
         rotation,
         nalgebra::Vector3::new(centre.x, centre.y, centre.z - t_m / 2.0),
@@ -387,6 +389,33 @@ mod tests {
                     worst * 1e3
                 );
                 state = MotionPlanner::end_state(&m);
+            }
+        }
+    }
+
+    /// The pad follows the calibration's turn: its box is built for any yaw, and a point just
+    /// above the pad's far corner is outside it while one just below is inside.
+    #[test]
+    fn the_pad_box_turns_with_the_calibration() {
+        let mut plan = Plan::default_plan();
+        for yaw in [0.0, 0.4, -1.2, 3.0] {
+            plan.calibration.yaw_rad = yaw;
+            CellClearance::new(&plan, ClearancePolicy::default()).unwrap();
+            let Obstacle::Box {
+                world_from_box,
+                half_extents_m,
+            } = pad_box(&plan)
+            else {
+                panic!("a box");
+            };
+            let corner = plan
+                .calibration
+                .image_to_world([plan.tissue.width_cm - 0.01, plan.tissue.height_cm - 0.01]);
+            for (dz, inside) in [(0.001, false), (-0.001, true)] {
+                let p = nalgebra::Vector3::new(corner.x, corner.y, corner.z + dz);
+                let local = world_from_box.rotation.transpose() * (p - world_from_box.translation);
+                let is_in = (0..3).all(|i| local[i].abs() <= half_extents_m[i]);
+                assert_eq!(is_in, inside, "yaw {yaw} dz {dz}: {local:?}");
             }
         }
     }
