@@ -43,13 +43,16 @@ def main():
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--sim-speed", type=float, default=200)
+    ap.add_argument("--bite-max", type=float, default=3.0,
+                    help="largest bite each side (cm): the page allows 3, the needle spans 0.85")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     plans_dir = os.path.join(a.out, "plans")
     os.makedirs(a.out, exist_ok=True)
     t0 = time.time()
     subprocess.run([a.suture, "plan", "random", "--count", str(a.count), "--seed", str(a.seed),
-                    "--out", plans_dir], check=True, stdout=subprocess.DEVNULL)
+                    "--bite-max", str(a.bite_max), "--out", plans_dir],
+                   check=True, stdout=subprocess.DEVNULL)
     draw_s = time.time() - t0
     valid, reasons, stitch_counts = [], collections.Counter(), collections.Counter()
     for f in sorted(glob.glob(os.path.join(plans_dir, "plan-*.report.json"))):
@@ -61,7 +64,8 @@ def main():
             for code in sorted({d["code"] + (f" ({d['primitive']})" if d.get("primitive") else "")
                                 for d in report["diagnostics"]}):
                 reasons[code] += 1
-    lines = [f"## {a.count} random plans (seed {a.seed}); drawing + validating took {draw_s:.1f} s",
+    lines = [f"## {a.count} random plans (seed {a.seed}, bites up to {a.bite_max} cm); "
+             f"drawing + validating took {draw_s:.1f} s",
              "", f"validate: {len(valid)}/{a.count} ({100 * len(valid) / a.count:.0f} %)", "",
              "| reason (plans with at least one finding of it) | plans |", "|---|---|"]
     lines += [f"| {r} | {n} |" for r, n in reasons.most_common()]

@@ -56,6 +56,9 @@ pub enum Command {
         /// Keep drawing until `count` plans validate, and write only those.
         #[arg(long)]
         valid_only: bool,
+        /// Largest bite each side (cm; the plan page allows 3, the default needle spans 0.85).
+        #[arg(long, default_value_t = 3.0, value_name = "CM")]
+        bite_max: f64,
     },
 }
 
@@ -93,9 +96,14 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             seed,
             out: dir,
             valid_only,
+            bite_max,
         } => {
+            let mut dist = PlanDistribution::default();
+            if bite_max.is_nan() || bite_max.is_infinite() || bite_max <= dist.bite_cm.0 {
+                anyhow::bail!("--bite-max must be a number above {} cm", dist.bite_cm.0);
+            }
+            dist.bite_cm.1 = bite_max;
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-            let dist = PlanDistribution::default();
             let mut written = 0;
             let mut k = 0u64;
             while written < count {
