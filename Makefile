@@ -25,8 +25,19 @@ TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch,suture-tests/t
 # Python mcap/mcap-ros2-support/pyarrow/numpy for the recordings interop tests (skipped when unset).
 RECORDINGS_VENV := $(SUTURE_CACHE)/venv-recordings
 export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
+# LeRobot's standalone dataset loader/writer (`lerobot-dataset`, module `ledataset`, codebase v3.0)
+# for the LeRobot interop tests and the export benchmark (skipped when SUTURE_LEROBOT_PYTHON is
+# unset). It reuses the torch venv's torch through a .pth file (no second 5 GB torch, and the torch
+# venv itself is left as it is) and adds torchvision and lerobot-dataset's own pins beside it,
+# plus mcap / mcap-ros2-support, so the checks read our recordings independently of our reader.
+LEROBOT_DATASET_VERSION := 0.4.4
+TORCHVISION_VERSION := 0.28.0
+LEROBOT_VENV := $(SUTURE_CACHE)/venv-lerobot
+LEROBOT_PIP := lerobot-dataset==$(LEROBOT_DATASET_VERSION) torchvision==$(TORCHVISION_VERSION) mcap mcap-ros2-support
+LEROBOT_STAMP := $(LEROBOT_VENV)/.complete-$(LEROBOT_DATASET_VERSION)-torch-$(LIBTORCH_VERSION)-mcap
+export SUTURE_LEROBOT_PYTHON := $(LEROBOT_VENV)/bin/python
 
-.PHONY: run models sim-eval test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv
+.PHONY: run models sim-eval test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv setup-lerobot-venv bench-lerobot
 
 ## run: build the release binary and the web UI, train the models if there are none yet
 ## (`models`, cached), then start the server with the simulated dual-arm cell and those models
@@ -48,7 +59,7 @@ sim-eval: models
 	scripts/sim-eval.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/sim-eval
 
 ## test: formatting, clippy -D warnings, and every test suite.
-test: setup-recordings-venv lint test-rust test-api-schema test-web
+test: setup-recordings-venv setup-lerobot-venv lint test-rust test-api-schema test-web
 	@echo "make test: all suites passed"
 
 ## build: the release `suture` binary with every feature.
@@ -70,7 +81,7 @@ lint: setup-rust setup-libtorch
 fmt:
 	$(CARGO) fmt --all
 
-test-rust: setup-rust setup-libtorch setup-torch-venv
+test-rust: setup-rust setup-libtorch setup-torch-venv setup-lerobot-venv
 	# Two test threads: the server suites start a 1 kHz cell per test, and more of them than
 	# cores starves the control threads (see the closing note on timing-dependent failures).
 	RUST_TEST_THREADS=2 $(CARGO) test --workspace $(TORCH_FEATURES)
@@ -107,6 +118,22 @@ $(RECORDINGS_VENV)/.complete:
 	$(PYTHON) -m venv "$(RECORDINGS_VENV)"
 	$(PIP_RETRY) nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
 	touch "$@"
+
+setup-lerobot-venv: $(LEROBOT_STAMP)
+$(LEROBOT_STAMP): $(TORCH_VENV)/.complete
+	rm -rf "$(LEROBOT_VENV)"
+	$(PYTHON) -m venv "$(LEROBOT_VENV)"
+	"$(TORCH_VENV)/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])' \
+		> "$$("$(LEROBOT_VENV)/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/suture-torch-venv.pth"
+	$(PIP_RETRY) nice "$(LEROBOT_VENV)/bin/python" -m pip install --quiet $(LEROBOT_PIP)
+	"$(LEROBOT_VENV)/bin/python" -c 'import torch, torchvision, ledataset.datasets.lerobot_dataset, mcap_ros2.decoder'
+	touch "$@"
+
+## bench-lerobot: export throughput to LeRobot v3.0, `suture export` against LeRobot's own writer
+## on the same episodes (recordings/bench/lerobot_throughput.sh; DEMO_COUNT, DEMO_STITCHES).
+bench-lerobot: setup-rust setup-lerobot-venv
+	nice $(CARGO) build --release -p suture-server --bin suture
+	recordings/bench/lerobot_throughput.sh "$${CARGO_TARGET_DIR:-target}/release/suture"
 
 # ---- API conformance: schemathesis (PyPI, pinned) against the debug server's own OpenAPI
 # document; server/tests/schemathesis.sh starts and always stops the server.

@@ -115,6 +115,43 @@ pub enum Error {
         /// Actual count.
         actual: usize,
     },
+    /// A LeRobot codebase version this crate does not read or write.
+    #[error(
+        "LeRobot codebase version '{version}'{} is not supported: suture writes v2.1 and v3.0 and reads v2.0, v2.1 and v3.0",
+        .path.as_ref().map(|p| format!(" (in {})", p.display())).unwrap_or_default()
+    )]
+    LerobotVersion {
+        /// The version found or asked for.
+        version: String,
+        /// The dataset's `meta/info.json`, when read from one.
+        path: Option<PathBuf>,
+    },
+    /// A LeRobot dataset whose files do not have the documented layout.
+    #[error("LeRobot dataset {path}: {reason}")]
+    BadDataset {
+        /// The file or folder at fault.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A feature the import needs (or the map names) is not in the dataset.
+    #[error("LeRobot dataset {path} has no feature '{feature}' (it has: {})", .available.join(", "))]
+    MissingFeature {
+        /// The dataset folder.
+        path: PathBuf,
+        /// The feature asked for.
+        feature: String,
+        /// The features it has.
+        available: Vec<String>,
+    },
+    /// The joint map does not fit the robot model or the dataset.
+    #[error("joint map: {joint}: {reason}")]
+    JointMap {
+        /// The robot joint (or map entry) at fault.
+        joint: String,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// The crate's result type.

@@ -1,6 +1,8 @@
 //! MCAP demonstration recordings for suture: the ROS 2 recording schema (SPEC §7), a crash-safe
 //! [`Recorder`], a reader for any MCAP / ROS 2 bag ([`read_file`], indexed or linear), a generic
-//! schema-driven CDR decoder ([`MsgSchema`]) and training-data export.
+//! schema-driven CDR decoder ([`MsgSchema`]), training-data export ([`export`], including
+//! LeRobot v3.0 and v2.1 datasets, [`lerobot`]) and the way back: LeRobot datasets imported as
+//! recordings ([`import`]).
 //!
 //! It deliberately knows nothing about robots beyond the recorded numbers (no kinematics), no
 //! HTTP and no async runtime: the server owns the recording thread and calls in.
@@ -32,7 +34,9 @@
 mod cdr;
 mod error;
 pub mod export;
+pub mod import;
 mod inspect;
+pub mod lerobot;
 mod reader;
 mod recover;
 mod schema;

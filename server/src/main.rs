@@ -40,8 +40,11 @@ enum Command {
     /// Synthetic teleoperated demonstrations of every primitive (MCAP sessions).
     #[command(subcommand)]
     Demo(cli::demo::Command),
-    /// Export recordings as training data (Parquet, NPZ, CSV, LeRobot v2.1).
+    /// Export recordings as training data (Parquet, NPZ, CSV, LeRobot v3.0 or v2.1).
     Export(Box<cli::export::Args>),
+    /// Import demonstrations from other formats (LeRobot datasets) as recordings.
+    #[command(subcommand)]
+    Import(cli::import::Command),
     /// Learned trajectory models: generate from a model folder, synthetic demonstrations.
     #[command(subcommand)]
     Lfd(cli::lfd::Command),
@@ -82,6 +85,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Plan(cmd) => cli::plan::run(cmd),
         Command::Demo(cmd) => cli::demo::run(cmd),
         Command::Export(args) => cli::export::run(*args),
+        Command::Import(cmd) => cli::import::run(cmd),
         Command::Lfd(cmd) => cli::lfd::run(cmd),
         Command::Train(args) => cli::lfd::train(args),
         Command::Eval(args) => cli::lfd::eval(args),

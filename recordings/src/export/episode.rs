@@ -14,6 +14,8 @@ pub(crate) struct Latest {
     we: [f64; 6],
     ws: [f64; 6],
     jaw: f64,
+    /// Joint names from the joint-state message (empty until a message names them).
+    pub names: Vec<String>,
     scratch: Vec<f64>,
 }
 
@@ -28,6 +30,7 @@ impl Default for Latest {
             we: [f64::NAN; 6],
             ws: [f64::NAN; 6],
             jaw: f64::NAN,
+            names: Vec::new(),
             scratch: Vec::new(),
         }
     }
@@ -86,6 +89,29 @@ fn find_wrench(v: &Value) -> Option<[f64; 6]> {
 impl Latest {
     /// Updates one field from a message value; false if the value has the wrong shape.
     pub fn set(&mut self, target: Target, v: &Value) -> bool {
+        self.set_inner(target, v)
+    }
+
+    /// Takes the joint names from a `name` array beside the joint positions, once.
+    pub fn set_names(&mut self, v: &Value) {
+        if !self.names.is_empty() {
+            return;
+        }
+        if let Value::Array(items) = v {
+            let names: Option<Vec<String>> = items
+                .iter()
+                .map(|x| x.as_str().map(str::to_owned))
+                .collect();
+            if let Some(names) = names
+                && names.len() == self.q.len()
+                && names.iter().all(|n| !n.is_empty())
+            {
+                self.names = names;
+            }
+        }
+    }
+
+    fn set_inner(&mut self, target: Target, v: &Value) -> bool {
         match target {
             Target::Q | Target::Dq | Target::Tau => {
                 self.scratch.clear();
@@ -141,6 +167,7 @@ pub(crate) struct Rows {
     t_ns: Vec<u64>,
     data: Vec<f64>,
     n: Option<usize>,
+    names: Vec<String>,
     /// Rows whose joint count differed from the first row's.
     pub mismatched: usize,
 }
@@ -148,6 +175,9 @@ pub(crate) struct Rows {
 impl Rows {
     pub fn push(&mut self, t: u64, l: &Latest) {
         let n = *self.n.get_or_insert(l.q.len());
+        if self.names.is_empty() && l.names.len() == n {
+            self.names.clone_from(&l.names);
+        }
         if l.q.len() != n {
             self.mismatched += 1;
             return;
@@ -175,6 +205,15 @@ impl Rows {
     }
     pub fn last_t(&self) -> Option<u64> {
         self.t_ns.last().copied()
+    }
+    /// The median spacing of the rows, s (None with fewer than two rows).
+    pub fn median_dt_s(&self) -> Option<f64> {
+        let mut dts: Vec<u64> = self.t_ns.windows(2).map(|w| w[1] - w[0]).collect();
+        if dts.is_empty() {
+            return None;
+        }
+        dts.sort_unstable();
+        Some(dts[dts.len() / 2] as f64 * 1e-9)
     }
 }
 
@@ -254,6 +293,8 @@ pub struct Episode {
     pub data: Vec<f64>,
     /// Layout.
     pub layout: Layout,
+    /// Joint names as recorded (empty when the source did not name its joints).
+    pub joint_names: Vec<String>,
 }
 
 impl Episode {
@@ -301,7 +342,8 @@ impl Episode {
                 if !(hz > 0.0 && hz.is_finite()) {
                     return Err(format!("--rate must be positive, got {hz}"));
                 }
-                let count = (duration * hz + 1e-9).floor() as usize + 1;
+                // A last frame within SNAP_S of the grid is on it.
+                let count = ((duration + SNAP_S) * hz).floor() as usize + 1;
                 let ts: Vec<f64> = (0..count).map(|i| i as f64 / hz).collect();
                 let d = interpolate(&src_t, &rows.data, w, &ts, &layout);
                 (ts, d)
@@ -333,6 +375,7 @@ impl Episode {
             t_norm,
             data,
             layout,
+            joint_names: rows.names,
         })
     }
 }
@@ -373,6 +416,12 @@ pub(crate) fn condition_fields(json: &str) -> Vec<(String, f64)> {
     out
 }
 
+/// A sample within this much of a recorded frame takes that frame as is: timestamps carry
+/// nanosecond rounding (a 100 Hz clock in floating point steps 9 999 999 or 10 000 001 ns now
+/// and then), so resampling frames that are on the grid (an imported LeRobot dataset, the
+/// recorder's own 100 Hz at `--rate 100`) changes no value. 1 us is 1e-4 of a 100 Hz period.
+const SNAP_S: f64 = 1e-6;
+
 /// Linear interpolation of every column at times `ts`; quaternions are sign-aligned and
 /// renormalised. Times outside the source range clamp to the ends.
 fn interpolate(src_t: &[f64], src: &[f64], w: usize, ts: &[f64], layout: &Layout) -> Vec<f64> {
@@ -386,11 +435,15 @@ fn interpolate(src_t: &[f64], src: &[f64], w: usize, ts: &[f64], layout: &Layout
             k += 1;
         }
         let a = &src[k * w..(k + 1) * w];
-        if k + 1 >= src_t.len() || t <= src_t[k] {
+        if k + 1 >= src_t.len() || t <= src_t[k] + SNAP_S {
             out.extend_from_slice(a);
             continue;
         }
         let b = &src[(k + 1) * w..(k + 2) * w];
+        if t >= src_t[k + 1] - SNAP_S {
+            out.extend_from_slice(b);
+            continue;
+        }
         let span = src_t[k + 1] - src_t[k];
         let s = if span > 0.0 {
             (t - src_t[k]) / span

@@ -1,5 +1,6 @@
 //! Training-data export (`suture export`): recordings (or any ROS 2 bag with a topic mapping)
-//! to Parquet, NPZ, CSV or LeRobot v2.1, one episode per primitive segment.
+//! to Parquet, NPZ, CSV or LeRobot (v3.0 or v2.1, [`crate::lerobot`]), one episode per primitive
+//! segment.
 //!
 //! Streaming: files are read one at a time in log-time order; only the rows of the episodes
 //! currently open are held in memory, and each episode is written out as soon as it ends.
@@ -19,15 +20,16 @@ use sha2::Digest;
 
 use crate::error::{Error, Result, io_err};
 use crate::inspect::SegmentEvent;
-use crate::reader::{ChannelInfo, MessageRef, ReadOptions, Visitor, read_file};
+use crate::lerobot::LerobotOptions;
+use crate::reader::{ChannelInfo, MessageRef, MetadataRec, ReadOptions, Visitor, read_file};
 use crate::schema::{PrimitiveEventKind, topics};
 use crate::value::Value;
 
+pub(crate) use episode::Rows;
 pub use episode::{Episode, Layout};
 
 /// Output format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
     /// One Parquet file per primitive (flat columns).
     Parquet,
@@ -35,20 +37,30 @@ pub enum Format {
     Npz,
     /// One CSV file per primitive (same columns as Parquet).
     Csv,
-    /// LeRobot v2.1 (`data/chunk-000/episode_000000.parquet`, `meta/*`).
-    Lerobot,
+    /// A LeRobot dataset (v3.0 by default, or v2.1; see [`crate::lerobot`]).
+    Lerobot(LerobotOptions),
 }
 
 impl Format {
-    /// Parses `parquet|npz|csv|lerobot`.
+    /// Parses `parquet|npz|csv|lerobot` (`lerobot` with the default [`LerobotOptions`]: v3.0).
     pub fn parse(s: &str) -> Option<Format> {
         Some(match s {
             "parquet" => Format::Parquet,
             "npz" => Format::Npz,
             "csv" => Format::Csv,
-            "lerobot" => Format::Lerobot,
+            "lerobot" => Format::Lerobot(LerobotOptions::default()),
             _ => return None,
         })
+    }
+
+    /// `parquet`, `npz`, `csv` or `lerobot`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Format::Parquet => "parquet",
+            Format::Npz => "npz",
+            Format::Csv => "csv",
+            Format::Lerobot(_) => "lerobot",
+        }
     }
 }
 
@@ -461,7 +473,8 @@ pub fn export(opts: &ExportOptions, progress: &mut dyn FnMut(Progress)) -> Resul
     let manifest = serde_json::json!({
         "created_by": "suture export",
         "software_version": opts.software_version,
-        "format": opts.format,
+        "format": opts.format.name(),
+        "lerobot": match opts.format { Format::Lerobot(l) => serde_json::to_value(l).unwrap_or_default(), _ => serde_json::Value::Null },
         "resampling": opts.resample,
         "filters": {"primitive": opts.primitive, "arm": opts.arm, "stitch": opts.stitch, "time_range_s": opts.time_range},
         "mapping": if opts.maps.is_empty() { serde_json::to_value(arms.iter().map(|a| (a.label.clone(), a.feeds.clone())).collect::<BTreeMap<_, _>>()).unwrap_or_default() } else { serde_json::to_value(&opts.maps).unwrap_or_default() },
@@ -532,6 +545,16 @@ enum Route {
     Primitive,
     /// Feeds and, when every feed names a field, the top-level fields to decode.
     Feeds(Vec<(usize, Target, String)>, Option<Vec<String>>),
+}
+
+/// The `name` array beside a joint-position field (`position` -> `name`,
+/// `a.position` -> `a.name`), where joint states keep their joint names.
+fn names_field(field: &str) -> Option<String> {
+    match field.rsplit_once('.') {
+        Some((parent, "position")) => Some(format!("{parent}.name")),
+        None if field == "position" => Some("name".to_owned()),
+        _ => None,
+    }
 }
 
 impl<'a> ExportVisitor<'a> {
@@ -684,6 +707,7 @@ impl<'a> ExportVisitor<'a> {
         }
         let index = self.report.episodes.len() as u64;
         let source_frames = o.rows.len();
+        let resample = self.sink.resample_for(&o.rows);
         let ep = Episode::build(
             index,
             o.primitive.clone(),
@@ -692,7 +716,7 @@ impl<'a> ExportVisitor<'a> {
             &o.condition,
             o.start_ns,
             o.rows,
-            opts.resample,
+            resample,
         )
         .map_err(|reason| Error::BadArgument {
             what: "episode",
@@ -748,6 +772,14 @@ fn push_row(arm: &mut ArmState, tp: u64) {
 }
 
 impl Visitor for ExportVisitor<'_> {
+    fn metadata(&mut self, m: &MetadataRec) {
+        if m.name == "suture"
+            && let Some(model) = m.metadata.get("robot_model")
+        {
+            self.sink.note_robot_model(model);
+        }
+    }
+
     fn channel(&mut self, ch: &Arc<ChannelInfo>) {
         if ch.topic == topics::PRIMITIVE {
             self.saw_primitive_channel = true;
@@ -786,8 +818,17 @@ impl Visitor for ExportVisitor<'_> {
             Some(Route::Feeds(..)) => false,
         };
         let decoded = match self.routes.get(&m.channel.id) {
-            Some(Route::Feeds(_, Some(top))) => {
-                let keep: Vec<&str> = top.iter().map(String::as_str).collect();
+            Some(Route::Feeds(feeds, Some(top))) => {
+                let mut keep: Vec<&str> = top.iter().map(String::as_str).collect();
+                // Until an arm has its joint names, also decode the `name` beside its q.
+                let need_names = feeds.iter().any(|(ai, t, f)| {
+                    *t == Target::Q
+                        && self.arms[*ai].latest.names.is_empty()
+                        && names_field(f).is_some()
+                });
+                if need_names {
+                    keep.push("name");
+                }
                 m.channel.decode_fields(m.data, &keep)
             }
             _ => m.channel.decode(m.data),
@@ -811,6 +852,11 @@ impl Visitor for ExportVisitor<'_> {
             }
             if *target == Target::Q {
                 arm.pending = Some(m.log_time);
+                if arm.latest.names.is_empty()
+                    && let Some(names) = names_field(field).and_then(|p| value.path(&p))
+                {
+                    arm.latest.set_names(names);
+                }
             }
         }
         Ok(())

@@ -1,4 +1,4 @@
-//! Output writers: Parquet, CSV, NPZ, LeRobot v2.1.
+//! Output writers: Parquet, CSV, NPZ; LeRobot's lives in [`crate::lerobot`].
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -6,16 +6,16 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow_array::{
-    ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray,
-};
+use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
+use super::episode::Rows;
 use super::{Episode, ExportOptions, Format, Layout, Resample};
 use crate::error::{Error, Result, io_err};
+use crate::lerobot::LerobotSink;
 
 struct ParquetFile {
     path: PathBuf,
@@ -33,22 +33,13 @@ struct CsvFile {
     cond: Vec<String>,
 }
 
-struct LeRobot {
-    tasks: BTreeMap<String, i64>,
-    episodes: Vec<serde_json::Value>,
-    stats: Vec<serde_json::Value>,
-    layout: Option<Layout>,
-    frames: i64,
-    fps: Option<f64>,
-}
-
 pub(crate) struct Sink {
     format: Format,
     out_dir: PathBuf,
     resample: Resample,
     parquet: BTreeMap<String, ParquetFile>,
     csv: BTreeMap<String, CsvFile>,
-    lerobot: LeRobot,
+    lerobot: Option<LerobotSink>,
     outputs: Vec<PathBuf>,
 }
 
@@ -152,16 +143,28 @@ impl Sink {
             resample: opts.resample,
             parquet: BTreeMap::new(),
             csv: BTreeMap::new(),
-            lerobot: LeRobot {
-                tasks: BTreeMap::new(),
-                episodes: Vec::new(),
-                stats: Vec::new(),
-                layout: None,
-                frames: 0,
-                fps: None,
+            lerobot: match opts.format {
+                Format::Lerobot(lo) => Some(LerobotSink::new(lo, &opts.out_dir, opts.resample)?),
+                _ => None,
             },
             outputs: Vec::new(),
         })
+    }
+
+    /// The resampling an episode gets: the options', except that LeRobot needs one fixed,
+    /// whole frame rate for the whole dataset.
+    pub fn resample_for(&mut self, rows: &Rows) -> Resample {
+        match &mut self.lerobot {
+            Some(lr) => lr.resample_for(rows),
+            None => self.resample,
+        }
+    }
+
+    /// The recording's robot model (LeRobot's `robot_type`).
+    pub fn note_robot_model(&mut self, model: &str) {
+        if let Some(lr) = &mut self.lerobot {
+            lr.note_robot_model(model);
+        }
     }
 
     fn check_layout(have: &Layout, ep: &Episode, out: &Path, source: &Path) -> Result<()> {
@@ -186,7 +189,10 @@ impl Sink {
             Format::Parquet => self.write_parquet(ep, source),
             Format::Csv => self.write_csv(ep, source),
             Format::Npz => self.write_npz(ep),
-            Format::Lerobot => self.write_lerobot(ep, source),
+            Format::Lerobot(_) => match &mut self.lerobot {
+                Some(lr) => lr.write(ep, source),
+                None => Ok(()),
+            },
         }
     }
 
@@ -332,101 +338,6 @@ impl Sink {
         Ok(())
     }
 
-    fn write_lerobot(&mut self, ep: &Episode, source: &Path) -> Result<()> {
-        let lr = &mut self.lerobot;
-        let layout = lr.layout.get_or_insert_with(|| ep.layout.clone()).clone();
-        Self::check_layout(&layout, ep, &self.out_dir, source)?;
-        let dir = self.out_dir.join("data/chunk-000");
-        std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
-        let path = dir.join(format!("episode_{:06}.parquet", ep.index));
-        let ntasks = lr.tasks.len() as i64;
-        let task_index = *lr.tasks.entry(ep.primitive.clone()).or_insert(ntasks);
-        let t = ep.len();
-        let w = layout.width();
-        let n = layout.n;
-        // observation.state = every numeric column; action = next frame's q and jaw.
-        let action_width = n + 1;
-        let state: Vec<f32> = ep.data.iter().map(|&v| v as f32).collect();
-        let mut action = Vec::with_capacity(t * action_width);
-        for i in 0..t {
-            let next = ep.row((i + 1).min(t.saturating_sub(1)));
-            action.extend(next[..n].iter().map(|&v| v as f32));
-            action.push(next[layout.jaw()] as f32);
-        }
-        let list = |values: Vec<f32>, width: usize| -> Result<ArrayRef> {
-            let item = Arc::new(Field::new("item", DataType::Float32, true));
-            let arr = FixedSizeListArray::try_new(
-                item,
-                width as i32,
-                Arc::new(Float32Array::from(values)),
-                None,
-            )
-            .map_err(arrow_err(&path))?;
-            Ok(Arc::new(arr))
-        };
-        let item = Arc::new(Field::new("item", DataType::Float32, true));
-        let schema = Arc::new(Schema::new(vec![
-            Field::new(
-                "observation.state",
-                DataType::FixedSizeList(item.clone(), w as i32),
-                false,
-            ),
-            Field::new(
-                "action",
-                DataType::FixedSizeList(item, action_width as i32),
-                false,
-            ),
-            Field::new("timestamp", DataType::Float32, false),
-            Field::new("frame_index", DataType::Int64, false),
-            Field::new("episode_index", DataType::Int64, false),
-            Field::new("index", DataType::Int64, false),
-            Field::new("task_index", DataType::Int64, false),
-        ]));
-        let timestamp: Vec<f32> = ep.timestamp.iter().map(|&v| v as f32).collect();
-        let cols: Vec<ArrayRef> = vec![
-            list(state.clone(), w)?,
-            list(action.clone(), action_width)?,
-            Arc::new(Float32Array::from(timestamp.clone())),
-            Arc::new(Int64Array::from_iter_values(0..t as i64)),
-            Arc::new(Int64Array::from(vec![ep.index as i64; t])),
-            Arc::new(Int64Array::from_iter_values(
-                lr.frames..lr.frames + t as i64,
-            )),
-            Arc::new(Int64Array::from(vec![task_index; t])),
-        ];
-        let batch = RecordBatch::try_new(schema.clone(), cols).map_err(arrow_err(&path))?;
-        let file = File::create(&path).map_err(io_err(&path))?;
-        let mut writer = ArrowWriter::try_new(BufWriter::new(file), schema, Some(props()))
-            .map_err(pq_err(&path))?;
-        writer.write(&batch).map_err(pq_err(&path))?;
-        writer.close().map_err(pq_err(&path))?;
-        lr.frames += t as i64;
-        if lr.fps.is_none() && t > 1 {
-            lr.fps = Some(match self.resample {
-                Resample::Rate { hz } => hz,
-                _ => ((t - 1) as f64 / ep.timestamp[t - 1].max(1e-9)).round(),
-            });
-        }
-        lr.episodes.push(
-            serde_json::json!({"episode_index": ep.index, "tasks": [ep.primitive], "length": t}),
-        );
-        let idx: Vec<f32> = (0..t).map(|i| i as f32).collect();
-        lr.stats.push(serde_json::json!({
-            "episode_index": ep.index,
-            "stats": {
-                "observation.state": stats(&state, w),
-                "action": stats(&action, action_width),
-                "timestamp": stats(&timestamp, 1),
-                "frame_index": stats(&idx, 1),
-                "episode_index": stats(&vec![ep.index as f32; t], 1),
-                "index": stats(&(0..t).map(|i| (lr.frames - t as i64 + i as i64) as f32).collect::<Vec<_>>(), 1),
-                "task_index": stats(&vec![task_index as f32; t], 1),
-            }
-        }));
-        self.outputs.push(path);
-        Ok(())
-    }
-
     pub fn finish(mut self) -> Result<Vec<PathBuf>> {
         for (_, pf) in std::mem::take(&mut self.parquet) {
             pf.writer.close().map_err(pq_err(&pf.path))?;
@@ -437,103 +348,11 @@ impl Sink {
             cf.out.flush().map_err(io_err(&cf.path))?;
             self.outputs.push(cf.path);
         }
-        if self.format == Format::Lerobot {
-            self.finish_lerobot()?;
+        if let Some(lr) = self.lerobot.take() {
+            self.outputs.extend(lr.finish()?);
         }
         Ok(self.outputs)
     }
-
-    fn finish_lerobot(&mut self) -> Result<()> {
-        let meta = self.out_dir.join("meta");
-        std::fs::create_dir_all(&meta).map_err(io_err(&meta))?;
-        let lr = &self.lerobot;
-        let layout = lr.layout.clone().unwrap_or(Layout { n: 0 });
-        let mut action_names: Vec<String> = (0..layout.n).map(|i| format!("q_{i}")).collect();
-        action_names.push("jaw".into());
-        let scalar = |dtype: &str| serde_json::json!({"dtype": dtype, "shape": [1], "names": null});
-        let info = serde_json::json!({
-            "codebase_version": "v2.1",
-            "robot_type": "suture-dual-arm",
-            "total_episodes": lr.episodes.len(),
-            "total_frames": lr.frames,
-            "total_tasks": lr.tasks.len(),
-            "total_videos": 0,
-            "total_chunks": 1,
-            "chunks_size": 1000,
-            "fps": lr.fps.unwrap_or(0.0),
-            "splits": {"train": format!("0:{}", lr.episodes.len())},
-            "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-            "video_path": null,
-            "features": {
-                "observation.state": {"dtype": "float32", "shape": [layout.width()], "names": layout.names()},
-                "action": {"dtype": "float32", "shape": [layout.n + 1], "names": action_names},
-                "timestamp": scalar("float32"),
-                "frame_index": scalar("int64"),
-                "episode_index": scalar("int64"),
-                "index": scalar("int64"),
-                "task_index": scalar("int64"),
-            }
-        });
-        let write = |name: &str, text: String| -> Result<PathBuf> {
-            let p = meta.join(name);
-            std::fs::write(&p, text).map_err(io_err(&p))?;
-            Ok(p)
-        };
-        let jsonl = |items: &[serde_json::Value]| {
-            items.iter().map(|v| format!("{v}\n")).collect::<String>()
-        };
-        let mut tasks: Vec<(&String, &i64)> = lr.tasks.iter().collect();
-        tasks.sort_by_key(|(_, i)| **i);
-        let tasks: Vec<serde_json::Value> = tasks
-            .iter()
-            .map(|(t, i)| serde_json::json!({"task_index": i, "task": t}))
-            .collect();
-        let outs = [
-            write(
-                "info.json",
-                serde_json::to_string_pretty(&info).unwrap_or_default(),
-            )?,
-            write("episodes.jsonl", jsonl(&lr.episodes))?,
-            write("tasks.jsonl", jsonl(&tasks))?,
-            write("episodes_stats.jsonl", jsonl(&lr.stats))?,
-        ];
-        self.outputs.extend(outs);
-        Ok(())
-    }
-}
-
-/// Per-dimension min/max/mean/std/count of a row-major `rows × width` f32 matrix.
-fn stats(values: &[f32], width: usize) -> serde_json::Value {
-    let rows = values.len().checked_div(width).unwrap_or(0);
-    let mut min = vec![f64::INFINITY; width];
-    let mut max = vec![f64::NEG_INFINITY; width];
-    let mut sum = vec![0.0f64; width];
-    let mut sq = vec![0.0f64; width];
-    for r in 0..rows {
-        for j in 0..width {
-            let v = f64::from(values[r * width + j]);
-            min[j] = min[j].min(v);
-            max[j] = max[j].max(v);
-            sum[j] += v;
-            sq[j] += v * v;
-        }
-    }
-    let n = rows.max(1) as f64;
-    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
-    let std: Vec<f64> = sq
-        .iter()
-        .zip(&mean)
-        .map(|(s, m)| (s / n - m * m).max(0.0).sqrt())
-        .collect();
-    let clean = |v: Vec<f64>| -> Vec<serde_json::Value> {
-        v.into_iter()
-            .map(|x| {
-                serde_json::Number::from_f64(x)
-                    .map_or(serde_json::Value::Null, serde_json::Value::Number)
-            })
-            .collect()
-    };
-    serde_json::json!({"min": clean(min), "max": clean(max), "mean": clean(mean), "std": clean(std), "count": [rows]})
 }
 
 /// A minimal NPZ (zip of `.npy`, stored) writer.

@@ -5,6 +5,7 @@ use std::path::Path;
 use std::process::Command;
 
 use suture_recordings::export::{Format, Mapping, Resample, export};
+use suture_recordings::lerobot::{LerobotOptions, Version};
 use suture_recordings::{Collect, ReadOptions, read_file};
 
 use crate::export::opts;
@@ -121,21 +122,26 @@ fn python_decodes_every_message_we_write() {
     eprintln!("python decoded {} messages identically", theirs.len());
 }
 
-/// (c) Parquet, NPZ and LeRobot outputs load in pyarrow / numpy with the expected shapes.
+/// (c) Parquet, NPZ and LeRobot v2.1 outputs load in pyarrow / numpy with the expected shapes
+/// (LeRobot's own loader checks v3.0 and v2.1 in `server/tests/lerobot_cli.rs`).
 #[test]
 fn outputs_load_in_pyarrow_and_numpy() {
     let Some(python) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
     let src = dir.path().join("demo.mcap");
     write_demo(&src, 1000);
+    let v21 = Format::Lerobot(LerobotOptions {
+        version: Version::V21,
+        ..LerobotOptions::default()
+    });
     for (format, kind) in [
         (Format::Parquet, "parquet"),
         (Format::Npz, "npz"),
-        (Format::Lerobot, "lerobot"),
+        (v21, "lerobot"),
     ] {
         let out = dir.path().join(kind);
         let mut o = opts(vec![src.clone()], &out, format);
-        if format == Format::Lerobot {
+        if format == v21 {
             o.resample = Resample::Rate { hz: 50.0 };
         }
         export(&o, &mut |_| {}).unwrap();

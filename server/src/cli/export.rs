@@ -8,6 +8,7 @@ use anyhow::{Context, bail};
 use suture_recordings::export::{
     ExportOptions, Format, Mapping, Progress, Resample, SegmentSpec, expand_inputs, export,
 };
+use suture_recordings::lerobot::{ActionSpace, Version};
 
 /// Export arguments.
 #[derive(Debug, clap::Args)]
@@ -21,6 +22,13 @@ pub struct Args {
     /// parquet | npz | csv | lerobot.
     #[arg(long)]
     format: String,
+    /// With --format lerobot: the LeRobot codebase version, 3.0 (default) or 2.1.
+    #[arg(long, value_name = "2.1|3.0")]
+    lerobot_version: Option<String>,
+    /// With --format lerobot: what `action` holds, joint (the next frame's joints and jaw,
+    /// default) or tip (the next frame's tip pose and jaw).
+    #[arg(long, value_name = "joint|tip")]
+    action: Option<String>,
     /// Resample to this rate (Hz).
     #[arg(long, conflicts_with = "length")]
     rate: Option<f64>,
@@ -55,12 +63,26 @@ pub struct Args {
 
 /// Runs an export.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let format = Format::parse(&args.format).with_context(|| {
+    let mut format = Format::parse(&args.format).with_context(|| {
         format!(
             "--format '{}' is not one of parquet, npz, csv, lerobot",
             args.format
         )
     })?;
+    match &mut format {
+        Format::Lerobot(lo) => {
+            if let Some(v) = &args.lerobot_version {
+                lo.version = Version::parse(v)?;
+            }
+            if let Some(a) = &args.action {
+                lo.action = ActionSpace::parse(a)?;
+            }
+        }
+        _ if args.lerobot_version.is_some() || args.action.is_some() => {
+            bail!("--lerobot-version and --action apply to --format lerobot only")
+        }
+        _ => {}
+    }
     let resample = match (args.rate, args.length) {
         (Some(hz), _) if !(hz > 0.0 && hz.is_finite()) => {
             bail!("--rate must be a positive number of Hz, got {hz}")

@@ -3,6 +3,7 @@
 
 pub mod demo;
 pub mod export;
+pub mod import;
 pub mod kinematics;
 pub mod lfd;
 pub mod plan;
