@@ -4,6 +4,7 @@
 mod conformance;
 mod crash;
 mod export;
+mod lerobot;
 mod python;
 mod rosbag2;
 mod roundtrip;
