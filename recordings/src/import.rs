@@ -722,9 +722,7 @@ pub fn import_lerobot(
     let (mut plan, tip_only) = resolve_plan(&ds, opts)?;
     let label_col = match &opts.map.segment_by {
         SegmentBy::Column(c) => {
-            if !ds.features.iter().any(|f| f.name == *c) {
-                ds.feature(c)?;
-            }
+            ds.feature(c)?;
             Some(c.clone())
         }
         _ => None,

@@ -58,18 +58,6 @@ enum Group {
 }
 
 impl Group {
-    const ALL: [Group; 9] = [
-        Group::State,
-        Group::Action,
-        Group::Velocity,
-        Group::Effort,
-        Group::Tip,
-        Group::Flange,
-        Group::Wrench,
-        Group::WrenchEstimated,
-        Group::Condition,
-    ];
-
     fn feature(self) -> &'static str {
         match self {
             Group::State => features::STATE,
@@ -169,7 +157,6 @@ impl Shape {
         if !cond_names.is_empty() {
             groups.push((Group::Condition, cond_names.clone()));
         }
-        debug_assert!(groups.iter().all(|(g, _)| Group::ALL.contains(g)));
         let element = Arc::new(Field::new("element", DataType::Float32, true));
         let mut fields = Vec::new();
         let mut feats = Vec::new();

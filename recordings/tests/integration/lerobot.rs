@@ -349,6 +349,7 @@ fn an_older_v21_dataset_imports_through_a_map() {
         "features": {
             "observation.state": {"dtype": "float64", "shape": [3], "names": {"motors": ["psm_a", "psm_b", "psm_jaw"]}},
             "observation.images.endoscope": {"dtype": "video", "shape": [480, 640, 3], "names": ["height", "width", "channels"]},
+            "annotation.phase": {"dtype": "int64", "shape": [1], "names": null},
             "timestamp": {"dtype": "float32", "shape": [1], "names": null},
             "frame_index": {"dtype": "int64", "shape": [1], "names": null},
             "episode_index": {"dtype": "int64", "shape": [1], "names": null},
@@ -378,6 +379,10 @@ fn an_older_v21_dataset_imports_through_a_map() {
         }
         let cols: Vec<ArrayRef> = vec![
             Arc::new(state.finish()),
+            // Phases 0 (frames 0..4), 1 (4..7), 2 (7..10).
+            Arc::new(Int64Array::from_iter_values(
+                (0..10).map(|i| (i >= 4) as i64 + (i >= 7) as i64),
+            )),
             Arc::new(Float32Array::from_iter_values(
                 (0..10).map(|i| i as f32 / 30.0),
             )),
@@ -390,6 +395,7 @@ fn an_older_v21_dataset_imports_through_a_map() {
         ];
         let fields: Vec<Field> = [
             "observation.state",
+            "annotation.phase",
             "timestamp",
             "frame_index",
             "episode_index",
@@ -408,8 +414,7 @@ fn an_older_v21_dataset_imports_through_a_map() {
         w.write(&batch).unwrap();
         w.close().unwrap();
     }
-    let map = ImportMap::parse_toml(
-        r#"
+    let map_text = r#"
 arm = "secondary"
 [primitives]
 "Tie a knot" = "knot"
@@ -419,32 +424,30 @@ j2 = { source = "observation.state[1]", scale = -1.0, offset = 0.5 }
 j3 = 0.25
 [fields]
 jaw = "observation.state:psm_jaw"
-"#,
-        "test map",
-    )
-    .unwrap();
+"#;
+    let map = ImportMap::parse_toml(map_text, "test map").unwrap();
     let joint = |n: &str| RobotJoint {
         name: n.into(),
         lower: -1.0,
         upper: 1.0,
     };
+    let options = |map: ImportMap, out: &Path| ImportOptions {
+        dataset: root.clone(),
+        out_dir: out.to_path_buf(),
+        map,
+        robot_model: "test-3dof".into(),
+        joints: vec![joint("j1"), joint("j2"), joint("j3")],
+        urdf: None,
+        software_version: "test".into(),
+    };
     let recs = dir.path().join("recs");
-    let report = import_lerobot(
-        &ImportOptions {
-            dataset: root.clone(),
-            out_dir: recs.clone(),
-            map,
-            robot_model: "test-3dof".into(),
-            joints: vec![joint("j1"), joint("j2"), joint("j3")],
-            urdf: None,
-            software_version: "test".into(),
-        },
-        &mut |_, _| {},
-    )
-    .unwrap();
+    let report = import_lerobot(&options(map, &recs), &mut |_, _| {}).unwrap();
     assert_eq!(report.codebase_version, "v2.1");
     assert_eq!(report.frames, 20);
-    assert_eq!(report.unused_features, ["observation.images.endoscope"]);
+    assert_eq!(
+        report.unused_features,
+        ["annotation.phase", "observation.images.endoscope"]
+    );
     assert_eq!(report.episodes[1].segments[0].primitive, "knot");
     // Back out flat: every value as mapped, at 30 fps.
     let flat = dir.path().join("flat");
@@ -476,4 +479,45 @@ jaw = "observation.state:psm_jaw"
         );
     }
     assert!(Path::new(&report.episodes[0].file).ends_with("episode_000000.mcap"));
+
+    // Segments from an annotation column: phase 0 -> grasp, 1 -> none, 2 -> knot.
+    let by_phase = ImportMap::parse_toml(
+        &format!(
+            "segment_by = \"annotation.phase\"\n{}",
+            map_text.replace(
+                "\"Tie a knot\" = \"knot\"",
+                "\"0\" = \"grasp\"\n\"1\" = \"\"\n\"2\" = \"knot\""
+            )
+        ),
+        "phase map",
+    )
+    .unwrap();
+    let recs2 = dir.path().join("recs2");
+    let report = import_lerobot(&options(by_phase, &recs2), &mut |_, _| {}).unwrap();
+    let segs: Vec<(&str, usize, usize)> = report.episodes[0]
+        .segments
+        .iter()
+        .map(|s| (s.primitive.as_str(), s.start_frame, s.end_frame))
+        .collect();
+    assert_eq!(segs, [("grasp", 0, 4), ("knot", 7, 10)]);
+    let files = expand_inputs(&[recs2.to_string_lossy().into_owned()]).unwrap();
+    let r = export(
+        &opts(files, &dir.path().join("flat2"), Format::Csv),
+        &mut |_| {},
+    )
+    .unwrap();
+    let frames: Vec<(String, usize)> = r
+        .episodes
+        .iter()
+        .map(|e| (e.primitive.clone(), e.frames))
+        .collect();
+    assert_eq!(
+        frames,
+        [
+            ("grasp".into(), 4),
+            ("knot".into(), 3),
+            ("grasp".into(), 4),
+            ("knot".into(), 3)
+        ]
+    );
 }
