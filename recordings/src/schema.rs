@@ -83,6 +83,24 @@ pub fn teleop_input_schema() -> String {
     )
 }
 
+/// `tf2_msgs/msg/TFMessage`: `geometry_msgs/TransformStamped[] transforms` and its
+/// dependencies, as rosbag2 writes them.
+pub fn tf_message_schema() -> String {
+    format!(
+        "geometry_msgs/TransformStamped[] transforms\n\
+         {SEP}MSG: geometry_msgs/TransformStamped\nstd_msgs/Header header\nstring child_frame_id\n\
+         Transform transform\n{}{SEP}MSG: geometry_msgs/Transform\nVector3 translation\n\
+         Quaternion rotation\n{SEP}MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n\
+         {SEP}MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+        header_deps()
+    )
+}
+
+/// `std_msgs/msg/String`.
+pub fn string_schema() -> String {
+    "string data\n".to_owned()
+}
+
 /// Schema names.
 pub mod types {
     /// Joint states.
@@ -97,6 +115,10 @@ pub mod types {
     pub const TASK_TRANSITION: &str = "suture_msgs/msg/TaskTransition";
     /// Teleop input.
     pub const TELEOP_INPUT: &str = "suture_msgs/msg/TeleopInput";
+    /// Transforms (`/tf`).
+    pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
+    /// Text (`/robot_description`).
+    pub const STRING: &str = "std_msgs/msg/String";
 }
 
 /// One of the two arms.
@@ -136,6 +158,10 @@ pub mod topics {
     pub const PRIMITIVE: &str = "/suture/primitive";
     /// `/suture/task`.
     pub const TASK: &str = "/suture/task";
+    /// `/tf`: every link's transform from its parent, at the recording rate.
+    pub const TF: &str = "/tf";
+    /// `/robot_description`: the URDF, once at the start (transient-local, i.e. latched).
+    pub const ROBOT_DESCRIPTION: &str = "/robot_description";
     /// Suffixes of the per-arm frame topics (`/<arm>/<suffix>`).
     pub const ARM_SUFFIXES: [&str; 7] = [
         "joint_states",
@@ -240,6 +266,40 @@ pub fn encode_wrench_stamped(
     for v in wrench {
         w.f64(*v);
     }
+    w.finish()
+}
+
+/// One transform of a `/tf` message: `parent_from_child` (the child frame's origin and
+/// orientation in the parent frame), metres and a unit quaternion `[x, y, z, w]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameTransform<'a> {
+    /// Parent frame (`header.frame_id`).
+    pub parent: &'a str,
+    /// Child frame (`child_frame_id`).
+    pub child: &'a str,
+    /// Translation, metres.
+    pub translation: [f64; 3],
+    /// Rotation quaternion `[x, y, z, w]`.
+    pub rotation: [f64; 4],
+}
+
+/// Encodes a `tf2_msgs/msg/TFMessage`: every transform stamped `t_ns`.
+pub fn encode_tf_message(buf: Vec<u8>, t_ns: u64, transforms: &[FrameTransform<'_>]) -> Vec<u8> {
+    let mut w = CdrWriter::new(buf);
+    w.u32(u32::try_from(transforms.len()).unwrap_or(u32::MAX));
+    for t in transforms {
+        w.header(t_ns, t.parent).string(t.child);
+        for v in t.translation.iter().chain(t.rotation.iter()) {
+            w.f64(*v);
+        }
+    }
+    w.finish()
+}
+
+/// Encodes a `std_msgs/msg/String`.
+pub fn encode_string(buf: Vec<u8>, data: &str) -> Vec<u8> {
+    let mut w = CdrWriter::new(buf);
+    w.string(data);
     w.finish()
 }
 
@@ -428,5 +488,49 @@ mod tests {
         let v = ti.decode(&encode_teleop_input(Vec::new(), &input)).unwrap();
         assert_eq!(v.path("clutch"), Some(&Value::Bool(true)));
         assert_eq!(v.path("jaw"), Some(&Value::Float(0.3)));
+
+        let tf = MsgSchema::parse(types::TF_MESSAGE, &tf_message_schema()).unwrap();
+        let transforms = [
+            FrameTransform {
+                parent: "world",
+                child: "primary/panda_link0",
+                translation: [0.1, -0.2, 0.3],
+                rotation: [0.0, 0.0, 0.6, 0.8],
+            },
+            FrameTransform {
+                parent: "primary/panda_link0",
+                child: "primary/panda_link1",
+                translation: [0.0, 0.0, 0.333],
+                rotation: [0.0, 0.0, 0.0, 1.0],
+            },
+        ];
+        let v = tf
+            .decode(&encode_tf_message(Vec::new(), 2_000_000_001, &transforms))
+            .unwrap();
+        assert_eq!(
+            v.path("transforms.1.header.frame_id")
+                .and_then(Value::as_str),
+            Some("primary/panda_link0")
+        );
+        assert_eq!(
+            v.path("transforms.0.header.stamp.nanosec"),
+            Some(&Value::UInt(1))
+        );
+        assert_eq!(
+            v.path("transforms.1.child_frame_id")
+                .and_then(Value::as_str),
+            Some("primary/panda_link1")
+        );
+        assert_eq!(
+            v.path("transforms.0.transform.rotation.z"),
+            Some(&Value::Float(0.6))
+        );
+        assert_eq!(
+            v.path("transforms.1.transform.translation.z"),
+            Some(&Value::Float(0.333))
+        );
+        let st = MsgSchema::parse(types::STRING, &string_schema()).unwrap();
+        let v = st.decode(&encode_string(Vec::new(), "<robot/>")).unwrap();
+        assert_eq!(v.path("data").and_then(Value::as_str), Some("<robot/>"));
     }
 }

@@ -9,7 +9,23 @@ use std::time::{Duration, Instant};
 use mcap::records::MessageHeader;
 
 use crate::error::{Error, Result, io_err};
-use crate::schema::{self, Arm, Frame, PrimitiveEvent, TaskTransition, TeleopInput, topics, types};
+use crate::schema::{
+    self, Arm, Frame, FrameTransform, PrimitiveEvent, TaskTransition, TeleopInput, topics, types,
+};
+
+/// `offered_qos_profiles` of a channel as rosbag2 writes it (`ros2 bag play` offers the same QoS):
+/// reliable, keep-last `depth`, durability 1 (transient local: late subscribers get the last
+/// message, a latched topic) or 2 (volatile), with infinite deadline, lifespan and lease.
+fn qos_metadata(depth: u32, transient_local: bool) -> BTreeMap<String, String> {
+    let never = "\n    sec: 9223372036\n    nsec: 854775807";
+    let profile = format!(
+        "- history: 1\n  depth: {depth}\n  reliability: 1\n  durability: {}\n  deadline:{never}\n  \
+         lifespan:{never}\n  liveliness: 1\n  liveliness_lease_duration:{never}\n  \
+         avoid_ros_namespace_conventions: false",
+        if transient_local { 1 } else { 2 }
+    );
+    BTreeMap::from([("offered_qos_profiles".to_owned(), profile)])
+}
 
 /// Recorder settings.
 #[derive(Debug, Clone)]
@@ -50,6 +66,10 @@ pub struct RecordingInfo {
     pub plan_json: Option<String>,
     /// The robot URDF (attached as `robot.urdf`).
     pub urdf: Option<String>,
+    /// The robot description published once on `/robot_description` (`std_msgs/msg/String`,
+    /// transient-local like a latched ROS topic), e.g. a URDF of the whole cell whose link
+    /// names are the frames of `/tf`. `None` writes no such topic.
+    pub robot_description: Option<String>,
     /// Anything else (goes into the `suture` metadata record).
     pub extra: BTreeMap<String, String>,
 }
@@ -76,6 +96,9 @@ pub struct Recorder<W: Write + Seek = BufWriter<File>> {
     arms: [ArmChannels; 2],
     primitive: u16,
     task: u16,
+    /// `/tf`, registered by the first [`Recorder::write_tf`].
+    tf: Option<u16>,
+    tf_seq: u32,
     frame_seq: [u32; 2],
     event_seq: u32,
     other_seq: u32,
@@ -191,6 +214,8 @@ impl<W: Write + Seek> Recorder<W> {
             arms,
             primitive,
             task,
+            tf: None,
+            tf_seq: 0,
             frame_seq: [0; 2],
             event_seq: 0,
             other_seq: 0,
@@ -231,7 +256,8 @@ impl<W: Write + Seek> Recorder<W> {
         std::mem::take(&mut self.scratch)
     }
 
-    /// Writes the configuration: a `suture` metadata record and the plan/URDF attachments.
+    /// Writes the configuration: a `suture` metadata record, the plan/URDF attachments and, when
+    /// [`RecordingInfo::robot_description`] is set, the one `/robot_description` message.
     ///
     /// # Errors
     /// [`Error::McapWrite`].
@@ -251,7 +277,56 @@ impl<W: Write + Seek> Recorder<W> {
         if let Some(urdf) = &info.urdf {
             self.attach("robot.urdf", "application/xml", urdf.as_bytes(), t_ns)?;
         }
+        if let Some(description) = &info.robot_description {
+            self.write_robot_description(description, t_ns)?;
+        }
         Ok(())
+    }
+
+    /// Writes `description` (a URDF) as the `/robot_description` message (`std_msgs/msg/String`),
+    /// on a channel whose QoS is transient local, so a player republishes it latched.
+    ///
+    /// # Errors
+    /// [`Error::McapWrite`].
+    pub fn write_robot_description(&mut self, description: &str, t_ns: u64) -> Result<()> {
+        let w = self.writer()?;
+        let sid = w.add_schema(types::STRING, "ros2msg", schema::string_schema().as_bytes())?;
+        let ch = w.add_channel(
+            sid,
+            topics::ROBOT_DESCRIPTION,
+            "cdr",
+            &qos_metadata(1, true),
+        )?;
+        let b = schema::encode_string(self.take_scratch(), description);
+        self.put(ch, 0, t_ns, b)?;
+        self.flush_if_due()
+    }
+
+    /// Writes one `/tf` message (`tf2_msgs/msg/TFMessage`) with every transform stamped `t_ns`.
+    /// The channel is registered by the first call, so a recording without transforms has none.
+    ///
+    /// # Errors
+    /// As [`Recorder::write_frame`].
+    pub fn write_tf(&mut self, t_ns: u64, transforms: &[FrameTransform<'_>]) -> Result<()> {
+        let ch = match self.tf {
+            Some(ch) => ch,
+            None => {
+                let w = self.writer()?;
+                let sid = w.add_schema(
+                    types::TF_MESSAGE,
+                    "ros2msg",
+                    schema::tf_message_schema().as_bytes(),
+                )?;
+                let ch = w.add_channel(sid, topics::TF, "cdr", &qos_metadata(100, false))?;
+                self.tf = Some(ch);
+                ch
+            }
+        };
+        let b = schema::encode_tf_message(self.take_scratch(), t_ns, transforms);
+        let seq = self.tf_seq;
+        self.tf_seq = seq.wrapping_add(1);
+        self.put(ch, seq, t_ns, b)?;
+        self.flush_if_due()
     }
 
     /// Writes a metadata record.

@@ -73,6 +73,7 @@ pub struct AppState {
 pub fn app(state: AppState) -> Router {
     let protected = Router::new()
         .route("/robot", get(api::robot))
+        .route("/robot/model", get(api::robot_model))
         .route("/task", get(api::task))
         .route("/task/{action}", post(api::task_action))
         .route("/diagnostics", get(api::diagnostics))

@@ -13,6 +13,7 @@ mod app;
 mod cli;
 mod control;
 mod demo;
+mod foxglove;
 mod recorder;
 mod sim;
 mod store;

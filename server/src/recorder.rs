@@ -9,6 +9,10 @@
 //! started plus the simulated time of the latest frame, so a run sped up 100x is recorded in
 //! simulated time and events line up with frames.
 //!
+//! Every frame also writes `/tf` (both arms, every link, [`crate::foxglove::TfFrames`]) for the
+//! cell of the recording's plan, and the recording starts with the cell's URDF on
+//! `/robot_description` ([`info`]), so a viewer shows the arms moving with no other file.
+//!
 //! The thread sees every telemetry frame (one per tick, numbered by `seq`), so it counts the
 //! frames that never reached it while a recording was active ([`RecorderCounters::frames_lost`]):
 //! with that at 0 and the file's per-arm sequence numbers continuous, no frame was lost.
@@ -27,6 +31,7 @@ use suture_recordings::{
 use tokio::sync::oneshot;
 
 use crate::control::Telemetry;
+use crate::foxglove::{CellModel, TfFrames};
 use crate::sim::{ARMS, ArmState, PoseXyzw};
 
 /// Recorded frames per second of simulated time.
@@ -202,6 +207,8 @@ struct Active {
     id: i64,
     path: PathBuf,
     rec: Recorder,
+    /// `/tf` of the recording's cell (none without a plan or a built-in robot).
+    tf: Option<TfFrames>,
     last_frame_s: Option<f64>,
     frames: u64,
     segments: u64,
@@ -320,6 +327,11 @@ impl Worker {
         if let Err(e) = write_frames(&mut a.rec, &self.joint_names, t_ns, &f.arms) {
             tracing::error!(id = a.id, error = %e, "writing a frame failed");
         }
+        if let Some(tf) = &mut a.tf
+            && let Err(e) = write_tf(&mut a.rec, tf, t_ns, &f.arms)
+        {
+            tracing::error!(id = a.id, error = %e, "writing /tf failed");
+        }
         a.frames += 1;
         self.counters.frames_written.fetch_add(1, Ordering::Relaxed);
     }
@@ -337,11 +349,13 @@ impl Worker {
                     let _ = reply.send(Err(RecorderError::Busy(a.id)));
                     return;
                 }
+                let tf = tf_of(&info);
                 let out = start(&path, &info, t_ns).map(|rec| {
                     self.active = Some(Active {
                         id,
                         path,
                         rec,
+                        tf,
                         last_frame_s: None,
                         frames: 0,
                         segments: 0,
@@ -429,6 +443,37 @@ pub fn write_frames(
     Ok(())
 }
 
+/// Writes `/tf` for one frame: both arms' transforms at their joint angles. A frame whose joint
+/// angles have no forward kinematics (not finite) writes none and returns `Ok(false)`.
+///
+/// # Errors
+/// The writer failed (an I/O error).
+pub fn write_tf(
+    rec: &mut Recorder,
+    tf: &mut TfFrames,
+    t_ns: u64,
+    arms: &[ArmState; ARMS],
+) -> suture_recordings::Result<bool> {
+    if tf.compute_arms(arms).is_err() {
+        return Ok(false);
+    }
+    rec.write_tf(t_ns, &tf.frame_transforms())?;
+    Ok(true)
+}
+
+/// The `/tf` buffers for a recording's cell: its robot at its plan's bases (`None` without a
+/// plan, or for a robot that is not built in).
+fn tf_of(info: &RecordingInfo) -> Option<TfFrames> {
+    let plan = info.plan_json.as_deref()?;
+    match CellModel::of_recording(&info.robot_model, plan) {
+        Ok(m) => Some(std::sync::Arc::new(m).tf_frames()),
+        Err(e) => {
+            tracing::warn!(error = %e, "this recording has no /tf");
+            None
+        }
+    }
+}
+
 fn start(path: &Path, info: &RecordingInfo, t_ns: u64) -> Result<Recorder, RecorderError> {
     let mut rec = Recorder::create(path, RecorderOptions::default())
         .map_err(|e| RecorderError::Write(e.to_string()))?;
@@ -449,8 +494,13 @@ fn finish(a: Active) -> Result<RecordingStats, RecorderError> {
     })
 }
 
-/// Recording metadata for this server.
+/// Recording metadata for this server. With a plan, the robot description is the cell URDF
+/// (both arms at the plan's bases, [`CellModel`]).
 pub fn info(robot: &str, ik_mode: &str, plan_json: Option<String>, kind: &str) -> RecordingInfo {
+    let robot_description = plan_json
+        .as_deref()
+        .and_then(|p| CellModel::of_recording(robot, p).ok())
+        .map(|m| m.urdf().to_owned());
     let mut extra = BTreeMap::new();
     extra.insert("kind".to_owned(), kind.to_owned());
     extra.insert("record_hz".to_owned(), RECORD_HZ.to_string());
@@ -461,6 +511,7 @@ pub fn info(robot: &str, ik_mode: &str, plan_json: Option<String>, kind: &str) -
         software_version: env!("CARGO_PKG_VERSION").to_owned(),
         plan_json,
         urdf: suture_kinematics::Robot::builtin_urdf(robot).map(str::to_owned),
+        robot_description,
         extra,
     }
 }

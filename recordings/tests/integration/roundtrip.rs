@@ -4,9 +4,13 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use suture_recordings::{
-    Arm, Collect, Frame, Pose, PrimitiveEvent, PrimitiveEventKind, ReadMode, ReadOptions, Recorder,
-    RecorderOptions, RecordingInfo, TaskTransition, TeleopInput, Value, read_file,
+    Arm, Collect, Frame, FrameTransform, Pose, PrimitiveEvent, PrimitiveEventKind, ReadMode,
+    ReadOptions, Recorder, RecorderOptions, RecordingInfo, TaskTransition, TeleopInput, Value,
+    read_file,
 };
+
+/// The robot description [`write_demo`] records.
+pub const DESCRIPTION: &str = "<robot name=\"cell\"><link name=\"world\"/></robot>";
 
 pub const JOINTS: usize = 10;
 
@@ -30,6 +34,7 @@ pub fn write_demo(path: &Path, frames: usize) -> RecordingInfo {
         software_version: "0.1.0".into(),
         plan_json: Some("{\"stitches\":[]}".into()),
         urdf: Some("<robot name=\"x\"/>".into()),
+        robot_description: Some(DESCRIPTION.into()),
         extra: BTreeMap::new(),
     };
     let t0: u64 = 1_700_000_000_000_000_000;
@@ -137,6 +142,27 @@ pub fn write_demo(path: &Path, frames: usize) -> RecordingInfo {
                 tool_motors: &q[..4],
             };
             assert_eq!(rec.write_frame(&f).unwrap(), i as u32);
+            if i % 10 == 0 && arm == Arm::Secondary {
+                let s = signal(arm, i, 1);
+                rec.write_tf(
+                    t,
+                    &[
+                        FrameTransform {
+                            parent: "world",
+                            child: "primary/base",
+                            translation: [0.0, -0.3, 0.0],
+                            rotation: [0.0, 0.0, 0.0, 1.0],
+                        },
+                        FrameTransform {
+                            parent: "primary/base",
+                            child: "primary/link1",
+                            translation: [s, 0.0, 0.333],
+                            rotation: [0.0, 0.0, 0.6, 0.8],
+                        },
+                    ],
+                )
+                .unwrap();
+            }
             if i % 10 == 0 {
                 rec.write_teleop_input(&TeleopInput {
                     arm,
@@ -247,6 +273,43 @@ fn check(path: &Path, use_index: bool, frames: usize) {
             frames.div_ceil(10)
         );
     }
+    let tf = &per_topic["/tf"];
+    assert_eq!(tf.len(), frames.div_ceil(10));
+    for (k, (seq, v)) in tf.iter().enumerate() {
+        assert_eq!(*seq as usize, k);
+        assert_eq!(
+            v.path("transforms.1.transform.translation.x")
+                .and_then(Value::as_f64),
+            Some(signal(Arm::Secondary, k * 10, 1))
+        );
+        assert_eq!(
+            v.path("transforms.1.header.frame_id")
+                .and_then(Value::as_str),
+            Some("primary/base")
+        );
+        assert_eq!(
+            v.path("transforms.0.child_frame_id")
+                .and_then(Value::as_str),
+            Some("primary/base")
+        );
+    }
+    let description = &per_topic["/robot_description"];
+    assert_eq!(description.len(), 1);
+    assert_eq!(
+        description[0].1.path("data").and_then(Value::as_str),
+        Some(DESCRIPTION)
+    );
+    let (ch, ..) = got
+        .messages
+        .iter()
+        .find(|m| m.0.topic == "/robot_description")
+        .unwrap();
+    assert_eq!(ch.schema_name, "std_msgs/msg/String");
+    assert!(
+        ch.metadata["offered_qos_profiles"].contains("durability: 1"),
+        "latched: {:?}",
+        ch.metadata
+    );
     let events = &per_topic["/suture/primitive"];
     assert_eq!(events.len(), 6);
     assert_eq!(

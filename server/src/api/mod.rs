@@ -4,6 +4,7 @@
 pub mod error;
 mod openapi;
 mod records;
+mod robot_model;
 mod stream;
 pub mod teleop;
 
@@ -29,6 +30,7 @@ pub use records::{
     audit, demo_start, demo_stop, export_recording, recording, recording_file, recordings, run,
     runs,
 };
+pub use robot_model::robot_model;
 pub use stream::stream;
 
 /// `GET /api/v1/health` (no token).

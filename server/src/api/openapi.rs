@@ -23,6 +23,8 @@ struct Op {
     schema: &'static str,
     /// Integer query parameters (name, minimum).
     query: &'static [(&'static str, i64)],
+    /// String query parameters (name, allowed values).
+    enum_query: &'static [(&'static str, &'static [&'static str])],
     /// Extra error statuses.
     errors: &'static [&'static str],
     /// Path parameters.
@@ -54,6 +56,7 @@ const fn op(
         ok,
         schema,
         query: &[],
+        enum_query: &[],
         errors,
         params,
         auth: true,
@@ -88,6 +91,19 @@ fn table() -> Vec<Op> {
             &[],
             &[],
         ),
+        Op {
+            enum_query: &[("robot", &suture_kinematics::BUILTIN_ROBOTS)],
+            ..op(
+                "/robot/model",
+                "get",
+                "The cell's robot model: one URDF for both arms (prefixed links under world, the plan's base poses), the frames of /tf; ?robot= picks another built-in",
+                None,
+                "200",
+                "RobotModel",
+                &["400"],
+                &[],
+            )
+        },
         op(
             "/task",
             "get",
@@ -413,6 +429,10 @@ fn document() -> Value {
             json!({"name": name, "in": "query", "required": false,
                    "schema": {"type": "integer", "minimum": min}})
         }));
+        parameters.extend(o.enum_query.iter().map(|(name, values)| {
+            json!({"name": name, "in": "query", "required": false,
+                   "schema": {"type": "string", "enum": values}})
+        }));
         if !parameters.is_empty() {
             operation["parameters"] = Value::Array(parameters);
         }
@@ -698,6 +718,22 @@ fn schemas() -> Value {
                 // The simulated world (needle, holder, tissue entry/exit, thread, imaging); null
                 // for a backend without one. Its fields are described in server/src/api/stream.rs.
                 "world": nullable(json!({"type": "object"})),
+            })),
+        ),
+        (
+            "RobotModel",
+            obj(json!({
+                "robot": enumeration(&suture_kinematics::BUILTIN_ROBOTS),
+                "format": enumeration(&["urdf"]),
+                "root_link": string,
+                "urdf": string,
+                "arms": {"type": "array", "minItems": 2, "maxItems": 2, "items": obj(json!({
+                    "arm": enumeration(&["primary", "secondary"]), "prefix": string,
+                    "base_link": string, "tip_link": string, "joint_names": array(string.clone()),
+                    "world_from_base": r("Pose"),
+                }))},
+                // File name -> base64 content; the built-in models have none.
+                "meshes": {"type": "object", "additionalProperties": string},
             })),
         ),
         ("Activity", tagged("activity")),

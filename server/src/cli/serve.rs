@@ -61,6 +61,13 @@ pub struct Args {
     /// w = 1) runs the learned trajectories alone, to measure the models themselves.
     #[arg(long, default_value_t = crate::supervisor::BLEND_K, value_name = "K")]
     pub blend_k: f64,
+    /// Also serve live runs to Foxglove (WebSocket, `foxglove.sdk.v1`) on HOST:PORT (port 0
+    /// picks a free one). Off by default; a non-loopback host needs `--foxglove-public`.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove_addr: Option<String>,
+    /// Allow a non-loopback `--foxglove-addr` (the protocol has no authentication).
+    #[arg(long, requires = "foxglove_addr")]
+    pub foxglove_public: bool,
 }
 
 /// The control thread's default real-time priority at `--sim-speed 1`.
@@ -320,6 +327,10 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(&args.addr)
         .await
         .with_context(|| format!("binding {}", args.addr))?;
+    // Refused before anything starts: a non-loopback Foxglove address without --foxglove-public.
+    if let Some(a) = &args.foxglove_addr {
+        crate::foxglove::resolve(a, args.foxglove_public).await?;
+    }
     let addr = listener.local_addr().context("reading the bound address")?;
     let web_dir = args.web_dir.is_dir().then(|| args.web_dir.clone());
     let running = tokio::task::block_in_place(|| {
@@ -351,6 +362,20 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         )?;
         out.flush()?;
     }
+    let foxglove = match &args.foxglove_addr {
+        Some(a) => {
+            let f = crate::foxglove::start(&running.state, a, args.foxglove_public).await?;
+            let mut out = std::io::stdout().lock();
+            writeln!(
+                out,
+                "suture: Foxglove at {} (Foxglove: Open connection > Foxglove WebSocket)",
+                f.url()
+            )?;
+            out.flush()?;
+            Some(f)
+        }
+        None => None,
+    };
     tracing::info!(%addr, "serving");
     axum::serve(
         listener,
@@ -360,6 +385,9 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
     .await
     .context("serving HTTP")?;
     tracing::info!("shutting down");
+    if let Some(f) = foxglove {
+        f.stop().await;
+    }
     tokio::task::spawn_blocking(move || running.shutdown())
         .await
         .context("stopping the control loop")?;

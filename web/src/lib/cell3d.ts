@@ -1,5 +1,6 @@
-// The 3D view of the cell (three.js): both arms posed from streamed joint angles (or from the
-// link frames a server streams), the tissue pad with its incision and stitches, and the needle
+// The 3D view of the cell (three.js): both arms posed from streamed joint angles through the
+// server's robot model (`GET /api/v1/robot/model`: one URDF for the cell, `robotModel.ts`), or
+// from the link frames a server streams, the tissue pad with its incision and stitches, and the needle
 // where the server's simulated world says it is (`world` of the telemetry: on its stand, in a
 // jaw, in the tissue), with its thread, the last entry/exit points and the imaged tip. Without
 // a world the needle is drawn on its stand or in the holder's jaw. World frame: z up, metres.
@@ -7,8 +8,10 @@
 import * as THREE from "three";
 import { OrbitControls } from "three/examples/jsm/controls/OrbitControls.js";
 
+import { get } from "./api";
 import { imageToWorld } from "./geometry";
-import { forwardKinematics, poseToMat, translation, type Mat4 } from "./kinematics";
+import { poseToMat, translation, type Mat4 } from "./kinematics";
+import { CellModel, type RobotModelJson } from "./robotModel";
 import type { ArmFrame, ArmName, Plan, PoseXyzw, TaskView, Telemetry, Vec3, WorldFrame } from "./types";
 
 const ARM_COLORS: Record<ArmName, number> = { primary: 0x3b82f6, secondary: 0xf59e0b };
@@ -133,7 +136,8 @@ export class CellView {
   private exitMark: THREE.Mesh;
   private imagedMark: THREE.Mesh;
   private plan: Plan | null = null;
-  private bases: Record<ArmName, Mat4> | null = null;
+  private model: CellModel | null = null;
+  private modelFor = "";
   private frame = 0;
   private dirty = true;
   private ro: ResizeObserver;
@@ -214,7 +218,7 @@ export class CellView {
     this.plan = plan;
     this.needle.geometry.dispose();
     this.needle.geometry = new THREE.TorusGeometry(plan.needle.radius_m, 0.0007, 8, 32, Math.PI);
-    this.bases = { primary: poseToMat(plan.cell.primary_base), secondary: poseToMat(plan.cell.secondary_base) };
+    void this.loadModel(plan.cell.robot);
     this.tissue.clear();
     const cal = plan.calibration;
     const { width_cm: w, height_cm: hh, thickness_mm } = plan.tissue;
@@ -261,8 +265,27 @@ export class CellView {
     this.dirty = true;
   }
 
+  /** Fetches the server's model of the cell for `robot` (once per robot). */
+  private async loadModel(robot: string): Promise<void> {
+    if (this.modelFor === robot) return;
+    this.modelFor = robot;
+    try {
+      const json = await get<RobotModelJson>(`/robot/model?robot=${encodeURIComponent(robot)}`);
+      if (this.modelFor === robot) this.setModel(new CellModel(json));
+    } catch {
+      // Without a model the arms are not drawn (a server without the endpoint, or no robot).
+      if (this.modelFor === robot) this.modelFor = "";
+    }
+  }
+
+  /** The robot model the arms are drawn from. */
+  setModel(model: CellModel): void {
+    this.model = model;
+    this.dirty = true;
+  }
+
   update(t: Telemetry, task: TaskView | null): void {
-    if (!this.plan || !this.bases) return;
+    if (!this.plan) return;
     let err = 0;
     for (const name of ["primary", "secondary"] as ArmName[]) {
       const a: ArmFrame | undefined = t.arms[name];
@@ -274,10 +297,12 @@ export class CellView {
           Array.isArray(f) ? new THREE.Vector3(...f) : new THREE.Vector3(...f.position_m),
         );
         toolFrom = Math.max(0, points.length - 4);
-      } else {
-        const mats = forwardKinematics(this.plan.cell.robot, this.bases[name], a.q);
+      } else if (this.model?.arms[name]) {
+        const mats = this.model.linkFrames(name, a.q);
         points = mats.map((m) => new THREE.Vector3(...translation(m)));
-        toolFrom = 8; // base, 7 joints, flange: the instrument follows
+        toolFrom = this.model.arms[name]!.toolFrom;
+      } else {
+        continue;
       }
       const tipM = a.tip ? poseMatrix(a.tip) : null;
       this.arms[name].setFrames(points, tipM, a.jaw, toolFrom);

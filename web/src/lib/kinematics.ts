@@ -1,49 +1,11 @@
-// Forward kinematics of the built-in arms, for drawing them in the 3D view from streamed joint
-// angles. The chains are the URDFs of kinematics/urdf/ (origin xyz + rpy, then a rotation about
-// the joint axis); the server's `tip` pose is the reference the monitor checks against.
+// Rigid-transform math for the 3D view: 4x4 row-major matrices, the URDF origin convention
+// (xyz, then R = Rz(yaw) Ry(pitch) Rx(roll)), rotations about an axis. The arms' chains are not
+// here: they come from the server's URDF (`robotModel.ts`, `GET /api/v1/robot/model`).
 
 import type { Pose, Vec3 } from "./types";
 
 /** Row-major 4x4 homogeneous transform. */
 export type Mat4 = number[];
-
-interface JointDef {
-  name: string;
-  xyz: Vec3;
-  rpy: Vec3;
-  /** Rotation axis; null for a fixed joint. */
-  axis: Vec3 | null;
-}
-
-const H = Math.PI / 2;
-
-const PANDA: JointDef[] = [
-  { name: "panda_joint1", xyz: [0, 0, 0.333], rpy: [0, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_joint2", xyz: [0, 0, 0], rpy: [-H, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_joint3", xyz: [0, -0.316, 0], rpy: [H, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_joint4", xyz: [0.0825, 0, 0], rpy: [H, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_joint5", xyz: [-0.0825, 0.384, 0], rpy: [-H, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_joint6", xyz: [0, 0, 0], rpy: [H, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_joint7", xyz: [0.088, 0, 0], rpy: [H, 0, 0], axis: [0, 0, 1] },
-  { name: "panda_flange_joint", xyz: [0, 0, 0.107], rpy: [0, 0, 0], axis: null },
-];
-
-const INSTRUMENT: JointDef[] = [
-  { name: "instrument_roll", xyz: [0, 0, 0], rpy: [0, 0, 0], axis: [0, 0, 1] },
-  { name: "instrument_pitch", xyz: [0, 0, 0.4162], rpy: [0, 0, 0], axis: [0, 1, 0] },
-  { name: "instrument_yaw", xyz: [0, 0, 0.0091], rpy: [0, 0, 0], axis: [1, 0, 0] },
-  { name: "tool_tip_joint", xyz: [0, 0, 0.0102], rpy: [0, 0, 0], axis: null },
-];
-
-export const CHAINS: Record<string, JointDef[]> = {
-  panda: PANDA,
-  "panda-wrist": [...PANDA, ...INSTRUMENT],
-};
-
-/** Number of moving joints of a chain. */
-export function dof(robot: string): number {
-  return (CHAINS[robot] ?? []).filter((j) => j.axis).length;
-}
 
 export function identity(): Mat4 {
   return [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1];
@@ -90,27 +52,6 @@ export const translation = (m: Mat4): Vec3 => [m[3]!, m[7]!, m[11]!];
 
 export function poseToMat(p: Pose): Mat4 {
   return fromXyzRpy(p.position_m, p.rpy_rad);
-}
-
-/**
- * World transforms of the base and of every joint frame (after each joint's own rotation), the
- * last being the tool tip (or the flange for `panda`). Unknown robots give just the base.
- */
-export function forwardKinematics(robot: string, base: Mat4, q: readonly number[]): Mat4[] {
-  const chain = CHAINS[robot];
-  const out: Mat4[] = [base];
-  if (!chain) return out;
-  let t = base;
-  let i = 0;
-  for (const j of chain) {
-    t = mul(t, fromXyzRpy(j.xyz, j.rpy));
-    if (j.axis) {
-      t = mul(t, axisAngle(j.axis, q[i] ?? 0));
-      i++;
-    }
-    out.push(t);
-  }
-  return out;
 }
 
 /** Unit quaternion [x, y, z, w] of a rotation matrix (Shepperd). */

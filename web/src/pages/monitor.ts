@@ -4,7 +4,6 @@
 
 import { ApiError, describe, get, post } from "../lib/api";
 import { clear, fmt, h, type Page, toast } from "../lib/dom";
-import { dof } from "../lib/kinematics";
 import { LivePlot } from "../lib/plots";
 import { bus, live, setTask } from "../lib/store";
 import { describeSources } from "../lib/sources";
@@ -154,7 +153,7 @@ export class MonitorPage implements Page {
 
   private makePlots(): void {
     const at = (k: string) => document.querySelector<HTMLElement>(`[data-plot=${k}]`)!;
-    const n = dof("panda-wrist") || 10;
+    const n = JOINTS.length; // the panda-wrist's 10; a shorter arm leaves the last series empty
     this.plots.qp = new LivePlot(at("q-primary"), { title: "primary joints q (rad)", series: JOINTS.slice(0, n) });
     this.plots.qs = new LivePlot(at("q-secondary"), { title: "secondary joints q (rad)", series: JOINTS.slice(0, n) });
     this.plots.mu = new LivePlot(at("mu"), { title: "manipulability μ", series: ["primary", "secondary"], colors: ["#3b82f6", "#f59e0b"], capacity: 600 });
