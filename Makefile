@@ -30,12 +30,14 @@ export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
 
 ## run: build the release binary and the web UI, train the models if there are none yet
 ## (`models`, cached), then start the server with the simulated dual-arm cell and those models
-## (open the URL it prints; SUTURE_ADDR, SUTURE_MODELS and SUTURE_DATA override).
+## (open the URL it prints; SUTURE_ADDR, SUTURE_MODELS and SUTURE_DATA override). Live runs are
+## also served to Foxglove on SUTURE_FOXGLOVE (loopback; the server prints the ws:// URL).
 SUTURE_ADDR ?= 127.0.0.1:8080
+SUTURE_FOXGLOVE ?= 127.0.0.1:8765
 SUTURE_MODELS ?= models
 SUTURE_DATA ?= suture-data
 run: build web-build models
-	"$${CARGO_TARGET_DIR:-target}/release/suture" serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist
+	"$${CARGO_TARGET_DIR:-target}/release/suture" serve --addr $(SUTURE_ADDR) --models $(SUTURE_MODELS) --data-dir $(SUTURE_DATA) --web-dir web/dist --foxglove-addr $(SUTURE_FOXGLOVE)
 
 ## models: synthetic demonstrations -> export -> a CNMP per primitive and arm in SUTURE_MODELS
 ## (once; scripts/train-models.sh says how to retrain; DEMO_COUNT, DEMO_SEED, CNMP_ITERATIONS).

@@ -353,6 +353,33 @@ fn a_non_loopback_foxglove_addr_needs_foxglove_public() {
     assert_eq!(out.status.code(), Some(2));
 }
 
+/// Every topic the shipped layout refers to: its message paths' topics and the 3D panel's.
+fn layout_topics() -> Vec<String> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("layouts/foxglove-run.json");
+    let layout: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut topics = Vec::new();
+    for panel in layout["configById"].as_object().unwrap().values() {
+        let paths = panel["paths"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|p| &p["value"]);
+        for v in paths.chain(std::iter::once(&panel["topicPath"])) {
+            if let Some(v) = v.as_str() {
+                // "/primary/joint_states.position[:]" -> "/primary/joint_states"
+                topics.push(v.split(['.', '{', '[']).next().unwrap().to_owned());
+            }
+        }
+        for t in panel["topics"].as_object().into_iter().flatten() {
+            topics.push(t.0.clone());
+        }
+    }
+    topics.sort();
+    topics.dedup();
+    assert!(topics.len() > 8, "{topics:?}");
+    topics
+}
+
 /// The interop Python (mcap, mcap-ros2-support) from `SUTURE_RECORDINGS_PYTHON` (set by `make
 /// test`), or None with a printed skip.
 fn recordings_python() -> Option<std::path::PathBuf> {
@@ -394,9 +421,6 @@ async fn api(
 /// latched `/robot_description` holding the cell URDF.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_runs_carry_tf_and_robot_description() {
-    let Some(python) = recordings_python() else {
-        return;
-    };
     let srv = serve(&["--sim-speed", "200"]);
     let (_, plan) = api(&srv, reqwest::Method::GET, "/plan", None).await;
     let mut short = plan.clone();
@@ -433,6 +457,33 @@ async fn recorded_runs_carry_tf_and_robot_description() {
         .unwrap();
     let file = tempfile::NamedTempFile::new().unwrap();
     std::fs::write(file.path(), &bytes).unwrap();
+    // /tf at the recording rate: one message per recorded frame (our own reader).
+    let info = suture_recordings::inspect(file.path()).unwrap();
+    let count = |topic: &str| {
+        info.topics
+            .iter()
+            .find(|t| t.topic == topic)
+            .map_or(0, |t| t.count)
+    };
+    assert!(count("/tf") > 50, "{:?}", info.topics);
+    assert_eq!(count("/tf"), count("/primary/joint_states"));
+    assert_eq!(count("/robot_description"), 1);
+
+    // The layout's topics are what the live server advertises or a recording holds.
+    let mut ws = connect(&srv.foxglove).await;
+    let live = advertised(&mut ws, &["/tf"]).await;
+    let recorded: Vec<&str> = info.topics.iter().map(|t| t.topic.as_str()).collect();
+    for topic in layout_topics() {
+        assert!(
+            live.contains_key(&topic) || recorded.contains(&topic.as_str()),
+            "server/layouts/foxglove-run.json names {topic}, which neither the live server nor a recording has"
+        );
+    }
+    let _ = ws.close(None).await;
+
+    let Some(python) = recordings_python() else {
+        return;
+    };
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/read_tf.py");
     let out = Command::new(&python)
         .arg(&script)
@@ -466,19 +517,6 @@ async fn recorded_runs_carry_tf_and_robot_description() {
     for arm in ["primary", "secondary"] {
         suture_kinematics::Robot::from_urdf_str(urdf, Some(&format!("{arm}/tool_tip"))).unwrap();
     }
-    // /tf at the recording rate: one message per recorded frame.
-    let info = {
-        let f = tempfile::NamedTempFile::new().unwrap();
-        std::fs::write(f.path(), &bytes).unwrap();
-        suture_recordings::inspect(f.path()).unwrap()
-    };
-    let count = |topic: &str| {
-        info.topics
-            .iter()
-            .find(|t| t.topic == topic)
-            .map_or(0, |t| t.count)
-    };
-    assert_eq!(count("/tf"), count("/primary/joint_states"));
     assert_eq!(d["tf_messages"].as_u64(), Some(count("/tf")));
     let frames: Vec<&Value> = lines.iter().filter(|l| l["kind"] == "frame").collect();
     assert!(frames.len() >= 10, "{} sampled frames", frames.len());
