@@ -38,12 +38,19 @@ impl Drop for Server {
     }
 }
 
-/// Starts the server and reads its stdout up to the Foxglove line.
+/// Starts the server (Foxglove on `127.0.0.1:0` unless `extra` names `--foxglove-addr`) and
+/// reads its stdout up to the Foxglove line.
 fn serve(extra: &[&str]) -> Server {
     let dir = tempfile::tempdir().unwrap();
+    let fox: &[&str] = if extra.contains(&"--foxglove-addr") {
+        &[]
+    } else {
+        &["--foxglove-addr", "127.0.0.1:0"]
+    };
     let mut child = Command::new(env!("CARGO_BIN_EXE_suture"))
         .args(["serve", "--addr", "127.0.0.1:0", "--rt-priority", "0"])
-        .args(["--foxglove-addr", "127.0.0.1:0", "--data-dir"])
+        .args(fox)
+        .arg("--data-dir")
         .arg(dir.path())
         .arg("--models")
         .arg(dir.path().join("models"))
@@ -351,6 +358,21 @@ fn a_non_loopback_foxglove_addr_needs_foxglove_public() {
     // --foxglove-public needs --foxglove-addr.
     let out = suture(&["serve", "--foxglove-public"]);
     assert_eq!(out.status.code(), Some(2));
+}
+
+/// With `--foxglove-public` a non-loopback address is served (all interfaces here).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn foxglove_public_serves_beyond_loopback() {
+    let srv = serve(&["--foxglove-addr", "0.0.0.0:0", "--foxglove-public"]);
+    let port = srv.foxglove.rsplit(':').next().unwrap();
+    assert!(
+        srv.foxglove.starts_with("ws://0.0.0.0:"),
+        "{}",
+        srv.foxglove
+    );
+    let mut ws = connect(&format!("ws://127.0.0.1:{port}")).await;
+    advertised(&mut ws, &["/tf"]).await;
+    let _ = ws.close(None).await;
 }
 
 /// Every topic the shipped layout refers to: its message paths' topics and the 3D panel's.

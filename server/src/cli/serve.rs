@@ -328,9 +328,10 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("binding {}", args.addr))?;
     // Refused before anything starts: a non-loopback Foxglove address without --foxglove-public.
-    if let Some(a) = &args.foxglove_addr {
-        crate::foxglove::resolve(a, args.foxglove_public).await?;
-    }
+    let foxglove_addr = match &args.foxglove_addr {
+        Some(a) => Some(crate::foxglove::resolve(a, args.foxglove_public).await?),
+        None => None,
+    };
     let addr = listener.local_addr().context("reading the bound address")?;
     let web_dir = args.web_dir.is_dir().then(|| args.web_dir.clone());
     let running = tokio::task::block_in_place(|| {
@@ -362,9 +363,9 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         )?;
         out.flush()?;
     }
-    let foxglove = match &args.foxglove_addr {
+    let foxglove = match foxglove_addr {
         Some(a) => {
-            let f = crate::foxglove::start(&running.state, a, args.foxglove_public).await?;
+            let f = crate::foxglove::start(&running.state, a).await?;
             let mut out = std::io::stdout().lock();
             writeln!(
                 out,

@@ -292,16 +292,12 @@ impl Channels {
     }
 }
 
-/// Starts the Foxglove server on `addr` (see the module docs) for the cell behind `state`.
+/// Starts the Foxglove server on `bind` (from [`resolve`]; see the module docs) for the cell
+/// behind `state`.
 ///
 /// # Errors
-/// [`FoxgloveError`]: a bad or non-loopback address, a port in use, a robot without a model.
-pub async fn start(
-    state: &AppState,
-    addr: &str,
-    public: bool,
-) -> Result<FoxgloveServer, FoxgloveError> {
-    let bind = resolve(addr, public).await?;
+/// [`FoxgloveError`]: a port in use, a robot without a model.
+pub async fn start(state: &AppState, bind: SocketAddr) -> Result<FoxgloveServer, FoxgloveError> {
     let ctx = Context::new();
     let channels = Channels::new(&ctx).map_err(FoxgloveError::Channel)?;
     let latched = Arc::new(Latched::default());
@@ -489,7 +485,8 @@ impl Publisher {
             }
         }
         let stamp = json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000});
-        let names = self.tf.model().arms().clone();
+        let model = self.tf.model().clone();
+        let names = model.arms();
         for (a, ch) in self.ch.arms.iter().enumerate() {
             let s = &f.arms[a];
             let n = s.dof;
