@@ -16,7 +16,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use foxglove::Decode;
-use foxglove::messages::FrameTransforms;
+use foxglove::messages::{FrameTransforms, SceneUpdate};
 use futures_util::{SinkExt, StreamExt};
 use nalgebra::{Isometry3, Matrix4, Quaternion, Translation3, UnitQuaternion};
 use serde_json::{Value, json};
@@ -326,6 +326,37 @@ async fn foxglove_client_gets_tf_whose_chains_match_the_cli_fk() {
             break;
         }
     }
+
+    // The scene: the plan's cell (sent to the new subscriber) and the simulated world.
+    subscribe_one(&mut ws, &channels, "/suture/scene/cell", 11).await;
+    subscribe_one(&mut ws, &channels, "/suture/scene/world", 12).await;
+    let (mut cell, mut world) = (None, None);
+    while cell.is_none() || world.is_none() {
+        if let Message::Binary(b) = next(&mut ws, until).await
+            && let Some((sub @ (11 | 12), _, payload)) = message_data(&b)
+        {
+            let u = SceneUpdate::decode(payload).unwrap();
+            if sub == 11 {
+                cell = Some(u)
+            } else {
+                world = Some(u)
+            }
+        }
+    }
+    let entity =
+        |u: &SceneUpdate, id: &str| u.entities.iter().find(|e| e.id == id).cloned().unwrap();
+    let cell = cell.unwrap();
+    assert_eq!(
+        entity(&cell, "stitches").spheres.len(),
+        2 * 10,
+        "insertion and exit of 10 stitches"
+    );
+    assert_eq!(entity(&cell, "tissue").cubes.len(), 1);
+    let world = world.unwrap();
+    let needle = entity(&world, "needle");
+    assert_eq!(needle.frame_id, "world");
+    assert_eq!(needle.lines[0].points.len(), 25, "the needle's semicircle");
+    assert!(entity(&world, "thread").lines[0].points.len() > 2);
     let _ = ws.close(None).await;
 }
 

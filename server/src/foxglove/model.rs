@@ -573,3 +573,122 @@ impl TfFrames {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use nalgebra::{Translation3, UnitQuaternion};
+    use suture_kinematics::BUILTIN_ROBOTS;
+
+    use super::*;
+
+    fn bases() -> [Isometry3<f64>; ARMS] {
+        [
+            Isometry3::from_parts(
+                Translation3::new(0.1, -0.3, 0.02),
+                UnitQuaternion::from_euler_angles(0.01, -0.02, 1.2),
+            ),
+            Isometry3::from_parts(
+                Translation3::new(-0.05, 0.3, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, -1.5),
+            ),
+        ]
+    }
+
+    fn entry_transform(e: &TfEntry) -> Transform {
+        let q =
+            nalgebra::Quaternion::new(e.rotation[3], e.rotation[0], e.rotation[1], e.rotation[2]);
+        let r = UnitQuaternion::from_quaternion(q)
+            .to_rotation_matrix()
+            .into_inner();
+        Transform::from_parts(r, Vector3::from(e.translation))
+    }
+
+    /// Composing the transforms from each arm's base to its tip gives the robot's FK, and
+    /// `world -> base` is the base pose, for every built-in robot.
+    #[test]
+    fn transforms_compose_to_the_kinematics_tip() {
+        for name in BUILTIN_ROBOTS {
+            let model = Arc::new(CellModel::new(name, bases()).unwrap());
+            let robot = Robot::builtin(name).unwrap();
+            let mut ws = robot.workspace();
+            let mut tf = model.tf_frames();
+            let q: [Vec<f64>; ARMS] = [0.3, -0.2].map(|s: f64| {
+                robot
+                    .home()
+                    .iter()
+                    .enumerate()
+                    .map(|(i, h)| h + s * (i as f64 + 1.0).sin())
+                    .collect()
+            });
+            tf.compute([&q[0], &q[1]]).unwrap();
+            let tree: HashMap<&str, (&str, Transform)> = tf
+                .iter()
+                .map(|(p, c, e)| (c, (p, entry_transform(e))))
+                .collect();
+            assert_eq!(
+                tree.len(),
+                tf.iter().count(),
+                "{name}: one parent per frame"
+            );
+            for (a, arm) in model.arms().iter().enumerate() {
+                let mut frame = arm.tip_link.as_str();
+                let mut base_from_tip = Transform::identity();
+                while frame != arm.base_link {
+                    let (parent, t) = tree[frame];
+                    base_from_tip = t * base_from_tip;
+                    frame = parent;
+                }
+                let want = *robot.forward(&q[a], &mut ws).unwrap();
+                let err = (base_from_tip.translation - want.translation).norm()
+                    + (base_from_tip.rotation - want.rotation).amax();
+                assert!(err < 1e-12, "{name} {:?}: {err}", arm.arm);
+                let (parent, world_base) = tree[arm.base_link.as_str()];
+                assert_eq!(parent, WORLD_FRAME);
+                let b = iso_to_transform(&bases()[a]);
+                assert!((world_base.translation - b.translation).norm() < 1e-15);
+                assert!((world_base.rotation - b.rotation).amax() < 1e-15);
+            }
+        }
+    }
+
+    #[test]
+    fn cylinders_run_from_the_link_origin_to_the_child_joint() {
+        for d in [
+            Vector3::new(0.0, 0.0, 0.333),
+            Vector3::new(0.0, -0.316, 0.0),
+            Vector3::new(-0.0825, 0.384, 0.0),
+            Vector3::new(0.0, 0.0, -0.2),
+            Vector3::new(-0.21325, 0.0, 0.11235),
+        ] {
+            let t = Transform::from_xyz_rpy([0.0; 3], rpy_z_onto(&d));
+            let end = t.rotation * Vector3::new(0.0, 0.0, d.norm());
+            assert!((end - d).norm() < 1e-12, "{d:?} -> {end:?}");
+        }
+    }
+
+    #[test]
+    fn the_cell_urdf_names_every_link_once_per_arm_and_parses() {
+        let model = CellModel::new("ur3-wrist", bases()).unwrap();
+        let parsed = urdf_rs::read_from_string(model.urdf()).unwrap();
+        let single = urdf_rs::read_from_string(Robot::builtin_urdf("ur3-wrist").unwrap()).unwrap();
+        assert_eq!(parsed.links.len(), 1 + 2 * single.links.len());
+        assert_eq!(parsed.joints.len(), 2 + 2 * single.joints.len());
+        assert!(parsed.links.iter().any(|l| l.name == "secondary/tool_tip"));
+        assert!(
+            parsed
+                .links
+                .iter()
+                .all(|l| l.name == WORLD_FRAME || l.name.contains('/'))
+        );
+        assert!(matches!(
+            CellModel::new("kuka", bases()),
+            Err(ModelError::UnknownRobot { .. })
+        ));
+        assert!(matches!(
+            CellModel::of_recording("panda-wrist", "{not json"),
+            Err(ModelError::Plan(_))
+        ));
+    }
+}
