@@ -48,11 +48,12 @@ pub use reader::{
 };
 pub use recover::{RecoverReport, recover};
 pub use schema::{
-    Arm, Frame, FrameTransform, Pose, PrimitiveEvent, PrimitiveEventKind, TaskTransition,
-    TeleopInput, encode_joint_state, encode_pose_stamped, encode_primitive_event, encode_string,
-    encode_tf_message, encode_wrench_stamped, joint_state_schema, pose_stamped_schema,
-    primitive_event_schema, string_schema, task_transition_schema, teleop_input_schema,
-    tf_message_schema, topics, types, wrench_stamped_schema,
+    Arm, ArmCost, Frame, FrameTransform, Pose, PrimitiveEvent, PrimitiveEventKind, TaskTransition,
+    TeleopInput, arm_costs_schema, encode_arm_costs, encode_joint_state, encode_pose_stamped,
+    encode_primitive_event, encode_string, encode_tf_message, encode_wrench_stamped,
+    joint_state_schema, pose_stamped_schema, primitive_event_schema, string_schema,
+    task_transition_schema, teleop_input_schema, tf_message_schema, topics, types,
+    wrench_stamped_schema,
 };
 pub use value::Value;
 pub use writer::{Recorder, RecorderOptions, RecordingInfo};

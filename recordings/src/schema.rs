@@ -96,6 +96,18 @@ pub fn tf_message_schema() -> String {
     )
 }
 
+/// `suture_msgs/msg/ArmCosts` (ours): per arm the manipulability, the haptic cost and the force
+/// cue, as `WS /api/v1/stream` and the live Foxglove `/suture/cost` carry them.
+pub fn arm_costs_schema() -> String {
+    format!(
+        "# Per arm: manipulability mu (20), cost H (23) as h, linear force cue (24) in N, base axes.\n\
+         # NaN where the kinematics gave none.\n\
+         builtin_interfaces/Time stamp\nArmCost primary\nArmCost secondary\n\
+         {SEP}MSG: suture_msgs/ArmCost\nfloat64 mu\nfloat64 h\nfloat64[3] force_cue\n\
+         {SEP}MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+    )
+}
+
 /// `std_msgs/msg/String`.
 pub fn string_schema() -> String {
     "string data\n".to_owned()
@@ -119,6 +131,8 @@ pub mod types {
     pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
     /// Text (`/robot_description`).
     pub const STRING: &str = "std_msgs/msg/String";
+    /// Per-arm cost (`/suture/cost`).
+    pub const ARM_COSTS: &str = "suture_msgs/msg/ArmCosts";
 }
 
 /// One of the two arms.
@@ -162,6 +176,8 @@ pub mod topics {
     pub const TF: &str = "/tf";
     /// `/robot_description`: the URDF, once at the start (transient-local, i.e. latched).
     pub const ROBOT_DESCRIPTION: &str = "/robot_description";
+    /// `/suture/cost`: both arms' mu, H and force cue, at the recording rate.
+    pub const COST: &str = "/suture/cost";
     /// Suffixes of the per-arm frame topics (`/<arm>/<suffix>`).
     pub const ARM_SUFFIXES: [&str; 7] = [
         "joint_states",
@@ -291,6 +307,30 @@ pub fn encode_tf_message(buf: Vec<u8>, t_ns: u64, transforms: &[FrameTransform<'
         w.header(t_ns, t.parent).string(t.child);
         for v in t.translation.iter().chain(t.rotation.iter()) {
             w.f64(*v);
+        }
+    }
+    w.finish()
+}
+
+/// One arm's cost terms on `/suture/cost`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmCost {
+    /// Manipulability `mu` (20).
+    pub mu: f64,
+    /// Haptic cost `H` (23).
+    pub h: f64,
+    /// Linear force cue (24), N, base axes.
+    pub force_cue: [f64; 3],
+}
+
+/// Encodes a `suture_msgs/msg/ArmCosts` (primary, secondary).
+pub fn encode_arm_costs(buf: Vec<u8>, t_ns: u64, costs: &[ArmCost; 2]) -> Vec<u8> {
+    let mut w = CdrWriter::new(buf);
+    w.time(t_ns);
+    for c in costs {
+        w.f64(c.mu).f64(c.h);
+        for v in c.force_cue {
+            w.f64(v);
         }
     }
     w.finish()
@@ -528,6 +568,26 @@ mod tests {
         assert_eq!(
             v.path("transforms.1.transform.translation.z"),
             Some(&Value::Float(0.333))
+        );
+        let ac = MsgSchema::parse(types::ARM_COSTS, &arm_costs_schema()).unwrap();
+        let c = |mu, h| ArmCost {
+            mu,
+            h,
+            force_cue: [1.0, -2.0, 3.0],
+        };
+        let v = ac
+            .decode(&encode_arm_costs(
+                Vec::new(),
+                5,
+                &[c(0.3, 0.1), c(0.2, f64::NAN)],
+            ))
+            .unwrap();
+        assert_eq!(v.path("primary.mu"), Some(&Value::Float(0.3)));
+        assert_eq!(v.path("secondary.force_cue.1"), Some(&Value::Float(-2.0)));
+        assert!(
+            v.path("secondary.h")
+                .and_then(Value::as_f64)
+                .is_some_and(f64::is_nan)
         );
         let st = MsgSchema::parse(types::STRING, &string_schema()).unwrap();
         let v = st.decode(&encode_string(Vec::new(), "<robot/>")).unwrap();

@@ -10,7 +10,8 @@ use mcap::records::MessageHeader;
 
 use crate::error::{Error, Result, io_err};
 use crate::schema::{
-    self, Arm, Frame, FrameTransform, PrimitiveEvent, TaskTransition, TeleopInput, topics, types,
+    self, Arm, ArmCost, Frame, FrameTransform, PrimitiveEvent, TaskTransition, TeleopInput, topics,
+    types,
 };
 
 /// `offered_qos_profiles` of a channel as rosbag2 writes it (`ros2 bag play` offers the same QoS):
@@ -99,6 +100,9 @@ pub struct Recorder<W: Write + Seek = BufWriter<File>> {
     /// `/tf`, registered by the first [`Recorder::write_tf`].
     tf: Option<u16>,
     tf_seq: u32,
+    /// `/suture/cost`, registered by the first [`Recorder::write_costs`].
+    cost: Option<u16>,
+    cost_seq: u32,
     frame_seq: [u32; 2],
     event_seq: u32,
     other_seq: u32,
@@ -216,6 +220,8 @@ impl<W: Write + Seek> Recorder<W> {
             task,
             tf: None,
             tf_seq: 0,
+            cost: None,
+            cost_seq: 0,
             frame_seq: [0; 2],
             event_seq: 0,
             other_seq: 0,
@@ -299,6 +305,33 @@ impl<W: Write + Seek> Recorder<W> {
         )?;
         let b = schema::encode_string(self.take_scratch(), description);
         self.put(ch, 0, t_ns, b)?;
+        self.flush_if_due()
+    }
+
+    /// Writes both arms' cost terms on `/suture/cost` (`suture_msgs/msg/ArmCosts`). The channel
+    /// is registered by the first call.
+    ///
+    /// # Errors
+    /// As [`Recorder::write_frame`].
+    pub fn write_costs(&mut self, t_ns: u64, costs: &[ArmCost; 2]) -> Result<()> {
+        let ch = match self.cost {
+            Some(ch) => ch,
+            None => {
+                let w = self.writer()?;
+                let sid = w.add_schema(
+                    types::ARM_COSTS,
+                    "ros2msg",
+                    schema::arm_costs_schema().as_bytes(),
+                )?;
+                let ch = w.add_channel(sid, topics::COST, "cdr", &qos_metadata(100, false))?;
+                self.cost = Some(ch);
+                ch
+            }
+        };
+        let b = schema::encode_arm_costs(self.take_scratch(), t_ns, costs);
+        let seq = self.cost_seq;
+        self.cost_seq = seq.wrapping_add(1);
+        self.put(ch, seq, t_ns, b)?;
         self.flush_if_due()
     }
 

@@ -393,8 +393,8 @@ struct Session {
     rng: SplitMix,
     results: Vec<StitchResult>,
     image: Option<TipImage>,
-    /// `/tf` of the session's cell.
-    tf: crate::foxglove::TfFrames,
+    /// `/tf` and `/suture/cost` of the session's cell.
+    cell: recorder::CellFrames,
 }
 
 fn rec_err(path: &Path, e: impl std::fmt::Display) -> DemoError {
@@ -439,10 +439,9 @@ fn session(
         )
     });
     let n_stitches = plan.stitches.len();
-    let tf = Arc::new(
+    let cell = recorder::CellFrames::new(Arc::new(
         crate::foxglove::CellModel::of_plan(&plan).map_err(|e| DemoError::Setup(e.to_string()))?,
-    )
-    .tf_frames();
+    ));
     let mut s = Session {
         sim,
         joint_names: robot.joint_names().map(str::to_owned).collect(),
@@ -463,7 +462,7 @@ fn session(
         rng,
         results: vec![StitchResult::default(); n_stitches],
         image: None,
-        tf,
+        cell,
         plan,
     };
     s.record_frame(true)?;
@@ -512,7 +511,8 @@ impl Session {
         let t_ns = self.now_ns();
         recorder::write_frames(&mut self.rec, &self.joint_names, t_ns, &arms)
             .map_err(|e| rec_err(&self.path, e))?;
-        recorder::write_tf(&mut self.rec, &mut self.tf, t_ns, &arms)
+        self.cell
+            .write(&mut self.rec, t_ns, &arms)
             .map_err(|e| rec_err(&self.path, e))?;
         self.rec
             .flush_if_due()

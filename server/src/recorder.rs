@@ -10,8 +10,9 @@
 //! simulated time and events line up with frames.
 //!
 //! Every frame also writes `/tf` (both arms, every link, [`crate::foxglove::TfFrames`]) for the
-//! cell of the recording's plan, and the recording starts with the cell's URDF on
-//! `/robot_description` ([`info`]), so a viewer shows the arms moving with no other file.
+//! cell of the recording's plan and `/suture/cost` (mu, H, force cue, [`CellFrames`]), and the
+//! recording starts with the cell's URDF on `/robot_description` ([`info`]), so a viewer shows
+//! the arms moving with no other file.
 //!
 //! The thread sees every telemetry frame (one per tick, numbered by `seq`), so it counts the
 //! frames that never reached it while a recording was active ([`RecorderCounters::frames_lost`]):
@@ -24,9 +25,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::time::Duration;
 
+use suture_kinematics::{HapticCost, Robot, Workspace};
 use suture_recordings::{
-    Arm, Frame, Pose, PrimitiveEvent, Recorder, RecorderOptions, RecordingInfo, TaskTransition,
-    TeleopInput,
+    Arm, ArmCost, Frame, Pose, PrimitiveEvent, Recorder, RecorderOptions, RecordingInfo,
+    TaskTransition, TeleopInput,
 };
 use tokio::sync::oneshot;
 
@@ -207,8 +209,9 @@ struct Active {
     id: i64,
     path: PathBuf,
     rec: Recorder,
-    /// `/tf` of the recording's cell (none without a plan or a built-in robot).
-    tf: Option<TfFrames>,
+    /// `/tf` and `/suture/cost` of the recording's cell (none without a plan or a built-in
+    /// robot).
+    cell: Option<CellFrames>,
     last_frame_s: Option<f64>,
     frames: u64,
     segments: u64,
@@ -327,10 +330,10 @@ impl Worker {
         if let Err(e) = write_frames(&mut a.rec, &self.joint_names, t_ns, &f.arms) {
             tracing::error!(id = a.id, error = %e, "writing a frame failed");
         }
-        if let Some(tf) = &mut a.tf
-            && let Err(e) = write_tf(&mut a.rec, tf, t_ns, &f.arms)
+        if let Some(cell) = &mut a.cell
+            && let Err(e) = cell.write(&mut a.rec, t_ns, &f.arms)
         {
-            tracing::error!(id = a.id, error = %e, "writing /tf failed");
+            tracing::error!(id = a.id, error = %e, "writing /tf and /suture/cost failed");
         }
         a.frames += 1;
         self.counters.frames_written.fetch_add(1, Ordering::Relaxed);
@@ -349,13 +352,13 @@ impl Worker {
                     let _ = reply.send(Err(RecorderError::Busy(a.id)));
                     return;
                 }
-                let tf = tf_of(&info);
+                let cell = cell_of(&info);
                 let out = start(&path, &info, t_ns).map(|rec| {
                     self.active = Some(Active {
                         id,
                         path,
                         rec,
-                        tf,
+                        cell,
                         last_frame_s: None,
                         frames: 0,
                         segments: 0,
@@ -443,30 +446,67 @@ pub fn write_frames(
     Ok(())
 }
 
-/// Writes `/tf` for one frame: both arms' transforms at their joint angles. A frame whose joint
-/// angles have no forward kinematics (not finite) writes none and returns `Ok(false)`.
-///
-/// # Errors
-/// The writer failed (an I/O error).
-pub fn write_tf(
-    rec: &mut Recorder,
-    tf: &mut TfFrames,
-    t_ns: u64,
-    arms: &[ArmState; ARMS],
-) -> suture_recordings::Result<bool> {
-    if tf.compute_arms(arms).is_err() {
-        return Ok(false);
-    }
-    rec.write_tf(t_ns, &tf.frame_transforms())?;
-    Ok(true)
+/// What a recording adds to each frame for its cell: `/tf` (every link of both arms) and
+/// `/suture/cost` (per arm mu, H and the force cue, as the telemetry bridge computes them).
+#[derive(Debug)]
+pub struct CellFrames {
+    tf: TfFrames,
+    robot: std::sync::Arc<Robot>,
+    ws: Workspace,
+    cost: HapticCost,
 }
 
-/// The `/tf` buffers for a recording's cell: its robot at its plan's bases (`None` without a
+impl CellFrames {
+    /// The buffers for `model`'s cell.
+    pub fn new(model: std::sync::Arc<CellModel>) -> CellFrames {
+        let robot = model.robot().clone();
+        CellFrames {
+            tf: model.tf_frames(),
+            ws: robot.workspace(),
+            robot,
+            cost: HapticCost::default(),
+        }
+    }
+
+    /// Writes `/tf` and `/suture/cost` for one frame. A frame whose joint angles have no forward
+    /// kinematics (not finite) writes no `/tf`, and NaN costs.
+    ///
+    /// # Errors
+    /// The writer failed (an I/O error).
+    pub fn write(
+        &mut self,
+        rec: &mut Recorder,
+        t_ns: u64,
+        arms: &[ArmState; ARMS],
+    ) -> suture_recordings::Result<()> {
+        if self.tf.compute_arms(arms).is_ok() {
+            rec.write_tf(t_ns, &self.tf.frame_transforms())?;
+        }
+        let costs =
+            [0, 1].map(
+                |a| match self.cost.force_cue(&self.robot, arms[a].q(), &mut self.ws) {
+                    Ok(cue) => ArmCost {
+                        mu: cue.cost.manipulability,
+                        h: cue.cost.total,
+                        force_cue: cue.force(),
+                    },
+                    Err(_) => ArmCost {
+                        mu: f64::NAN,
+                        h: f64::NAN,
+                        force_cue: [f64::NAN; 3],
+                    },
+                },
+            );
+        rec.write_costs(t_ns, &costs)
+    }
+}
+
+/// The per-frame cell writer for a recording: its robot at its plan's bases (`None` without a
 /// plan, or for a robot that is not built in).
-fn tf_of(info: &RecordingInfo) -> Option<TfFrames> {
+fn cell_of(info: &RecordingInfo) -> Option<CellFrames> {
     let plan = info.plan_json.as_deref()?;
     match CellModel::of_recording(&info.robot_model, plan) {
-        Ok(m) => Some(std::sync::Arc::new(m).tf_frames()),
+        Ok(m) => Some(CellFrames::new(std::sync::Arc::new(m))),
         Err(e) => {
             tracing::warn!(error = %e, "this recording has no /tf");
             None

@@ -521,6 +521,11 @@ async fn recorded_runs_carry_tf_and_robot_description() {
     assert!(count("/tf") > 50, "{:?}", info.topics);
     assert_eq!(count("/tf"), count("/primary/joint_states"));
     assert_eq!(count("/robot_description"), 1);
+    assert_eq!(
+        count("/suture/cost"),
+        count("/tf"),
+        "mu, H and the force cue every frame"
+    );
 
     // The layout's topics are what the live server advertises or a recording holds.
     let mut ws = connect(&srv.foxglove).await;

@@ -4,9 +4,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use suture_recordings::{
-    Arm, Collect, Frame, FrameTransform, Pose, PrimitiveEvent, PrimitiveEventKind, ReadMode,
-    ReadOptions, Recorder, RecorderOptions, RecordingInfo, TaskTransition, TeleopInput, Value,
-    read_file,
+    Arm, ArmCost, Collect, Frame, FrameTransform, Pose, PrimitiveEvent, PrimitiveEventKind,
+    ReadMode, ReadOptions, Recorder, RecorderOptions, RecordingInfo, TaskTransition, TeleopInput,
+    Value, read_file,
 };
 
 /// The robot description [`write_demo`] records.
@@ -162,6 +162,12 @@ pub fn write_demo(path: &Path, frames: usize) -> RecordingInfo {
                     ],
                 )
                 .unwrap();
+                let cost = |k: f64| ArmCost {
+                    mu: s * k,
+                    h: 0.5 * k,
+                    force_cue: [k, -k, s],
+                };
+                rec.write_costs(t, &[cost(1.0), cost(2.0)]).unwrap();
             }
             if i % 10 == 0 {
                 rec.write_teleop_input(&TeleopInput {
@@ -293,6 +299,19 @@ fn check(path: &Path, use_index: bool, frames: usize) {
             Some("primary/base")
         );
     }
+    let cost = &per_topic["/suture/cost"];
+    assert_eq!(cost.len(), frames.div_ceil(10));
+    assert_eq!(
+        cost[3].1.path("secondary.mu").and_then(Value::as_f64),
+        Some(signal(Arm::Secondary, 30, 1) * 2.0)
+    );
+    assert_eq!(
+        cost[3]
+            .1
+            .path("primary.force_cue.1")
+            .and_then(Value::as_f64),
+        Some(-1.0)
+    );
     let description = &per_topic["/robot_description"];
     assert_eq!(description.len(), 1);
     assert_eq!(

@@ -13,7 +13,7 @@
 //! | `/robot_description` | `std_msgs/msg/String` (JSON `{data}`) | the cell URDF ([`CellModel::urdf`]), sent to each new subscriber |
 //! | `/<arm>/joint_states` | `sensor_msgs/msg/JointState` (JSON) | q, dq, tau as recordings have them |
 //! | `/<arm>/wrench_estimated`, `/<arm>/wrench_sensor` | `geometry_msgs/msg/WrenchStamped` (JSON) | world axes |
-//! | `/suture/cost` | `suture.Cost` (JSON) | per arm `mu`, `H` and the force cue (N) |
+//! | `/suture/cost` | `suture_msgs/msg/ArmCosts` (JSON) | per arm `mu`, `h` (the cost H) and the force cue (N), as recordings have them |
 //! | `/suture/scene/cell` | `foxglove.SceneUpdate` | tissue pad, incision, planned insertion/exit points (on plan changes and to new subscribers) |
 //! | `/suture/scene/world` | `foxglove.SceneUpdate` | needle, thread, last entry/exit points, imaged tip |
 //! | `/suture/task` | `suture.TaskView` (JSON) | `GET /api/v1/task`'s body, on every change and to new subscribers |
@@ -247,7 +247,7 @@ impl Channels {
             })
         };
         let arm_cost = json!({"type": "object", "properties": {
-            "mu": {"type": ["number", "null"]}, "H": {"type": ["number", "null"]},
+            "mu": {"type": ["number", "null"]}, "h": {"type": ["number", "null"]},
             "force_cue": {"type": ["array", "null"], "items": {"type": "number"}}}});
         let scene_cell = {
             let mut b = ctx
@@ -270,7 +270,7 @@ impl Channels {
             cost: json_channel(
                 ctx,
                 "/suture/cost",
-                "suture.Cost",
+                "suture_msgs/msg/ArmCosts",
                 json!({"type": "object", "properties": {
                     "sim_time_s": {"type": "number"}, "primary": arm_cost, "secondary": arm_cost}}),
             )?,
@@ -512,7 +512,7 @@ impl Publisher {
             let arm = |a: usize| {
                 let c = &f.cues[a];
                 let finite = |v: f64| v.is_finite().then_some(v);
-                json!({"mu": finite(c.mu), "H": finite(c.h),
+                json!({"mu": finite(c.mu), "h": finite(c.h),
                     "force_cue": c.force_cue.iter().all(|v| v.is_finite()).then_some(c.force_cue)})
             };
             let v = json!({"sim_time_s": f.sim_time_s, "primary": arm(0), "secondary": arm(1)});

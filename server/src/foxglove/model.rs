@@ -347,6 +347,11 @@ impl CellModel {
         })
     }
 
+    /// One arm's kinematic model.
+    pub fn robot(&self) -> &Arc<Robot> {
+        &self.robot
+    }
+
     /// The cell URDF (both arms, prefixed, under `world`).
     pub fn urdf(&self) -> &str {
         &self.urdf
