@@ -393,6 +393,8 @@ struct Session {
     rng: SplitMix,
     results: Vec<StitchResult>,
     image: Option<TipImage>,
+    /// `/tf` and `/suture/cost` of the session's cell.
+    cell: recorder::CellFrames,
 }
 
 fn rec_err(path: &Path, e: impl std::fmt::Display) -> DemoError {
@@ -437,6 +439,9 @@ fn session(
         )
     });
     let n_stitches = plan.stitches.len();
+    let cell = recorder::CellFrames::new(Arc::new(
+        crate::foxglove::CellModel::of_plan(&plan).map_err(|e| DemoError::Setup(e.to_string()))?,
+    ));
     let mut s = Session {
         sim,
         joint_names: robot.joint_names().map(str::to_owned).collect(),
@@ -457,6 +462,7 @@ fn session(
         rng,
         results: vec![StitchResult::default(); n_stitches],
         image: None,
+        cell,
         plan,
     };
     s.record_frame(true)?;
@@ -504,6 +510,9 @@ impl Session {
         let arms = [*self.sim.state(0), *self.sim.state(1)];
         let t_ns = self.now_ns();
         recorder::write_frames(&mut self.rec, &self.joint_names, t_ns, &arms)
+            .map_err(|e| rec_err(&self.path, e))?;
+        self.cell
+            .write(&mut self.rec, t_ns, &arms)
             .map_err(|e| rec_err(&self.path, e))?;
         self.rec
             .flush_if_due()

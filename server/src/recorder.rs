@@ -9,6 +9,11 @@
 //! started plus the simulated time of the latest frame, so a run sped up 100x is recorded in
 //! simulated time and events line up with frames.
 //!
+//! Every frame also writes `/tf` (both arms, every link, [`crate::foxglove::TfFrames`]) for the
+//! cell of the recording's plan and `/suture/cost` (mu, H, force cue, [`CellFrames`]), and the
+//! recording starts with the cell's URDF on `/robot_description` ([`info`]), so a viewer shows
+//! the arms moving with no other file.
+//!
 //! The thread sees every telemetry frame (one per tick, numbered by `seq`), so it counts the
 //! frames that never reached it while a recording was active ([`RecorderCounters::frames_lost`]):
 //! with that at 0 and the file's per-arm sequence numbers continuous, no frame was lost.
@@ -20,13 +25,15 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::time::Duration;
 
+use suture_kinematics::{HapticCost, Robot, Workspace};
 use suture_recordings::{
-    Arm, Frame, Pose, PrimitiveEvent, Recorder, RecorderOptions, RecordingInfo, TaskTransition,
-    TeleopInput,
+    Arm, ArmCost, Frame, Pose, PrimitiveEvent, Recorder, RecorderOptions, RecordingInfo,
+    TaskTransition, TeleopInput,
 };
 use tokio::sync::oneshot;
 
 use crate::control::Telemetry;
+use crate::foxglove::{CellModel, TfFrames};
 use crate::sim::{ARMS, ArmState, PoseXyzw};
 
 /// Recorded frames per second of simulated time.
@@ -202,6 +209,9 @@ struct Active {
     id: i64,
     path: PathBuf,
     rec: Recorder,
+    /// `/tf` and `/suture/cost` of the recording's cell (none without a plan or a built-in
+    /// robot).
+    cell: Option<CellFrames>,
     last_frame_s: Option<f64>,
     frames: u64,
     segments: u64,
@@ -320,6 +330,11 @@ impl Worker {
         if let Err(e) = write_frames(&mut a.rec, &self.joint_names, t_ns, &f.arms) {
             tracing::error!(id = a.id, error = %e, "writing a frame failed");
         }
+        if let Some(cell) = &mut a.cell
+            && let Err(e) = cell.write(&mut a.rec, t_ns, &f.arms)
+        {
+            tracing::error!(id = a.id, error = %e, "writing /tf and /suture/cost failed");
+        }
         a.frames += 1;
         self.counters.frames_written.fetch_add(1, Ordering::Relaxed);
     }
@@ -337,11 +352,13 @@ impl Worker {
                     let _ = reply.send(Err(RecorderError::Busy(a.id)));
                     return;
                 }
+                let cell = cell_of(&info);
                 let out = start(&path, &info, t_ns).map(|rec| {
                     self.active = Some(Active {
                         id,
                         path,
                         rec,
+                        cell,
                         last_frame_s: None,
                         frames: 0,
                         segments: 0,
@@ -429,6 +446,74 @@ pub fn write_frames(
     Ok(())
 }
 
+/// What a recording adds to each frame for its cell: `/tf` (every link of both arms) and
+/// `/suture/cost` (per arm mu, H and the force cue, as the telemetry bridge computes them).
+#[derive(Debug)]
+pub struct CellFrames {
+    tf: TfFrames,
+    robot: std::sync::Arc<Robot>,
+    ws: Workspace,
+    cost: HapticCost,
+}
+
+impl CellFrames {
+    /// The buffers for `model`'s cell.
+    pub fn new(model: std::sync::Arc<CellModel>) -> CellFrames {
+        let robot = model.robot().clone();
+        CellFrames {
+            tf: model.tf_frames(),
+            ws: robot.workspace(),
+            robot,
+            cost: HapticCost::default(),
+        }
+    }
+
+    /// Writes `/tf` and `/suture/cost` for one frame. A frame whose joint angles have no forward
+    /// kinematics (not finite) writes no `/tf`, and NaN costs.
+    ///
+    /// # Errors
+    /// The writer failed (an I/O error).
+    pub fn write(
+        &mut self,
+        rec: &mut Recorder,
+        t_ns: u64,
+        arms: &[ArmState; ARMS],
+    ) -> suture_recordings::Result<()> {
+        if self.tf.compute_arms(arms).is_ok() {
+            rec.write_tf(t_ns, &self.tf.frame_transforms())?;
+        }
+        let costs =
+            [0, 1].map(
+                |a| match self.cost.force_cue(&self.robot, arms[a].q(), &mut self.ws) {
+                    Ok(cue) => ArmCost {
+                        mu: cue.cost.manipulability,
+                        h: cue.cost.total,
+                        force_cue: cue.force(),
+                    },
+                    Err(_) => ArmCost {
+                        mu: f64::NAN,
+                        h: f64::NAN,
+                        force_cue: [f64::NAN; 3],
+                    },
+                },
+            );
+        rec.write_costs(t_ns, &costs)
+    }
+}
+
+/// The per-frame cell writer for a recording: its robot at its plan's bases (`None` without a
+/// plan, or for a robot that is not built in).
+fn cell_of(info: &RecordingInfo) -> Option<CellFrames> {
+    let plan = info.plan_json.as_deref()?;
+    match CellModel::of_recording(&info.robot_model, plan) {
+        Ok(m) => Some(CellFrames::new(std::sync::Arc::new(m))),
+        Err(e) => {
+            tracing::warn!(error = %e, "this recording has no /tf");
+            None
+        }
+    }
+}
+
 fn start(path: &Path, info: &RecordingInfo, t_ns: u64) -> Result<Recorder, RecorderError> {
     let mut rec = Recorder::create(path, RecorderOptions::default())
         .map_err(|e| RecorderError::Write(e.to_string()))?;
@@ -449,8 +534,13 @@ fn finish(a: Active) -> Result<RecordingStats, RecorderError> {
     })
 }
 
-/// Recording metadata for this server.
+/// Recording metadata for this server. With a plan, the robot description is the cell URDF
+/// (both arms at the plan's bases, [`CellModel`]).
 pub fn info(robot: &str, ik_mode: &str, plan_json: Option<String>, kind: &str) -> RecordingInfo {
+    let robot_description = plan_json
+        .as_deref()
+        .and_then(|p| CellModel::of_recording(robot, p).ok())
+        .map(|m| m.urdf().to_owned());
     let mut extra = BTreeMap::new();
     extra.insert("kind".to_owned(), kind.to_owned());
     extra.insert("record_hz".to_owned(), RECORD_HZ.to_string());
@@ -461,6 +551,7 @@ pub fn info(robot: &str, ik_mode: &str, plan_json: Option<String>, kind: &str) -
         software_version: env!("CARGO_PKG_VERSION").to_owned(),
         plan_json,
         urdf: suture_kinematics::Robot::builtin_urdf(robot).map(str::to_owned),
+        robot_description,
         extra,
     }
 }
