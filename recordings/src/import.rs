@@ -872,6 +872,8 @@ fn write_episode(
         software_version: opts.software_version.clone(),
         plan_json: None,
         urdf: opts.urdf.clone(),
+        // Imported episodes carry no /tf, so no cell description to go with it.
+        robot_description: None,
         extra,
     };
     let t0 = times.first().copied().unwrap_or(IMPORT_EPOCH_NS);
