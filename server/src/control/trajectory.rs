@@ -101,7 +101,9 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// From the planner's motion plan (its primitive's contact set).
+    /// From the planner's motion plan (its primitive's contact set; homing allows the
+    /// instruments' contact, since it may start where an interrupted pull-out, handover or knot
+    /// left them together, and must still bring the arms home).
     pub fn from_motion_plan(plan: &MotionPlan) -> Self {
         let mut t = Self::new(
             plan.dof,
@@ -109,7 +111,9 @@ impl Trajectory {
             [plan.primary_q.clone(), plan.secondary_q.clone()],
             [plan.primary_jaw.clone(), plan.secondary_jaw.clone()],
         );
-        t.contact = plan.primitive.map_or(Contact::None, Contact::for_primitive);
+        t.contact = plan
+            .primitive
+            .map_or(Contact::Instruments, Contact::for_primitive);
         t
     }
 
@@ -495,5 +499,50 @@ mod tests {
         t.sample(5.0, &mut cursor, &mut q, &mut jaw);
         assert!((q[0][0] - (robot.home()[0] + 0.2)).abs() < 1e-12);
         assert_eq!(jaw[0], 0.5);
+    }
+
+    /// Homing after an interrupted two-handed primitive starts with the instruments together
+    /// (here: the knot's loops, the driver's shaft through the receiver's wrist). Its trajectory
+    /// allows the instruments' contact, so the loop's clearance check lets the arms go home,
+    /// while the links stay checked; under the strict contact set the first sample would be
+    /// refused and the cell could not be homed.
+    #[test]
+    fn homing_from_crossed_instruments_passes_the_clearance_check() {
+        use suture_planner::{
+            CellClearance, ClearancePolicy, MotionPlanner, MotionSettings, Plan, PrimitiveKind,
+        };
+        let plan = Plan::default_plan();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut c = CellClearance::new(&plan, ClearancePolicy::default()).unwrap();
+        let mut state = mp.home_state();
+        let mut crossed = None;
+        for kind in PrimitiveKind::ALL {
+            let m = mp.plan(kind, 0, &state).unwrap();
+            for k in 0..m.len() {
+                let (p, s) = (m.q(Arm::Primary, k), m.q(Arm::Secondary, k));
+                if crossed.is_none()
+                    && c.check(Contact::None, p, s).is_err()
+                    && c.check(Contact::Instruments, p, s).is_ok()
+                {
+                    crossed = Some(suture_planner::ArmsState {
+                        q: [p.to_vec(), s.to_vec()],
+                        jaw: [m.jaw(Arm::Primary, k), m.jaw(Arm::Secondary, k)],
+                    });
+                }
+            }
+            state = MotionPlanner::end_state(&m);
+        }
+        let crossed = crossed.expect("a sample where only the instruments are close");
+        let home = Trajectory::from_motion_plan(&mp.home(&crossed));
+        assert_eq!(home.contact, Contact::Instruments);
+        assert!(
+            c.check(Contact::None, home.q_at(0, 0), home.q_at(1, 0))
+                .is_err()
+        );
+        for k in 0..home.len() {
+            if let Err(v) = c.check(home.contact, home.q_at(0, k), home.q_at(1, k)) {
+                panic!("homing sample {k}: {}", c.describe(&v));
+            }
+        }
     }
 }
