@@ -13,6 +13,7 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::Serialize;
 use suture_kinematics::PositionIk;
 
+use crate::clearance::{CellClearance, ClearancePolicy, Contact};
 use crate::error::{Error, Result};
 use crate::geometry::{StitchGeometry, needle_from_grasp, to_transform};
 use crate::plan::{Arm, Plan, Pose};
@@ -42,6 +43,10 @@ pub struct MotionSettings {
     pub knot_loop_radius_m: f64,
     /// Loops of the instrument tie.
     pub knot_loops: usize,
+    /// Tip speed of the knot's loops (m/s). Timed by the joint limits alone the loops ran at
+    /// 0.75 m/s, where the arm's tracking lag shrank and shifted the circle and the thread
+    /// wound too few turns about the post; a surgeon's instrument tie takes seconds.
+    pub knot_tip_speed_m_s: f64,
 }
 
 impl Default for MotionSettings {
@@ -57,6 +62,7 @@ impl Default for MotionSettings {
             handover_height_m: 0.05,
             knot_loop_radius_m: 0.012,
             knot_loops: 2,
+            knot_tip_speed_m_s: 0.05,
         }
     }
 }
@@ -153,6 +159,8 @@ struct Builder {
     jaw: [Vec<f64>; 2],
     targets: Vec<Target>,
     dof: usize,
+    /// Per sample, the shortest interval before it (s; 0 where only the limits time it).
+    min_dt: Vec<f64>,
 }
 
 impl Builder {
@@ -162,6 +170,7 @@ impl Builder {
             jaw: [vec![start.jaw[0]], vec![start.jaw[1]]],
             targets: Vec::new(),
             dof: start.q[0].len(),
+            min_dt: vec![0.0],
         }
     }
 
@@ -190,6 +199,7 @@ impl Builder {
         self.jaw[ai(arm)].push(jaw);
         self.q[ai(other)].extend_from_slice(&hold);
         self.jaw[ai(other)].push(hold_jaw);
+        self.min_dt.push(0.0);
     }
 
     fn target(&mut self, arm: Arm, what: &'static str, pose: &Isometry3<f64>) {
@@ -209,6 +219,8 @@ pub struct MotionPlanner {
     plan: Plan,
     settings: MotionSettings,
     local_ik: PositionIk,
+    /// The cell's clearance check for homing (built on first use; `None` when it cannot be).
+    homing_clearance: Option<Option<Box<CellClearance>>>,
 }
 
 impl MotionPlanner {
@@ -229,6 +241,7 @@ impl MotionPlanner {
             plan: plan.clone(),
             settings,
             local_ik,
+            homing_clearance: None,
         })
     }
 
@@ -493,14 +506,29 @@ impl MotionPlanner {
             Isometry3::from_parts(Translation3::from(mid.coords + Vector3::z() * 0.03), down);
         self.move_to(b, s, &wait, 0.0, kind, stitch)?;
         b.target(s, "post", &wait);
-        // Primary: loops centred on the post 1 cm below its jaw tip, keeping the orientation
-        // it has at the loop's start.
+        // Primary: the thread's head (the needle's tail, which the world winds about the post)
+        // loops centred on the post 1 cm below its jaw tip, the primary keeping the orientation
+        // it has at the loop's start. The tail sits a needle-sized lever away from the jaw
+        // (`tail`, constant in world axes while the orientation is), so the jaw's circle is the
+        // tail's shifted by it; circling the jaw itself about the post left the tail's circle
+        // beside the post for some stitch directions (measured: 12 of 37 random valid plans
+        // wound 1.24-1.73 of the 2 loops).
         let centre = wait.translation.vector - Vector3::z() * 0.01;
         let q0 = b.last(p).to_vec();
         let rot = self.tip(p, &q0)?.rotation;
+        let n = &self.plan.needle;
+        let tail_in_tip = needle_from_grasp(n.radius_m, &n.primary_grasp).inverse()
+            * Point3::new(n.radius_m, 0.0, 0.0);
+        let tail = rot * tail_in_tip.coords;
+        let centre = centre - tail;
         let r = st.knot_loop_radius_m;
         let start = Isometry3::from_parts(Translation3::from(centre - bite * r), rot);
-        self.move_to(b, p, &start, 0.0, kind, stitch)?;
+        // Onto the loop's start from 2 cm straight above it: a joint-space move passing near
+        // the post sweeps the thread's head around it (measured: +0.37 turns against the loops'
+        // sense); a vertical descent at the loop's radius winds nothing.
+        let above = Translation3::from(Vector3::z() * 0.02) * start;
+        self.move_to(b, p, &above, 0.0, kind, stitch)?;
+        self.follow(b, p, &|t| above.lerp_slerp(&start, t), kind, stitch)?;
         b.target(p, "loop_start", &start);
         let loops = st.knot_loops.max(1) as f64;
         let side = bite.cross(&Vector3::z());
@@ -511,7 +539,13 @@ impl MotionPlanner {
                 rot,
             )
         };
+        let first = b.len();
         self.follow(b, p, &circle, kind, stitch)?;
+        // The loops at the tie's speed: the samples are equally spaced along the circle.
+        let step = std::f64::consts::TAU * r * loops / (b.len() - first).max(1) as f64;
+        for dt in &mut b.min_dt[first..] {
+            *dt = step / st.knot_tip_speed_m_s.max(1e-3);
+        }
         b.target(p, "loops_done", &circle(1.0));
         // Secondary takes the tail at the insertion point (3 mm above the surface).
         let tail = Isometry3::from_parts(
@@ -560,13 +594,61 @@ impl MotionPlanner {
         }
     }
 
-    /// Homing: a joint-space move of both arms to home, jaws closed.
-    pub fn home(&self, start: &ArmsState) -> MotionPlan {
-        let mut b = Builder::new(start);
-        for arm in Arm::ALL {
-            self.move_home(&mut b, arm);
+    /// Homing: a joint-space move of both arms to home, jaws closed, one arm after the other:
+    /// the primary first unless that order breaks the cell's clearance (the instruments may
+    /// meet, as in [`Contact::Instruments`]) and the other order keeps it. An interrupted
+    /// pull-out leaves the receiver at the needle beside the driver, whose links then swept
+    /// through it on the way home (measured: every later run of the server refused homing).
+    pub fn home(&mut self, start: &ArmsState) -> MotionPlan {
+        let orders = [
+            [Arm::Primary, Arm::Secondary],
+            [Arm::Secondary, Arm::Primary],
+        ];
+        let mut first: Option<MotionPlan> = None;
+        for order in orders {
+            let mut b = Builder::new(start);
+            for arm in order {
+                self.move_home(&mut b, arm);
+            }
+            let plan = self.time(None, 0, b);
+            if self.homing_keeps_clearance(&plan) {
+                return plan;
+            }
+            if first.is_none() {
+                first = Some(plan);
+            }
         }
-        self.time(None, 0, b)
+        match first {
+            Some(plan) => plan,
+            // Unreachable (two orders were tried); planned again rather than unwrapped.
+            None => {
+                let mut b = Builder::new(start);
+                for arm in Arm::ALL {
+                    self.move_home(&mut b, arm);
+                }
+                self.time(None, 0, b)
+            }
+        }
+    }
+
+    /// Whether every sample of a homing plan keeps the clearance (true when the cell has no
+    /// clearance model).
+    fn homing_keeps_clearance(&mut self, plan: &MotionPlan) -> bool {
+        let plan_now = &self.plan;
+        let check = self.homing_clearance.get_or_insert_with(|| {
+            CellClearance::new(plan_now, ClearancePolicy::default())
+                .ok()
+                .map(Box::new)
+        });
+        let Some(c) = check else { return true };
+        (0..plan.len()).all(|k| {
+            c.check(
+                Contact::Instruments,
+                plan.q(Arm::Primary, k),
+                plan.q(Arm::Secondary, k),
+            )
+            .is_ok()
+        })
     }
 
     /// Assigns times: each interval lasts as long as its slowest joint (or jaw) needs at
@@ -592,6 +674,7 @@ impl MotionPlanner {
             if kind == Some(PrimitiveKind::LocalizeTip) {
                 dt = dt.max(self.settings.localize_hold_s);
             }
+            dt = dt.max(b.min_dt[k]);
             t_s.push(t_s[k - 1] + dt);
         }
         let [primary_q, secondary_q] = b.q;
@@ -765,6 +848,60 @@ mod tests {
             }
         }
         assert!(bad.is_empty(), "plans jump branch: {bad:?}");
+    }
+
+    /// Where an interrupted pull-out left the arms (a random plan's run, read from `GET /robot`):
+    /// homing the primary first sweeps its links through the receiver; homing picks the other
+    /// order, and every sample of it keeps the clearance (checked here sample by sample with a
+    /// clearance model of its own).
+    #[test]
+    fn homing_after_an_interrupted_pull_out_keeps_the_clearance() {
+        let plan = Plan::default_plan();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let start = ArmsState {
+            q: [
+                vec![
+                    -0.155, -0.77, -1.147, -2.521, 0.128, 1.645, 0.036, -0.748, -0.297, 1.521,
+                ],
+                vec![
+                    -0.115, -0.334, 0.308, -2.041, 0.017, 1.443, 2.137, 1.352, -0.234, 1.116,
+                ],
+            ],
+            jaw: [0.0, 0.6],
+        };
+        let mut c = CellClearance::new(&plan, ClearancePolicy::default()).unwrap();
+        let keeps = |c: &mut CellClearance, m: &MotionPlan| {
+            (0..m.len()).all(|k| {
+                c.check(
+                    Contact::Instruments,
+                    m.q(Arm::Primary, k),
+                    m.q(Arm::Secondary, k),
+                )
+                .is_ok()
+            })
+        };
+        assert!(
+            c.check(Contact::Instruments, &start.q[0], &start.q[1])
+                .is_ok()
+        );
+        let mut b = Builder::new(&start);
+        mp.move_home(&mut b, Arm::Primary);
+        mp.move_home(&mut b, Arm::Secondary);
+        let primary_first = mp.time(None, 0, b);
+        assert!(
+            !keeps(&mut c, &primary_first),
+            "primary first keeps the clearance here"
+        );
+        let home = mp.home(&start);
+        assert!(keeps(&mut c, &home));
+        let end = MotionPlanner::end_state(&home);
+        let h = mp.cell_mut().robot().home().to_vec();
+        for q in &end.q {
+            assert!(
+                q.iter().zip(&h).all(|(a, b)| (a - b).abs() < 1e-12),
+                "{q:?}"
+            );
+        }
     }
 
     #[test]

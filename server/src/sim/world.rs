@@ -25,7 +25,8 @@
 //!   point); a jaw closing within [`WorldParams::thread_grasp_tolerance_m`] of the free end holds
 //!   it. Free nodes above the pad stay on or above its surface. For the knot the world counts
 //!   loops: the winding of the thread's head (the needle's tail) about the vertical axis through
-//!   the other jaw (the "post"), and the pull: how far the two thread ends moved apart after the
+//!   the other jaw (the "post"), counting the head's own motion about where the post is (a post
+//!   brought past a still head wraps nothing), and the pull: how far the two thread ends moved apart after the
 //!   free end was grasped.
 //! - **Imaging**: [`World::image_tip`] returns the true tip plus independent Gaussian noise of
 //!   standard deviation [`WorldParams::imaging_noise_m`] per axis (Box-Muller on a seeded
@@ -188,7 +189,7 @@ pub struct World {
     closed: [bool; ARMS],
     prev_tip: Point3<f64>,
     pin: Pin,
-    winding_prev: Option<f64>,
+    winding_prev: Option<[f64; 3]>,
     winding_rad: f64,
     pull_start_m: f64,
     rng: u64,
@@ -524,9 +525,14 @@ impl World {
         let (dx, dy, dz) = (head[0] - post.x, head[1] - post.y, head[2] - post.z);
         let rho = dx.hypot(dy);
         if (1e-3..=0.04).contains(&rho) && (-0.04..=0.005).contains(&dz) {
-            let a = dy.atan2(dx);
+            // The head's own motion about the post where the post is now: a post brought past
+            // a still head sweeps the angle between them without wrapping the thread (measured:
+            // the receiver arriving at its post pose swept -0.45 turns that the loops then
+            // had to make up).
             if let Some(prev) = self.winding_prev {
-                let mut d = a - prev;
+                let a = dy.atan2(dx);
+                let b = (prev[1] - post.y).atan2(prev[0] - post.x);
+                let mut d = a - b;
                 if d > PI {
                     d -= TAU;
                 } else if d < -PI {
@@ -534,7 +540,7 @@ impl World {
                 }
                 self.winding_rad += d;
             }
-            self.winding_prev = Some(a);
+            self.winding_prev = Some(head);
         } else {
             self.winding_prev = None;
         }
@@ -789,6 +795,38 @@ mod tests {
             assert_eq!(a.image_tip(), b.image_tip());
         }
         assert_eq!(a.state().images, 5);
+    }
+
+    /// The post swept half-way around a still head winds nothing; the head circling the post
+    /// afterwards winds its two loops in full (with the relative angle the sweep took half a
+    /// turn off them).
+    #[test]
+    fn a_post_moving_past_the_thread_winds_nothing() {
+        let p = plan();
+        let mut w = World::new(&p, WorldParams::default(), &[0.6, 0.6]);
+        let on = jaw_on(&w, &p.needle.primary_grasp);
+        w.update(&[on, far()], &[0.0, 0.6]);
+        let head = w.wire_point(0.0);
+        let post_at = |a: f64, r: f64| {
+            Isometry3::translation(head.x + r * a.cos(), head.y + r * a.sin(), head.z + 0.01)
+        };
+        for k in 0..=500 {
+            let a = PI * f64::from(k) / 500.0;
+            w.update(&[on, post_at(a, 0.015)], &[0.0, 0.0]);
+        }
+        assert!(w.state().check.thread_loops < 1e-9, "{:?}", w.state().check);
+        // The head now circles the post (which stays put) twice, in the sweep's sense.
+        let post = post_at(PI, 0.015);
+        let c = post.translation.vector;
+        let off = on.rotation * (on.inverse() * head).coords;
+        for k in 0..=2000 {
+            let a = TAU * 2.0 * f64::from(k) / 2000.0;
+            let want = Vector3::new(c.x + 0.012 * a.cos(), c.y + 0.012 * a.sin(), head.z);
+            let jaw = Isometry3::from_parts(Translation3::from(want - off), on.rotation);
+            w.update(&[jaw, post], &[0.0, 0.0]);
+        }
+        let loops = w.state().check.thread_loops;
+        assert!((loops - 2.0).abs() < 0.01, "{loops}");
     }
 
     #[test]
