@@ -77,7 +77,7 @@ def main():
         for f in valid:
             plan = json.load(open(f))
             n = len(plan["stitches"])
-            done, completed, _, _, last_error = sim_eval.run_plan(srv, plan, 900)
+            done, completed, _, _, last_error, _, _ = sim_eval.run_plan(srv, plan, 900)
             _, task = srv.call("GET", "/task")
             errs = [(r.get("entry_error_m"), r.get("exit_error_m")) for r in task["stitch_results"]]
             within = done and completed == n and all(

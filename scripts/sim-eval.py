@@ -34,7 +34,29 @@ PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handov
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
 EXECUTING = re.compile(
     r"executing activity=Primitive \{ kind: (\w+), stitch: (\d+) \} "
-    r"sources=\[(\w+), (\w+)\] time_scale=([0-9.e+-]+)")
+    r"sources=\[(\w+), (\w+)\] time_scale=([0-9.e+-]+)"
+    r"(?: mean_w=\[([^\]]*)\])?")
+# The supervisor's warning when a model was not used: `refused_models=[...]`, reasons quoted.
+NOT_USED = re.compile(r"refused_models=\[(.*)\] outside_training_range=\[(.*)\]")
+REASONS = [("would miss its", "misses a key pose"), ("velocity limits", "blend too fast"),
+           ("outside", "outside training range"), ("learned", "limits")]
+
+
+def reason_of(text):
+    for needle, name in REASONS:
+        if needle in text:
+            return name
+    return "other"
+
+
+def mean_ws(text):
+    """`Some(0.54), None` -> [0.54, None]."""
+    out = []
+    for part in (text or "").split(","):
+        part = part.strip()
+        m = re.match(r"Some\(([0-9.e+-]+)\)", part)
+        out.append(float(m.group(1)) if m else None)
+    return out
 
 
 def snake(name):
@@ -42,12 +64,13 @@ def snake(name):
 
 
 class Server:
-    def __init__(self, suture, models, data, sim_speed, log, blend_k):
+    def __init__(self, suture, models, data, sim_speed, log, blend_k, lfd=None):
         self.log_path = log
         self.log = open(log, "w")
         self.proc = subprocess.Popen(
             [suture, "serve", "--addr", "127.0.0.1:0", "--data-dir", data, "--models", models,
-             "--sim-speed", str(sim_speed)] + ([] if blend_k is None else ["--blend-k", blend_k]),
+             "--sim-speed", str(sim_speed)] + ([] if blend_k is None else ["--blend-k", blend_k])
+            + ([] if lfd is None else ["--lfd", lfd]),
             stdout=subprocess.PIPE, stderr=self.log, text=True,
             env={**os.environ, "RUST_LOG": "info", "SUTURE_TOKEN": "sim-eval"})
         first = self.proc.stdout.readline()
@@ -105,6 +128,7 @@ def run_plan(srv, plan, timeout_s):
         time.sleep(0.2)
     done = t["phase"] == "done"
     executions = []
+    refusals = collections.Counter()
     for line in srv.new_log_lines():
         m = EXECUTING.search(line)
         if m:
@@ -112,7 +136,13 @@ def run_plan(srv, plan, timeout_s):
                 "kind": snake(m.group(1)), "stitch": int(m.group(2)),
                 "sources": [m.group(3).lower(), m.group(4).lower()],
                 "time_scale": float(m.group(5)),
+                "mean_w": mean_ws(m.group(6)),
             })
+        n = NOT_USED.search(line)
+        if n:
+            for why in re.findall(r'"([^"]*)"', n.group(1)) + re.findall(r'"([^"]*)"', n.group(2)):
+                refusals[reason_of(why.split(": ", 1)[-1] if "outside [" not in why else "outside")] += 1
+    errors = [(r.get("entry_error_m"), r.get("exit_error_m")) for r in t.get("stitch_results", [])]
     # The recording: each primitive's span in simulated time.
     _, runs = srv.call("GET", "/runs")
     rec = runs["runs"][0]["recording_id"]
@@ -132,7 +162,8 @@ def run_plan(srv, plan, timeout_s):
             if "load" in t2.get("allowed", []):
                 break
             time.sleep(0.1)
-    return done, t["completed_stitches"], executions, spans, t.get("last_error")
+    return (done, t["completed_stitches"], executions, spans, t.get("last_error"), refusals,
+            errors)
 
 
 def main():
@@ -140,8 +171,8 @@ def main():
     ap.add_argument("--suture", required=True)
     ap.add_argument("--plans", required=True)
     ap.add_argument("--method", action="append", required=True,
-                    help="NAME=MODELS_DIR[@BLEND_K] (no dir: the geometric plan; BLEND_K: "
-                         "`suture serve --blend-k`, e.g. 20 to run the models alone)")
+                    help="NAME=MODELS_DIR[@alone|@off|@BLEND_K] (no dir: the geometric plan; "
+                         "alone/off: `suture serve --lfd`; a number: `--blend-k`)")
     ap.add_argument("--held", help="held-out export folder for `suture eval`")
     ap.add_argument("--sim-speed", type=float, default=200)
     ap.add_argument("--timeout", type=float, default=300)
@@ -152,22 +183,33 @@ def main():
     runs = {}
     for spec in args.method:
         name, _, models = spec.partition("=")
-        models, _, blend_k = models.partition("@")
+        models, _, suffix = models.partition("@")
+        lfd = suffix if suffix in ("alone", "off", "blend") else None
+        blend_k = None if lfd else (suffix or None)
         work = tempfile.mkdtemp(prefix=f"sim-eval-{name}-")
         models = models or os.path.join(work, "no-models")
         os.makedirs(models, exist_ok=True)
         srv = Server(args.suture, models, os.path.join(work, "data"), args.sim_speed,
-                     os.path.join(work, "server.log"), blend_k or None)
+                     os.path.join(work, "server.log"), blend_k, lfd)
         stats = {p: collections.Counter() for p in PRIMITIVES}
         durations = {p: [] for p in PRIMITIVES}
+        ws = {p: [] for p in PRIMITIVES}
+        refused = collections.Counter()
+        entry, exit_ = [], []
         completed = 0
         t0 = time.time()
         try:
             for path in plans:
                 with open(path) as f:
                     plan = json.load(f)
-                done, stitches, execs, spans, err = run_plan(srv, plan, args.timeout)
+                done, stitches, execs, spans, err, why, errs = run_plan(srv, plan, args.timeout)
                 completed += done
+                refused.update(why)
+                for e_in, e_out in errs:
+                    if e_in is not None:
+                        entry.append(e_in * 1e3)
+                    if e_out is not None:
+                        exit_.append(e_out * 1e3)
                 for i, e in enumerate(execs):
                     st = stats[e["kind"]]
                     st["attempts"] += 1
@@ -177,6 +219,7 @@ def main():
                     idx = {"primary": 0, "secondary": 1}
                     if all(e["sources"][idx[a]] == "model" for a in arms):
                         st["model"] += 1
+                    ws[e["kind"]].extend(w for w in e.get("mean_w", []) if w is not None)
                     if e["time_scale"] > 1.0:
                         st["slowed"] += 1
                 for p, ds in spans.items():
@@ -186,8 +229,8 @@ def main():
                       f"{stitches} stitches {'' if done else err}", file=sys.stderr)
         finally:
             srv.stop()
-        runs[name] = (completed, len(plans), time.time() - t0)
-        rows[name] = (stats, durations)
+        runs[name] = (completed, len(plans), time.time() - t0, refused, entry, exit_)
+        rows[name] = (stats, durations, ws)
     tip = collections.defaultdict(dict)
     gen = collections.defaultdict(dict)
     if args.held:
@@ -203,16 +246,23 @@ def main():
                 gen[name][r["primitive"]] = gen[name].get(r["primitive"], []) + [
                     r["generation_4000x_ms"]]
     print(f"{len(plans)} held-out plans from {args.plans}, sim speed {args.sim_speed}x\n")
-    print("| method | whole plans completed | wall time s |")
-    print("|---|---|---|")
-    for name, (c, n, wall) in runs.items():
-        print(f"| {name} | {c}/{n} | {wall:.0f} |")
+    def quantile(xs, q):
+        xs = sorted(xs)
+        return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))] if xs else float("nan")
+
+    print("| method | whole plans completed | entry error median / p95 mm | exit error median / "
+          "p95 mm | models not used, by reason | wall time s |")
+    print("|---|---|---|---|---|---|")
+    for name, (c, n, wall, refused, entry, exit_) in runs.items():
+        why = ", ".join(f"{k} {v}" for k, v in refused.most_common()) or "-"
+        print(f"| {name} | {c}/{n} | {quantile(entry, 0.5):.2f} / {quantile(entry, 0.95):.2f} "
+              f"| {quantile(exit_, 0.5):.2f} / {quantile(exit_, 0.95):.2f} | {why} | {wall:.0f} |")
     print()
-    print("| primitive | method | runs | succeeded | on the model | slowed down | mean time in sim s "
-          "| tip RMSE vs held-out demos mm | generation of 4000 steps ms |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| primitive | method | runs | succeeded | on the model | mean w | slowed down "
+          "| mean time in sim s | tip RMSE vs held-out demos mm | generation of 4000 steps ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for p in PRIMITIVES:
-        for name, (stats, durations) in rows.items():
+        for name, (stats, durations, ws) in rows.items():
             st = stats[p]
             n = st["attempts"]
             ok = n - st["failures"]
@@ -223,8 +273,9 @@ def main():
             g = gen.get(name, {}).get(p)
             g = "/".join(f"{x:.2f}" for x in g) if g else "-"
             pct = f"{100.0 * ok / n:.0f} %" if n else "-"
-            print(f"| {p} | {name} | {n} | {ok} ({pct}) | {st['model']} | {st['slowed']} | {mean} "
-                  f"| {rm} | {g} |")
+            mw = f"{sum(ws[p]) / len(ws[p]):.2f}" if ws[p] else "-"
+            print(f"| {p} | {name} | {n} | {ok} ({pct}) | {st['model']} | {mw} | {st['slowed']} "
+                  f"| {mean} | {rm} | {g} |")
 
 
 if __name__ == "__main__":

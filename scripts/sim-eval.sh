@@ -5,19 +5,20 @@
 #
 # 1. ProMPs for every primitive and arm from the same export the CNMPs in MODELS_DIR were
 #    trained on (WORK_DIR/../training/export, as scripts/train-models.sh leaves it),
-# 2. 20 held-out plans (`suture demo plans --seed 99`) and 6 held-out demonstration sessions
+# 2. 50 held-out plans from the plan page's distribution (`suture demo plans --seed 99`, seeds
+#    the demonstrations never used) plus the default plan, and 6 held-out demonstration sessions
 #    (seed 99; the models were trained on seed $DEMO_SEED, default 1),
 # 3. scripts/sim-eval.py: each of geometric / ProMP / CNMP runs every held-out plan in a real
 #    `suture serve`, the learned ones blended with the plan by (32)-(33) as the thesis (k 0.1:
-#    the plan leads) and alone (`--blend-k 20`: w = 1, the model's trajectory is what moves);
+#    the model leads between key configurations) and alone (`--lfd alone`: w = 1);
 #    prints and writes WORK_DIR/table.md.
-# Environment: EVAL_PLANS (20), EVAL_SEED (99), SIM_SPEED (200).
+# Environment: EVAL_PLANS (50), EVAL_SEED (99), SIM_SPEED (200).
 set -euo pipefail
 
 suture="$1"
 models="$2"
 work="$3"
-plans="${EVAL_PLANS:-20}"
+plans="${EVAL_PLANS:-50}"
 seed="${EVAL_SEED:-99}"
 speed="${SIM_SPEED:-200}"
 export_dir="$(dirname "$work")/training/export"
@@ -33,9 +34,10 @@ for pa in approach:primary grasp:primary insert:primary localize_tip:primary pul
 done
 echo "sim-eval: $plans held-out plans and 6 held-out sessions (seed $seed)"
 "$suture" demo plans --count "$plans" --seed "$seed" --out "$work/plans" >/dev/null
+"$suture" plan default >"$work/plans/plan-default.json"
 "$suture" demo generate --count 6 --seed "$seed" --out "$work/demos" | tail -n 1
 "$suture" export "$work"/demos/*.mcap --out "$work/export" --format parquet --quiet
 python3 "$(dirname "$0")/sim-eval.py" --suture "$suture" --plans "$work/plans" \
     --method geometric= --method "promp=$work/promp" --method "cnmp=$models" \
-    --method "promp-alone=$work/promp@20" --method "cnmp-alone=$models@20" \
+    --method "promp-alone=$work/promp@alone" --method "cnmp-alone=$models@alone" \
     --held "$work/export" --sim-speed "$speed" | tee "$work/table.md"

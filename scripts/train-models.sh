@@ -4,7 +4,8 @@
 #   scripts/train-models.sh SUTURE_BIN MODELS_DIR WORK_DIR
 #
 # 1. `suture demo generate --count $DEMO_COUNT --seed $DEMO_SEED --out WORK_DIR/demos`
-#    (synthetic teleoperated sessions of the default plan, perturbed),
+#    (synthetic teleoperated sessions, each of a plan drawn from the plan page's distribution
+#    and kept when it validates; DEMO_PLANS=default for the default plan's neighbourhood),
 # 2. `suture export WORK_DIR/demos/*.mcap --out WORK_DIR/export --format parquet`,
 # 3. `suture train --method cnmp` for every primitive and arm (two at a time), into MODELS_DIR,
 # 4. MODELS_DIR/.trained records what was done. With it present nothing runs again (delete
@@ -12,7 +13,8 @@
 #
 # A model that fails its own validation is reported and skipped: the server then runs that
 # primitive on the planner's geometric motion, and says so in the stream (`sources`).
-# Environment: DEMO_COUNT (40), DEMO_SEED (1), CNMP_ITERATIONS (5000), TRAIN_JOBS (2).
+# Environment: DEMO_COUNT (40), DEMO_SEED (1), DEMO_PLANS (page), CNMP_ITERATIONS (5000),
+# TRAIN_JOBS (2).
 set -euo pipefail
 
 suture="$1"
@@ -22,6 +24,7 @@ count="${DEMO_COUNT:-40}"
 seed="${DEMO_SEED:-1}"
 iterations="${CNMP_ITERATIONS:-5000}"
 jobs="${TRAIN_JOBS:-2}"
+plans="${DEMO_PLANS:-page}"
 
 if [[ -f "$models/.trained" ]]; then
     echo "models: $models is trained ($(head -n 1 "$models/.trained")); delete $models/.trained to retrain"
@@ -30,8 +33,8 @@ fi
 t0=$(date +%s)
 rm -rf "$work/demos" "$work/export"
 mkdir -p "$work" "$models"
-echo "models: generating $count demonstration sessions (seed $seed) into $work/demos"
-"$suture" demo generate --count "$count" --seed "$seed" --out "$work/demos" | tail -n 1
+echo "models: generating $count demonstration sessions (seed $seed, plans: $plans) into $work/demos"
+"$suture" demo generate --count "$count" --seed "$seed" --plans "$plans" --out "$work/demos" | tail -n 1
 echo "models: exporting them to Parquet ($work/export)"
 "$suture" export "$work"/demos/*.mcap --out "$work/export" --format parquet --quiet
 t1=$(date +%s)
@@ -52,4 +55,4 @@ printf '%s\n' $pairs | xargs -P "$jobs" -I{} sh -c '
 t2=$(date +%s)
 trained=$(find "$models" -name model.json | wc -l)
 echo "models: $trained of 9 trained; demonstrations + export $((t1 - t0)) s, training $((t2 - t1)) s"
-printf 'count %s seed %s iterations %s: %s models, %s s\n' "$count" "$seed" "$iterations" "$trained" "$((t2 - t0))" >"$models/.trained"
+printf 'count %s seed %s plans %s iterations %s: %s models, %s s\n' "$count" "$seed" "$plans" "$iterations" "$trained" "$((t2 - t0))" >"$models/.trained"

@@ -228,6 +228,11 @@ def train(args):
             "episodes": len(episodes),
             "created": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         },
+        # The conditions seen in training: the server runs a primitive outside them on the plan.
+        "training_range": {
+            "condition_min": np.stack([e[2] for e in episodes]).min(axis=0).tolist(),
+            "condition_max": np.stack([e[2] for e in episodes]).max(axis=0).tolist(),
+        },
     }
     with open(os.path.join(out_dir, "model.json"), "w") as f:
         json.dump(manifest, f, indent=2)

@@ -213,6 +213,25 @@ impl Dataset {
         if d.is_finite() && d > 0.0 { d } else { 4.0 }
     }
 
+    /// The range of each condition field over the demonstrations (`None` without any).
+    pub fn training_range(&self) -> Option<crate::TrainingRange> {
+        let c = self.conditions();
+        let mut lo = vec![f64::INFINITY; c];
+        let mut hi = vec![f64::NEG_INFINITY; c];
+        for d in &self.demos {
+            for ((l, h), x) in lo.iter_mut().zip(hi.iter_mut()).zip(&d.condition) {
+                *l = l.min(*x);
+                *h = h.max(*x);
+            }
+        }
+        (!self.demos.is_empty() && lo.iter().chain(&hi).all(|v| v.is_finite())).then_some(
+            crate::TrainingRange {
+                condition_min: lo,
+                condition_max: hi,
+            },
+        )
+    }
+
     /// Normalisation statistics: per-field condition mean/std over demonstrations, per-joint q
     /// mean/std over all frames. Standard deviations below 1e-6 (constant fields) become 1.
     pub fn normalization(&self) -> Normalization {

@@ -58,7 +58,8 @@ pub use dataset::{Dataset, Demo, unit_for};
 pub use dmp::{Dmp, DmpConfig, DmpParams};
 pub use error::{Error, Result};
 pub use manifest::{
-    Backend, ConditionField, FORMAT, Manifest, Normalization, OutputKind, Provenance, now_rfc3339,
+    Backend, ConditionField, FORMAT, Manifest, Normalization, OutputKind, Provenance,
+    TrainingRange, now_rfc3339,
 };
 pub use model::{Trajectory, TrajectoryModel, Workspace, fill_uniform_times, uniform_times};
 pub use promp::{ProMp, ProMpConfig, ProMpParams};

@@ -120,6 +120,41 @@ pub struct Manifest {
     pub normalization: Normalization,
     /// Training provenance.
     pub provenance: Provenance,
+    /// The range of each condition field over the training demonstrations (optional; a model
+    /// without one is trusted everywhere). The server runs a primitive whose condition lies
+    /// outside it (by more than [`TrainingRange::MARGIN`] of its width) on the plan, and says
+    /// `outside_training_range`: a model says nothing useful where it has seen nothing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_range: Option<TrainingRange>,
+}
+
+/// The smallest and largest value of each condition field over the training data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingRange {
+    /// Per field, the smallest value seen (length C, physical units).
+    pub condition_min: Vec<f64>,
+    /// Per field, the largest value seen (length C, physical units).
+    pub condition_max: Vec<f64>,
+}
+
+impl TrainingRange {
+    /// How far past its range a field may lie, as a share of the range's width (plus an absolute
+    /// 1e-6 so a field that never varied still takes its one value): a model interpolates, it
+    /// does not extrapolate.
+    pub const MARGIN: f64 = 0.05;
+
+    /// The fields of `c` outside the range, as `(index, value, min, max)`.
+    pub fn outside(&self, c: &[f64]) -> Vec<(usize, f64, f64, f64)> {
+        c.iter()
+            .zip(self.condition_min.iter().zip(&self.condition_max))
+            .enumerate()
+            .filter_map(|(i, (&v, (&lo, &hi)))| {
+                let m = Self::MARGIN * (hi - lo) + 1e-6;
+                (!(v >= lo - m && v <= hi + m)).then_some((i, v, lo, hi))
+            })
+            .collect()
+    }
 }
 
 impl Manifest {
@@ -219,6 +254,24 @@ impl Manifest {
                 ));
             }
         }
+        if let Some(r) = &self.training_range {
+            if r.condition_min.len() != c || r.condition_max.len() != c {
+                return bad(format!(
+                    "training_range has {} / {} values, expected {c}",
+                    r.condition_min.len(),
+                    r.condition_max.len()
+                ));
+            }
+            if let Some(i) = (0..c).find(|&i| {
+                let (lo, hi) = (r.condition_min[i], r.condition_max[i]);
+                !(lo.is_finite() && hi.is_finite() && lo <= hi)
+            }) {
+                return bad(format!(
+                    "training_range of condition {i} is [{}, {}] (must be finite, min <= max)",
+                    r.condition_min[i], r.condition_max[i]
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -289,6 +342,7 @@ mod tests {
                 episodes: 1,
                 created: now_rfc3339(),
             },
+            training_range: None,
         }
     }
 
@@ -331,6 +385,47 @@ mod tests {
         );
         check(&|m| m.file = "../x.pt".into(), "plain file name");
         check(&|m| m.duration_s = -1.0, "duration_s");
+        check(
+            &|m| {
+                m.training_range = Some(TrainingRange {
+                    condition_min: vec![0.5],
+                    condition_max: vec![0.4],
+                })
+            },
+            "training_range of condition 0",
+        );
+        check(
+            &|m| {
+                m.training_range = Some(TrainingRange {
+                    condition_min: vec![],
+                    condition_max: vec![0.4],
+                })
+            },
+            "training_range has 0 / 1",
+        );
+    }
+
+    /// A value inside the range, or past it by less than the margin, is inside; one past the
+    /// margin is outside (a 10 cm range has a 5 mm margin).
+    #[test]
+    fn the_training_range_has_a_small_margin() {
+        let r = TrainingRange {
+            condition_min: vec![0.40, 2.0],
+            condition_max: vec![0.50, 2.0],
+        };
+        assert!(r.outside(&[0.45, 2.0]).is_empty());
+        assert!(r.outside(&[0.504, 2.0]).is_empty());
+        assert!(r.outside(&[0.396, 2.0]).is_empty());
+        assert_eq!(r.outside(&[0.506, 2.0]).len(), 1);
+        assert_eq!(r.outside(&[0.45, 2.01]), vec![(1, 2.01, 2.0, 2.0)]);
+        assert_eq!(r.outside(&[f64::NAN, 2.0]).len(), 1);
+        // Old manifests (no range) still parse; the range round-trips.
+        let mut m = sample();
+        let v = serde_json::to_value(&m).unwrap();
+        assert!(v.get("training_range").is_none());
+        m.training_range = Some(r);
+        let back: Manifest = serde_json::from_str(&serde_json::to_string(&m).unwrap()).unwrap();
+        assert_eq!(back, m);
     }
 
     #[test]

@@ -71,6 +71,7 @@ pub fn manifest_for(
             episodes: data.demos.len(),
             created: crate::manifest::now_rfc3339(),
         },
+        training_range: data.training_range(),
     }
 }
 

@@ -100,10 +100,10 @@ pub fn tf_message_schema() -> String {
 /// cue, as `WS /api/v1/stream` and the live Foxglove `/suture/cost` carry them.
 pub fn arm_costs_schema() -> String {
     format!(
-        "# Per arm: manipulability mu (20), cost H (23) as h, linear force cue (24) in N, base axes.\n\
-         # NaN where the kinematics gave none.\n\
+        "# Per arm: manipulability mu (20), cost H (23) as h, linear force cue (24) in N, base axes,\n\
+         # and the blend weight w (33) of a learned motion. NaN where there is none.\n\
          builtin_interfaces/Time stamp\nArmCost primary\nArmCost secondary\n\
-         {SEP}MSG: suture_msgs/ArmCost\nfloat64 mu\nfloat64 h\nfloat64[3] force_cue\n\
+         {SEP}MSG: suture_msgs/ArmCost\nfloat64 mu\nfloat64 h\nfloat64[3] force_cue\nfloat64 blend_w\n\
          {SEP}MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
     )
 }
@@ -321,6 +321,8 @@ pub struct ArmCost {
     pub h: f64,
     /// Linear force cue (24), N, base axes.
     pub force_cue: [f64; 3],
+    /// Blend weight w (33) of the learned motion (NaN when the arm runs none).
+    pub blend_w: f64,
 }
 
 /// Encodes a `suture_msgs/msg/ArmCosts` (primary, secondary).
@@ -332,6 +334,7 @@ pub fn encode_arm_costs(buf: Vec<u8>, t_ns: u64, costs: &[ArmCost; 2]) -> Vec<u8
         for v in c.force_cue {
             w.f64(v);
         }
+        w.f64(c.blend_w);
     }
     w.finish()
 }
@@ -574,6 +577,7 @@ mod tests {
             mu,
             h,
             force_cue: [1.0, -2.0, 3.0],
+            blend_w: 0.75,
         };
         let v = ac
             .decode(&encode_arm_costs(
@@ -584,6 +588,7 @@ mod tests {
             .unwrap();
         assert_eq!(v.path("primary.mu"), Some(&Value::Float(0.3)));
         assert_eq!(v.path("secondary.force_cue.1"), Some(&Value::Float(-2.0)));
+        assert_eq!(v.path("secondary.blend_w"), Some(&Value::Float(0.75)));
         assert!(
             v.path("secondary.h")
                 .and_then(Value::as_f64)

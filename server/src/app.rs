@@ -239,6 +239,7 @@ mod tests {
             web_dir: None,
             rt_priority: 0,
             blend_k: crate::supervisor::BLEND_K,
+            lfd: crate::supervisor::LfdMode::Blend,
         })
         .unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -398,6 +399,7 @@ mod tests {
             web_dir: Some(web),
             rt_priority: 0,
             blend_k: crate::supervisor::BLEND_K,
+            lfd: crate::supervisor::LfdMode::Blend,
         })
         .unwrap();
         let get = |uri: &str| {

@@ -1,9 +1,13 @@
 //! `suture demo generate`: synthetic teleoperated demonstrations of every primitive.
 //!
 //! Each demonstration is one recorded session, as a surgeon at the console would produce it:
-//! a randomly perturbed default plan (stitch points moved by up to [`STITCH_JITTER_CM`], the
-//! needle stand by up to [`STAND_JITTER_M`] / [`STAND_JITTER_RAD`]), and for every stitch every
-//! primitive in task order (approach, grasp, insert, localize tip, pull out, handover, knot).
+//! a plan and, for every stitch, every primitive in task order (approach, grasp, insert,
+//! localize tip, pull out, handover, knot). The plan is drawn ([`PlanSpace`]) from the plans a
+//! user can make on the plan page and the validator accepts ([`PlanDistribution`]: an incision
+//! anywhere on the pad in any direction, 1-12 stitches, any bite the page allows, points
+//! dragged, the needle stand moved by up to 1 cm / 15 degrees; drawn again until it validates),
+//! or, with `--plans default`, the default plan with its stitch points moved by up to
+//! [`STITCH_JITTER_CM`] and the needle stand by up to [`STAND_JITTER_M`] / [`STAND_JITTER_RAD`].
 //!
 //! The planner's geometric motion of a primitive is what the "surgeon" intends; it reaches the
 //! arms through the teleoperation path, not as joint trajectories: the intended tip pose
@@ -47,7 +51,8 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use suture_kinematics::{HapticCost, Robot, Transform, VelocityIk, Workspace};
 use suture_lfd::synth::SplitMix;
 use suture_planner::{
-    Activity, Arm, ArmsState, MotionPlanner, MotionSettings, Plan, PrimitiveKind, ReachSettings,
+    Activity, Arm, ArmsState, MotionPlanner, MotionSettings, Plan, PlanDistribution, PrimitiveKind,
+    ReachSettings,
 };
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, Recorder, RecorderOptions};
 
@@ -72,6 +77,20 @@ pub const POSTURE_GAIN: f64 = 0.05;
 const CORRECT_S: f64 = 0.5;
 /// Draws per session before giving up.
 const MAX_ATTEMPTS: usize = 8;
+/// Plans drawn from the page's distribution per valid one before giving up (about 3 % of the
+/// page's plans validate, most of the rest for a bite the needle cannot span).
+const PAGE_DRAWS: usize = 400;
+
+/// Where the sessions' (and held-out) plans come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PlanSpace {
+    /// Drawn as a user makes plans on the plan page ([`PlanDistribution::default`]), kept when
+    /// they validate: learned models must suture any plan a user draws.
+    #[default]
+    Page,
+    /// The default plan with its stitch points and needle stand moved by a few millimetres.
+    Default,
+}
 
 /// What can stop the generator (a failed draw is not an error: it is drawn again).
 #[derive(Debug, thiserror::Error)]
@@ -116,8 +135,10 @@ pub struct DemoOptions {
     pub seed: u64,
     /// Output folder (created).
     pub out: PathBuf,
-    /// Stitches per session (the default plan's 10 when `None`).
+    /// Stitches per session (at most; all of the drawn plan's when `None`).
     pub stitches: Option<usize>,
+    /// Where the plans come from.
+    pub plans: PlanSpace,
 }
 
 /// One written session.
@@ -209,6 +230,7 @@ pub fn write_plans(
     seed: u64,
     out: &Path,
     stitches: Option<usize>,
+    space: PlanSpace,
 ) -> Result<Vec<PathBuf>, DemoError> {
     std::fs::create_dir_all(out).map_err(|source| DemoError::Io {
         path: out.to_owned(),
@@ -218,7 +240,7 @@ pub fn write_plans(
     for i in 0..count {
         // The plan session i of this seed draws first.
         let mut rng = SplitMix::new(draw_seed(seed, i * MAX_ATTEMPTS));
-        let plan = perturbed_plan(&mut rng, stitches).map_err(DemoError::Setup)?;
+        let plan = drawn_plan(&mut rng, stitches, space).map_err(DemoError::Setup)?;
         let path = out.join(format!("plan-{seed}-{i:04}.json"));
         let json = serde_json::to_string_pretty(&plan)
             .map_err(|e| DemoError::Setup(format!("serialising a plan: {e}")))?;
@@ -252,6 +274,7 @@ fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError>
             &part,
             draw_seed(opts.seed, i * MAX_ATTEMPTS + attempt),
             opts.stitches,
+            opts.plans,
         )? {
             Ok(mut r) => {
                 std::fs::rename(&part, &path).map_err(|source| DemoError::Io {
@@ -275,6 +298,38 @@ fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError>
         attempts: MAX_ATTEMPTS,
         last: reasons.pop().unwrap_or_default(),
     })
+}
+
+/// A plan of `space` that validates, with at most `stitches` stitches.
+fn drawn_plan(
+    rng: &mut SplitMix,
+    stitches: Option<usize>,
+    space: PlanSpace,
+) -> Result<Plan, String> {
+    match space {
+        PlanSpace::Default => perturbed_plan(rng, stitches),
+        PlanSpace::Page => page_plan(rng, stitches),
+    }
+}
+
+/// A plan from the plan page's distribution that validates (with its first `stitches`).
+fn page_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, String> {
+    let dist = PlanDistribution::default();
+    for _ in 0..PAGE_DRAWS {
+        // 53 random bits are plenty for a plan's seed.
+        let mut plan = dist.draw((rng.uniform() * (1u64 << 53) as f64) as u64);
+        if let Some(n) = stitches {
+            plan.stitches.truncate(n.max(1));
+        }
+        if let Ok(r) = suture_planner::validate(&plan, ReachSettings::default())
+            && r.valid
+        {
+            return Ok(plan);
+        }
+    }
+    Err(format!(
+        "no valid plan in {PAGE_DRAWS} draws from the plan page's distribution"
+    ))
 }
 
 /// A perturbed default plan that validates (stitch points and needle stand moved).
@@ -409,9 +464,10 @@ fn session(
     path: &Path,
     seed: u64,
     stitches: Option<usize>,
+    space: PlanSpace,
 ) -> Result<Result<SessionReport, String>, DemoError> {
     let mut rng = SplitMix::new(seed);
-    let plan = match perturbed_plan(&mut rng, stitches) {
+    let plan = match drawn_plan(&mut rng, stitches, space) {
         Ok(p) => p,
         Err(why) => return Ok(Err(why)),
     };
@@ -512,7 +568,7 @@ impl Session {
         recorder::write_frames(&mut self.rec, &self.joint_names, t_ns, &arms)
             .map_err(|e| rec_err(&self.path, e))?;
         self.cell
-            .write(&mut self.rec, t_ns, &arms)
+            .write(&mut self.rec, t_ns, &arms, [f64::NAN; ARMS])
             .map_err(|e| rec_err(&self.path, e))?;
         self.rec
             .flush_if_due()

@@ -331,7 +331,7 @@ impl Worker {
             tracing::error!(id = a.id, error = %e, "writing a frame failed");
         }
         if let Some(cell) = &mut a.cell
-            && let Err(e) = cell.write(&mut a.rec, t_ns, &f.arms)
+            && let Err(e) = cell.write(&mut a.rec, t_ns, &f.arms, f.blend_w)
         {
             tracing::error!(id = a.id, error = %e, "writing /tf and /suture/cost failed");
         }
@@ -447,7 +447,8 @@ pub fn write_frames(
 }
 
 /// What a recording adds to each frame for its cell: `/tf` (every link of both arms) and
-/// `/suture/cost` (per arm mu, H and the force cue, as the telemetry bridge computes them).
+/// `/suture/cost` (per arm mu, H and the force cue, as the telemetry bridge computes them, and
+/// the blend weight w of a learned motion).
 #[derive(Debug)]
 pub struct CellFrames {
     tf: TfFrames,
@@ -478,6 +479,7 @@ impl CellFrames {
         rec: &mut Recorder,
         t_ns: u64,
         arms: &[ArmState; ARMS],
+        blend_w: [f64; ARMS],
     ) -> suture_recordings::Result<()> {
         if self.tf.compute_arms(arms).is_ok() {
             rec.write_tf(t_ns, &self.tf.frame_transforms())?;
@@ -489,11 +491,13 @@ impl CellFrames {
                         mu: cue.cost.manipulability,
                         h: cue.cost.total,
                         force_cue: cue.force(),
+                        blend_w: blend_w[a],
                     },
                     Err(_) => ArmCost {
                         mu: f64::NAN,
                         h: f64::NAN,
                         force_cue: [f64::NAN; 3],
+                        blend_w: blend_w[a],
                     },
                 },
             );

@@ -56,7 +56,9 @@ use suture_planner::{
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TaskTransition};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
-use crate::control::{Command, ControlHandle, LoopEvent, Telemetry, Trajectory};
+use crate::control::{
+    BlendLaw, Command, ControlHandle, KEY_SCALE_RAD, LoopEvent, Telemetry, Trajectory,
+};
 use crate::recorder::RecorderHandle;
 use crate::sim::{ARMS, BackendError, RobotBackend, Scene, TipImage, WorldCheck};
 use crate::store::Store;
@@ -172,6 +174,13 @@ pub enum ServerEvent {
         /// How much slower than planned the motion runs (1: as planned; above 1: a learned
         /// path was faster than the velocity limits allow on the planned clock).
         time_scale: f64,
+        /// Per arm, the mean blend weight w (33) the motion is expected to run with (the
+        /// blend rolled out along the trajectory as if the arm followed each command; 1 alone);
+        /// `null` for an arm on the plan.
+        mean_w: [Option<f64>; ARMS],
+        /// Models whose condition lies outside the range they were trained on, with the field:
+        /// those arms run on the plan.
+        outside_training_range: Vec<String>,
     },
     /// A run's or demonstration's recording finished.
     RecordingFinished {
@@ -230,6 +239,33 @@ pub struct Deps {
     pub recordings_dir: PathBuf,
     /// `k` of the (33) blend weight for learned motions ([`BLEND_K`] unless told otherwise).
     pub blend_k: f64,
+    /// How learned models run (`suture serve --lfd`).
+    pub lfd: LfdMode,
+}
+
+/// How learned models run (`suture serve --lfd blend|alone|off`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LfdMode {
+    /// The (32)-(33) blend with [`BlendLaw::Keys`]: the model leads between the motion's key
+    /// configurations, the plan corrects near them.
+    #[default]
+    Blend,
+    /// w = 1: the learned trajectory alone (checked like any motion before it moves).
+    Alone,
+    /// Models are ignored: every motion is the plan's.
+    Off,
+}
+
+impl LfdMode {
+    /// The name on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LfdMode::Blend => "blend",
+            LfdMode::Alone => "alone",
+            LfdMode::Off => "off",
+        }
+    }
 }
 
 /// An accepted request.
@@ -322,6 +358,8 @@ struct Prepared {
     sources: [Source; ARMS],
     refused_models: Vec<String>,
     time_scale: f64,
+    mean_w: [Option<f64>; ARMS],
+    outside_training_range: Vec<String>,
 }
 
 enum Internal {
@@ -820,6 +858,7 @@ impl Supervisor {
         let tx = self.internal_tx.clone();
         let registry = self.deps.registry.clone();
         let blend_k = self.deps.blend_k;
+        let lfd = self.deps.lfd;
         let plan_now = self.plan.clone();
         tokio::task::spawn_blocking(move || {
             let plan = match activity {
@@ -837,8 +876,19 @@ impl Supervisor {
                 }
                 t.validate(&robot)
                     .map_err(|e| format!("the planned trajectory was refused: {e}"))?;
+                let keys = key_poses(&m);
                 Ok(prepare(
-                    t, activity, &plan_now, &registry, &robot, &start, blend_k,
+                    t,
+                    activity,
+                    &plan_now,
+                    &registry,
+                    &robot,
+                    &start,
+                    Blending {
+                        k: blend_k,
+                        mode: lfd,
+                    },
+                    &keys,
                 ))
             });
             let _ = tx.send(Internal::Planned {
@@ -887,6 +937,9 @@ impl Supervisor {
                             ?activity,
                             sources = ?p.sources,
                             time_scale = p.time_scale,
+                            mean_w = ?p.mean_w,
+                            refused = p.refused_models.len(),
+                            outside = p.outside_training_range.len(),
                             "executing"
                         );
                         let _ = self.events.send(ServerEvent::Executing {
@@ -894,6 +947,8 @@ impl Supervisor {
                             sources: p.sources,
                             refused_models: p.refused_models,
                             time_scale: p.time_scale,
+                            mean_w: p.mean_w,
+                            outside_training_range: p.outside_training_range,
                         });
                         self.record_primitive(activity, PrimitiveEventKind::Start);
                         let kind = match activity {
@@ -1355,8 +1410,166 @@ struct Candidate {
     raw: Vec<f64>,
 }
 
+/// How learned motions are blended: `k` of (33) and the `--lfd` mode.
+#[derive(Debug, Clone, Copy)]
+struct Blending {
+    k: f64,
+    mode: LfdMode,
+}
+
+/// A key pose of a motion: a target the planner names (`grasp`, `insertion`, ...), where a
+/// learned motion must pass within [`KEY_POSE_TOLERANCE_M`] / [`KEY_POSE_TOLERANCE_RAD`].
+#[derive(Debug, Clone)]
+struct KeyPose {
+    arm: usize,
+    what: &'static str,
+    /// `world_from_tip` the plan requires there.
+    pose: nalgebra::Isometry3<f64>,
+    /// The planned joints there (to find the moment in the densified reference).
+    q: Vec<f64>,
+}
+
+/// How far a learned motion may pass from a key pose and still run (m): three quarters of the
+/// insert's entry and exit tolerance, the tightest success tolerance of any primitive.
+pub const KEY_POSE_TOLERANCE_M: f64 = 0.75 * ENTRY_TOLERANCE_M;
+/// The orientation part of [`KEY_POSE_TOLERANCE_M`] (rad): the needle's tip sits a needle
+/// radius or two from the jaw, so 3 degrees move it by about 1 mm (with 0.2 rad a learned
+/// insert passed its key poses and entered the tissue 3.3 mm off).
+pub const KEY_POSE_TOLERANCE_RAD: f64 = 0.05;
+/// The largest share of the velocity limits the rolled-out blend may use (the loop blends every
+/// millisecond, the roll-out every [`LEARNED_SAMPLE_S`]: a margin for what lies between).
+pub const BLEND_SPEED_SHARE: f64 = 0.9;
+
+/// The key poses of a planned motion.
+fn key_poses(m: &suture_planner::MotionPlan) -> Vec<KeyPose> {
+    m.targets
+        .iter()
+        .filter(|t| t.index < m.len())
+        .map(|t| KeyPose {
+            arm: arm_index(t.arm),
+            what: t.what,
+            pose: t.pose.to_isometry(),
+            q: m.q(t.arm, t.index).to_vec(),
+        })
+        .collect()
+}
+
+/// The reference's sample where `arm` is at joints `q` (the planned moment of a key pose).
+fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
+    (0..t.len())
+        .min_by(|&i, &j| {
+            let di = suture_lfd::blend::joint_distance(t.q_at(arm, i), q);
+            let dj = suture_lfd::blend::joint_distance(t.q_at(arm, j), q);
+            di.total_cmp(&dj)
+        })
+        .unwrap_or(0)
+}
+
+/// The key poses at which a primitive's instrument is in the tissue from then on: a learned
+/// insert or pull-out must follow the planned path from there (the needle's arc), not only meet
+/// its key poses (measured: blends that met both of the insert's key poses left the tissue 4.5 mm
+/// off the exit point, or never entered it).
+const IN_TISSUE_FROM: [(PrimitiveKind, &str); 2] = [
+    (PrimitiveKind::Insert, "insertion"),
+    (PrimitiveKind::PullOut, "tip_grasp"),
+];
+
+/// Checks the blended motion of `arm` (`path`, the reference's layout) before it moves: it is at
+/// each of its key poses at the planned moment (the jaws open and close on the plan's clock: a
+/// learned grasp that arrives a little late grasped the needle off its planned point, measured,
+/// and the insert after it missed by 3.5 mm), it follows the planned tip path wherever the
+/// instrument is in the tissue ([`IN_TISSUE_FROM`]), and it ends within half the success
+/// check's tolerance of the plan's end. `Err` says what it misses, and by how much.
+fn check_key_poses(
+    t: &Trajectory,
+    kind: PrimitiveKind,
+    arm: usize,
+    path: &[f64],
+    keys: &[KeyPose],
+    plan: &Plan,
+    robot: &suture_kinematics::Robot,
+) -> Result<(), String> {
+    let d = t.dof;
+    let n = t.len();
+    let world_from_base = plan.cell.base(Arm::ALL[arm]).to_isometry();
+    let mut ws = robot.workspace();
+    let mut tip = |q: &[f64]| {
+        robot
+            .forward(q, &mut ws)
+            .ok()
+            .map(|x| world_from_base * suture_planner::to_isometry(x))
+    };
+    let miss = |a: Option<nalgebra::Isometry3<f64>>, b: &nalgebra::Isometry3<f64>| {
+        a.map_or((f64::INFINITY, f64::INFINITY), |a| {
+            (
+                (a.translation.vector - b.translation.vector).norm(),
+                a.rotation.angle_to(&b.rotation),
+            )
+        })
+    };
+    let within =
+        |(lin, ang): (f64, f64)| lin <= KEY_POSE_TOLERANCE_M && ang <= KEY_POSE_TOLERANCE_RAD;
+    let tolerance = format!(
+        "tolerance {:.1} mm / {:.0} deg",
+        KEY_POSE_TOLERANCE_M * 1e3,
+        KEY_POSE_TOLERANCE_RAD.to_degrees()
+    );
+    for key in keys.iter().filter(|k| k.arm == arm) {
+        let at = moment(t, arm, &key.q);
+        // At the key pose for as long as the plan holds it there (a jaw opens or closes).
+        let mut k = at;
+        while k < n && (k == at || suture_lfd::blend::joint_distance(t.q_at(arm, k), &key.q) < 1e-9)
+        {
+            let off = miss(path.get(k * d..(k + 1) * d).and_then(&mut tip), &key.pose);
+            if !within(off) {
+                return Err(format!(
+                    "would miss its {} pose by {:.1} mm / {:.1} deg ({tolerance})",
+                    key.what,
+                    off.0 * 1e3,
+                    off.1.to_degrees(),
+                ));
+            }
+            k += 1;
+        }
+        if IN_TISSUE_FROM.contains(&(kind, key.what)) {
+            for k in at..n {
+                let (Some(planned), Some(q)) = (tip(t.q_at(arm, k)), path.get(k * d..(k + 1) * d))
+                else {
+                    continue;
+                };
+                let off = miss(tip(q), &planned);
+                if !within(off) {
+                    return Err(format!(
+                        "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion ({tolerance})",
+                        off.0 * 1e3,
+                        off.1.to_degrees(),
+                        100.0 * t.t_s[k] / t.duration_s().max(1e-9)
+                    ));
+                }
+            }
+        }
+    }
+    let (Some(end), Some(planned)) = (
+        path.get(n.saturating_sub(1) * d..n * d),
+        (n > 0).then(|| t.q_at(arm, n - 1)),
+    ) else {
+        return Err("an empty motion".to_owned());
+    };
+    let gap = suture_lfd::blend::joint_distance(end, planned);
+    if gap > 0.5 * SUCCESS_TOLERANCE_RAD {
+        return Err(format!(
+            "would end {gap:.3} rad from the plan's end (at most {:.3})",
+            0.5 * SUCCESS_TOLERANCE_RAD
+        ));
+    }
+    Ok(())
+}
+
 /// Adds learned trajectories to a validated reference where the registry has a model, keeping
-/// each only if the result still validates.
+/// each only if the result still validates and, rolled out through the blend, passes every key
+/// pose of its arm within tolerance. A model whose condition lies outside its training range is
+/// not run (the plan is).
+#[allow(clippy::too_many_arguments)]
 fn prepare(
     mut t: Trajectory,
     activity: Activity,
@@ -1364,12 +1577,17 @@ fn prepare(
     registry: &Registry,
     robot: &suture_kinematics::Robot,
     start: &ArmsState,
-    blend_k: f64,
+    blending: Blending,
+    keys: &[KeyPose],
 ) -> Prepared {
     let mut sources = [Source::Geometric; ARMS];
     let mut refused_models = Vec::new();
+    let mut outside_training_range = Vec::new();
+    let mut mean_w = [None; ARMS];
     let mut time_scale = 1.0;
-    if let Activity::Primitive { kind, stitch } = activity {
+    if let Activity::Primitive { kind, stitch } = activity
+        && blending.mode != LfdMode::Off
+    {
         let modelled = Arm::ALL
             .iter()
             .any(|arm| registry.get(kind.as_str(), arm.as_str()).is_ok());
@@ -1398,6 +1616,20 @@ fn prepare(
                 continue;
             }
             let c = condition_for(model.as_ref(), plan, stitch, &start.q[a]);
+            if let Some(range) = &m.training_range {
+                let outside = range.outside(&c);
+                if !outside.is_empty() {
+                    let fields: Vec<String> = outside
+                        .iter()
+                        .map(|(i, v, lo, hi)| {
+                            let field = m.condition.get(*i).map_or("?", |f| f.name.as_str());
+                            format!("{field} = {v:.4} outside [{lo:.4}, {hi:.4}]")
+                        })
+                        .collect();
+                    outside_training_range.push(format!("{name}: {}", fields.join(", ")));
+                    continue;
+                }
+            }
             let mut ws = model.workspace();
             let mut q = vec![0.0; n * t.dof];
             if let Err(e) = model.generate_into(&c, &times, &mut ws, &mut q, None) {
@@ -1417,13 +1649,28 @@ fn prepare(
                 raw: q,
             });
         }
-        // A learned path faster than the velocity limits on the reference's clock is run
-        // slower (the whole motion, uniformly, by up to MAX_TIME_SCALE), never clamped.
-        let ratio = candidates
-            .iter()
-            .flatten()
-            .map(|c| t.speed_ratio(&c.aligned, robot))
-            .fold(0.0f64, f64::max);
+        t.blend_k = blending.k;
+        t.law = match blending.mode {
+            LfdMode::Alone => BlendLaw::Alone,
+            _ => BlendLaw::Keys {
+                scale_rad: KEY_SCALE_RAD,
+            },
+        };
+        // A learned path (or the blend of it with the plan, which moves between the two as w
+        // changes and adds speed neither has) faster than the velocity limits on the
+        // reference's clock is run slower: the whole motion, uniformly, by up to
+        // MAX_TIME_SCALE, never clamped (the checks below roll the blend out again on the
+        // stretched clock).
+        let mut ratio = 0.0f64;
+        for (a, c) in candidates.iter().enumerate() {
+            let Some(c) = c else { continue };
+            ratio = ratio.max(t.speed_ratio(&c.aligned, robot));
+            t.lfd[a] = Some(c.aligned.clone());
+            if let Some((path, _)) = t.predicted_blend(a, &start.q[a]) {
+                ratio = ratio.max(t.speed_ratio(&path, robot) / BLEND_SPEED_SHARE);
+            }
+            t.lfd[a] = None;
+        }
         if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
             time_scale = ratio * TIME_SCALE_SLACK;
             t.stretch(time_scale);
@@ -1434,15 +1681,36 @@ fn prepare(
             };
             // Aligned first; when moving the ends onto the arm and the plan makes it too fast
             // (a model far from both), the model's own output is tried as it came.
-            t.blend_k = blend_k;
             t.lfd[a] = Some(aligned);
-            let mut checked = t.validate(robot);
+            let mut checked = t.validate(robot).map_err(|e| e.to_string());
             if checked.is_err() {
                 t.lfd[a] = Some(raw);
-                checked = t.validate(robot);
+                checked = t.validate(robot).map_err(|e| e.to_string());
             }
+            // What the blend will command, rolled out: it must pass the motion's key poses.
+            let checked = checked.and_then(|()| {
+                let (path, w) = t
+                    .predicted_blend(a, &start.q[a])
+                    .ok_or_else(|| "no learned trajectory".to_owned())?;
+                // The blend moves between the plan and the model as w changes, which adds
+                // speed neither has: the loop would refuse it mid-motion (measured: a knot
+                // stopped at the velocity limit), so it is refused here, before it moves.
+                let speed = t.speed_ratio(&path, robot);
+                if speed > BLEND_SPEED_SHARE {
+                    return Err(format!(
+                        "the blend would move at {:.0} % of the velocity limits (at most {:.0} %)",
+                        speed * 100.0,
+                        BLEND_SPEED_SHARE * 100.0
+                    ));
+                }
+                check_key_poses(&t, kind, a, &path, keys, plan, robot)?;
+                Ok(w)
+            });
             match checked {
-                Ok(()) => sources[a] = Source::Model,
+                Ok(w) => {
+                    sources[a] = Source::Model;
+                    mean_w[a] = Some(w);
+                }
                 Err(e) => {
                     refused_models.push(format!("{name}: {e}"));
                     t.lfd[a] = None;
@@ -1450,10 +1718,11 @@ fn prepare(
             }
         }
     }
-    if !refused_models.is_empty() {
+    if !refused_models.is_empty() || !outside_training_range.is_empty() {
         tracing::warn!(
             ?refused_models,
-            "learned models refused; the geometric motion is used"
+            ?outside_training_range,
+            "learned models not used; the geometric motion is"
         );
     }
     Prepared {
@@ -1461,6 +1730,8 @@ fn prepare(
         sources,
         refused_models,
         time_scale,
+        mean_w,
+        outside_training_range,
     }
 }
 
@@ -1615,6 +1886,7 @@ mod tests {
             registry: Arc::new(Registry::open(dir.path().join("models"), None)),
             recordings_dir,
             blend_k: BLEND_K,
+            lfd: LfdMode::Blend,
         };
         let sup = spawn(
             plan,

@@ -386,6 +386,12 @@ async fn default_plan_go_runs_every_stitch() {
     assert_eq!(approaches.len(), 2, "{executing:?}");
     for a in approaches {
         assert_eq!(a["sources"], json!(["model", "geometric"]), "{a}");
+        // The model leads between the approach's key configurations: its mean w is well above
+        // the w = tanh(k / 2) = 0.05 the plan would hold it at; the arm without one has none.
+        let w = a["mean_w"][0].as_f64().unwrap_or(f64::NAN);
+        assert!(w > 0.1 && w <= 1.0, "{a}");
+        assert_eq!(a["mean_w"][1], Value::Null, "{a}");
+        assert_eq!(a["outside_training_range"], json!([]), "{a}");
     }
     let others = executing
         .iter()
@@ -394,6 +400,43 @@ async fn default_plan_go_runs_every_stitch() {
         assert_eq!(e["sources"], json!(["geometric", "geometric"]), "{e}");
     }
     assert_eq!(srv.task().await["phase"], "done");
+
+    // A stitch with a bite 1 mm wider than every demonstration's (the default plan's stitches
+    // all lie on two lines) is outside the model's training range: the approach runs on the
+    // plan and says which condition field is outside.
+    let (_, plan) = srv.get("/plan").await;
+    let mut moved = plan.clone();
+    let mut st = plan["stitches"][0].clone();
+    st["insertion_cm"][1] = json!(st["insertion_cm"][1].as_f64().unwrap() + 0.1);
+    st["exit_cm"][1] = json!(st["exit_cm"][1].as_f64().unwrap() - 0.1);
+    moved["stitches"] = json!([st]);
+    let (s, v) = srv.put("/plan", &moved).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let (s, v) = srv.post("/plan/go", None).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    let until = Instant::now() + Duration::from_secs(60);
+    let mut approach = None;
+    while approach.is_none() && Instant::now() < until {
+        let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(5), ws.next()).await else {
+            break;
+        };
+        let Some(m) = ws_json(m) else { continue };
+        if m["type"] == "event"
+            && m["event"]["kind"] == "executing"
+            && m["event"]["activity"]["kind"] == "approach"
+        {
+            approach = Some(m["event"].clone());
+        }
+    }
+    let a = approach.expect("an approach");
+    assert_eq!(a["sources"], json!(["geometric", "geometric"]), "{a}");
+    let outside = a["outside_training_range"].as_array().unwrap();
+    assert_eq!(outside.len(), 1, "{a}");
+    let why = outside[0].as_str().unwrap();
+    assert!(
+        why.starts_with("approach/primary: ") && why.contains("outside ["),
+        "{why}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

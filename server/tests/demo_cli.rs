@@ -128,10 +128,13 @@ fn bad_arguments_are_refused_with_exit_2() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--count"));
 }
 
+/// Held-out plans: drawn as the sessions' are (`--plans default`: the default plan moved by
+/// millimetres; `--plans page`, the default: the plan page's distribution), each valid,
+/// reproducible by seed.
 #[test]
-fn held_out_plans_are_perturbed_valid_and_reproducible() {
+fn held_out_plans_are_drawn_valid_and_reproducible() {
     let dir = tempdir("plans");
-    let list = |sub: &str, seed: &str| -> Vec<Value> {
+    let list_of = |sub: &str, seed: &str, plans: &str| -> Vec<Value> {
         let out = ok(&suture(&[
             "demo",
             "plans",
@@ -141,6 +144,8 @@ fn held_out_plans_are_perturbed_valid_and_reproducible() {
             seed,
             "--stitches",
             "2",
+            "--plans",
+            plans,
             "--out",
             dir.join(sub).to_str().unwrap(),
         ]));
@@ -155,6 +160,7 @@ fn held_out_plans_are_perturbed_valid_and_reproducible() {
             })
             .collect()
     };
+    let list = |sub: &str, seed: &str| list_of(sub, seed, "default");
     let a = list("a", "5");
     let default: Value = serde_json::from_str(&ok(&suture(&["plan", "default"]))).unwrap();
     for p in &a {
@@ -185,6 +191,83 @@ fn held_out_plans_are_perturbed_valid_and_reproducible() {
     assert_ne!(a[0], a[1]);
     assert_eq!(a, list("b", "5"), "same seed, same plans");
     assert_ne!(a, list("c", "6"));
+    // From the page: up to 2 stitches each, incisions other than the default's, reproducible.
+    let page = list_of("p", "5", "page");
+    for p in &page {
+        let n = p["stitches"].as_array().unwrap().len();
+        assert!((1..=2).contains(&n), "{p}");
+        assert_ne!(p["incision"], default["incision"], "{p}");
+    }
+    assert_ne!(page[0]["incision"], page[1]["incision"]);
+    assert_eq!(page, list_of("q", "5", "page"));
     let out = suture(&["demo", "plans", "--count", "0", "--out", "/tmp/never"]);
     assert_eq!(out.status.code(), Some(2));
+}
+
+/// The first stitch's insertion and exit points (world, m) of a session, from its first segment
+/// event's condition.
+fn first_stitch(file: &std::path::Path) -> ([f64; 3], [f64; 3]) {
+    let line = echo(file, "/suture/primitive");
+    let first: Value = serde_json::from_str(line.lines().next().unwrap()).unwrap();
+    let c: Value =
+        serde_json::from_str(first["message"]["condition_json"].as_str().unwrap()).unwrap();
+    let p = |k: &str| ["x", "y", "z"].map(|a| c[format!("{k}_{a}")].as_f64().unwrap());
+    (p("insertion"), p("exit"))
+}
+
+/// `--plans page` (the default) draws each session's plan from the plan page's distribution:
+/// the first stitches of four sessions lie centimetres apart with different bites; `--plans
+/// default` keeps them within the default plan's few millimetres of jitter.
+#[test]
+fn sessions_are_drawn_from_the_plan_page_unless_told_otherwise() {
+    let d = tempdir("demo-space");
+    let sessions = |plans: &str| -> Vec<([f64; 3], [f64; 3])> {
+        let dir = d.join(plans);
+        ok(&suture(&[
+            "demo",
+            "generate",
+            "--count",
+            "4",
+            "--seed",
+            "8",
+            "--stitches",
+            "1",
+            "--plans",
+            plans,
+            "--out",
+            dir.to_str().unwrap(),
+        ]));
+        (0..4)
+            .map(|i| first_stitch(&dir.join(format!("demo-8-{i:04}.mcap"))))
+            .collect()
+    };
+    let dist = |a: &[f64; 3], b: &[f64; 3]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y) * (x - y))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let spread = |s: &[([f64; 3], [f64; 3])]| {
+        let mut m = 0.0f64;
+        for a in s {
+            for b in s {
+                m = m.max(dist(&a.0, &b.0));
+            }
+        }
+        m
+    };
+    let bites = |s: &[([f64; 3], [f64; 3])]| {
+        let b: Vec<f64> = s.iter().map(|(i, e)| dist(i, e)).collect();
+        b.iter().copied().fold(f64::MIN, f64::max) - b.iter().copied().fold(f64::MAX, f64::min)
+    };
+    let page = sessions("page");
+    let default = sessions("default");
+    assert!(spread(&page) > 0.01, "{page:?}");
+    assert!(bites(&page) > 1e-3, "{page:?}");
+    // Each axis moved by at most 1.5 mm: two points at most 2 sqrt(3) 1.5 mm apart.
+    assert!(
+        spread(&default) < 2.0 * 3f64.sqrt() * 1.5e-3 + 1e-9,
+        "{default:?}"
+    );
 }

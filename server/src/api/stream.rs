@@ -45,6 +45,7 @@ pub fn telemetry_json(t: &Telemetry) -> Value {
                 "mu": finite(t.cues[a].mu),
                 "H": finite(t.cues[a].h),
                 "force_cue": t.cues[a].force_cue.iter().all(|v| v.is_finite()).then_some(t.cues[a].force_cue),
+                "blend_w": finite(t.blend_w[a]),
             }),
         );
     }

@@ -2,14 +2,17 @@
 //! sessions (see [`crate::demo`]). Prints one line per session and a total; `--json` prints
 //! the reports instead. Exit 0 when every session was written, 2 on an error.
 //!
-//! `suture demo plans --count N --seed S --out DIR`: the perturbed plans alone, as JSON, one
-//! path printed per line (held-out plans for `scripts/sim-eval.py`).
+//! `suture demo plans --count N --seed S --out DIR`: the plans alone, as JSON, one path printed
+//! per line (held-out plans for `scripts/sim-eval.py`), drawn as the sessions' are.
+//!
+//! `--plans page` (the default) draws every plan from the plan page's distribution and keeps
+//! it when it validates; `--plans default` perturbs the default plan by a few millimetres.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use crate::demo::{DemoOptions, generate};
+use crate::demo::{DemoOptions, PlanSpace, generate};
 
 /// `suture demo` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -25,15 +28,19 @@ pub enum Command {
         /// Output folder (created): DIR/demo-<seed>-<i>.mcap.
         #[arg(long)]
         out: PathBuf,
-        /// Stitches per session (default: all 10 of the default plan).
+        /// Stitches per session, at most (default: all of the drawn plan's).
         #[arg(long)]
         stitches: Option<usize>,
+        /// Where the plans come from: `page` (drawn as a user makes them on the plan page,
+        /// kept when they validate) or `default` (the default plan, moved by millimetres).
+        #[arg(long, value_enum, default_value_t = PlanSpace::Page)]
+        plans: PlanSpace,
         /// Print the session reports as JSON.
         #[arg(long)]
         json: bool,
     },
-    /// Write perturbed default plans (drawn as the sessions' are) as JSON: held-out plans to
-    /// run learned models on (`PUT /api/v1/plan`, then Go).
+    /// Write plans drawn as the sessions' are, as JSON: held-out plans to run learned models
+    /// on (`PUT /api/v1/plan`, then Go) with another seed than the demonstrations'.
     Plans {
         /// Plans to write.
         #[arg(long, default_value_t = 20)]
@@ -44,9 +51,12 @@ pub enum Command {
         /// Output folder (created): DIR/plan-<seed>-<i>.json.
         #[arg(long)]
         out: PathBuf,
-        /// Stitches per plan (default: all 10 of the default plan).
+        /// Stitches per plan, at most (default: all of the drawn plan's).
         #[arg(long)]
         stitches: Option<usize>,
+        /// Where the plans come from (as for `generate`).
+        #[arg(long, value_enum, default_value_t = PlanSpace::Page)]
+        plans: PlanSpace,
     },
 }
 
@@ -72,9 +82,10 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             seed,
             out,
             stitches,
+            plans,
         } => {
             check_sizes(count, stitches)?;
-            for f in crate::demo::write_plans(count, seed, &out, stitches)? {
+            for f in crate::demo::write_plans(count, seed, &out, stitches, plans)? {
                 println!("{}", f.display());
             }
             Ok(ExitCode::SUCCESS)
@@ -84,6 +95,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             seed,
             out,
             stitches,
+            plans,
             json,
         } => {
             check_sizes(count, stitches)?;
@@ -93,6 +105,7 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
                 seed,
                 out,
                 stitches,
+                plans,
             })?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&reports)?);

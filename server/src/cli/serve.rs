@@ -61,6 +61,12 @@ pub struct Args {
     /// w = 1) runs the learned trajectories alone, to measure the models themselves.
     #[arg(long, default_value_t = crate::supervisor::BLEND_K, value_name = "K")]
     pub blend_k: f64,
+    /// How learned models run: `blend` (the (32)-(33) blend, the model leading between the
+    /// motion's key configurations and the plan correcting near them), `alone` (w = 1: the
+    /// learned trajectory only, still checked before it moves) or `off` (the models are ignored,
+    /// every motion is the plan's).
+    #[arg(long, value_enum, default_value_t = crate::supervisor::LfdMode::Blend)]
+    pub lfd: crate::supervisor::LfdMode,
     /// Also serve live runs to Foxglove (WebSocket, `foxglove.sdk.v1`) on HOST:PORT (port 0
     /// picks a free one). Off by default; a non-loopback host needs `--foxglove-public`.
     #[arg(long, value_name = "HOST:PORT")]
@@ -92,6 +98,8 @@ pub struct CellOptions {
     pub rt_priority: u8,
     /// `k` of the (33) blend weight for learned motions (finite, >= 0).
     pub blend_k: f64,
+    /// How learned models run.
+    pub lfd: crate::supervisor::LfdMode,
 }
 
 /// A started cell: the state for [`app`] and the threads behind it.
@@ -160,6 +168,7 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         web_dir,
         rt_priority,
         blend_k,
+        lfd,
     } = opts;
     if !(blend_k.is_finite() && blend_k >= 0.0) {
         anyhow::bail!("--blend-k must be finite and >= 0, not {blend_k}");
@@ -230,6 +239,7 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
             registry: registry.clone(),
             recordings_dir: recordings_dir.clone(),
             blend_k,
+            lfd,
         },
     )
     .context("starting the supervisor")?;
@@ -357,6 +367,7 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
                 0
             }),
             blend_k: args.blend_k,
+            lfd: args.lfd,
         })
     })?;
     {
@@ -364,11 +375,12 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         writeln!(out, "suture: UI at http://{addr}/?token={token}")?;
         writeln!(
             out,
-            "suture: API at http://{addr}/api/v1 (sim backend, sim speed {}x, data dir {}, models {}, blend k {})",
+            "suture: API at http://{addr}/api/v1 (sim backend, sim speed {}x, data dir {}, models {}, blend k {}, lfd {})",
             args.sim_speed,
             args.data_dir.display(),
             args.models.display(),
-            args.blend_k
+            args.blend_k,
+            args.lfd.as_str()
         )?;
         out.flush()?;
     }

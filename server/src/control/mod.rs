@@ -45,7 +45,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_cha
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use suture_lfd::blend::{blend, blend_weight, joint_distance};
+use suture_lfd::blend::{blend, joint_distance};
 
 use suture_planner::{CellClearance, Contact};
 
@@ -54,7 +54,7 @@ use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend, Scene, TipImage, WorldCh
 /// Real ticks (1 ms) without a teleop target after which the arm is held: 200 ms.
 pub const TELEOP_WATCHDOG_TICKS: u64 = 200;
 use stats::{Histogram, SharedStats};
-pub use trajectory::Trajectory;
+pub use trajectory::{BlendLaw, KEY_SCALE_RAD, Trajectory};
 
 /// Commands to the loop (a closed set).
 #[derive(Debug)]
@@ -278,6 +278,9 @@ pub struct Telemetry {
     /// Per arm, manipulability, cost and force cue: filled in by the telemetry bridge at stream
     /// rate (the loop leaves them at [`ArmCues::NONE`]).
     pub cues: [ArmCues; ARMS],
+    /// Per arm, the blend weight w (33) of the learned motion this tick (1: the model alone,
+    /// near `tanh(k / 2)`: the plan); NaN when the arm runs no learned trajectory.
+    pub blend_w: [f64; ARMS],
 }
 
 /// Manipulability (20), cost H (23) and force cue (24) of one arm (SPEC 4's corrections).
@@ -437,6 +440,8 @@ struct Loop {
     clearance: Option<Box<CellClearance>>,
     ref_target: [[f64; MAX_DOF]; ARMS],
     lfd_target: [f64; MAX_DOF],
+    /// Per arm, the blend weight w (33) of the last tick (NaN without a learned trajectory).
+    blend_w: [f64; ARMS],
     target: [[f64; MAX_DOF]; ARMS],
     prev_target: [[f64; MAX_DOF]; ARMS],
     jaw: [f64; ARMS],
@@ -491,6 +496,7 @@ fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, 
         clearance: None,
         ref_target: [[0.0; MAX_DOF]; ARMS],
         lfd_target: [0.0; MAX_DOF],
+        blend_w: [f64::NAN; ARMS],
         target: [[0.0; MAX_DOF]; ARMS],
         prev_target: [[0.0; MAX_DOF]; ARMS],
         jaw: [0.0; ARMS],
@@ -660,6 +666,11 @@ impl Loop {
             teleop: [self.teleop[0].is_some(), self.teleop[1].is_some()],
             world: self.backend.world().copied(),
             cues: [ArmCues::NONE; ARMS],
+            blend_w: if self.exec.is_some() {
+                self.blend_w
+            } else {
+                [f64::NAN; ARMS]
+            },
         };
         self.seq += 1;
         if self.telemetry.try_send(frame).is_err() {
@@ -693,7 +704,7 @@ impl Loop {
                 exec.trajectory
                     .sample(0.0, &mut cursor, &mut self.prev_target, &mut self.jaw);
                 self.ref_target = self.prev_target;
-                self.blend_into_targets(&exec.trajectory, (0, 0, 0.0), true);
+                self.blend_into_targets(&exec.trajectory, (0, 0, 0.0), true, 0.0);
                 self.teleop = [None; ARMS];
                 self.exec = Some(exec);
                 self.held = false;
@@ -866,7 +877,13 @@ impl Loop {
     /// Blends `self.ref_target` with the trajectory's learned samples on `seg` into
     /// `self.target` (or `self.prev_target` when `initial`), per (32)-(33); arms without a
     /// learned trajectory take the reference.
-    fn blend_into_targets(&mut self, t: &Trajectory, seg: (usize, usize, f64), initial: bool) {
+    fn blend_into_targets(
+        &mut self,
+        t: &Trajectory,
+        seg: (usize, usize, f64),
+        initial: bool,
+        dt: f64,
+    ) {
         let n = t.dof;
         for a in 0..ARMS {
             let out = if initial {
@@ -875,10 +892,16 @@ impl Loop {
                 &mut self.target[a]
             };
             out[..n].copy_from_slice(&self.ref_target[a][..n]);
+            let prev = if initial { f64::NAN } else { self.blend_w[a] };
+            self.blend_w[a] = f64::NAN;
             if t.sample_lfd(a, seg, &mut self.lfd_target[..n]) {
                 let q_now = self.backend.state(a).q();
-                let d = joint_distance(q_now, &self.ref_target[a][..n]);
-                let w = blend_weight(t.blend_k, d);
+                let w = trajectory::rate_limited_w(
+                    prev,
+                    t.blend_weight(a, q_now, &self.ref_target[a][..n]),
+                    dt,
+                );
+                self.blend_w[a] = w;
                 // Lengths match by construction; on a mismatch the reference stays.
                 let _ = blend(
                     w,
@@ -948,7 +971,7 @@ impl Loop {
             &mut self.ref_target,
             &mut self.jaw,
         );
-        self.blend_into_targets(&exec.trajectory, seg, false);
+        self.blend_into_targets(&exec.trajectory, seg, false, if held { 0.0 } else { dt });
         self.exec = Some(exec);
         let exec = self.exec.as_mut()?;
         let robot = self.backend.robot().clone();
@@ -1179,6 +1202,7 @@ mod tests_support {
 mod tests {
     use super::tests_support::*;
     use super::*;
+    use suture_lfd::blend::blend_weight;
     use suture_planner::{MotionPlanner, MotionSettings, Plan};
 
     #[test]

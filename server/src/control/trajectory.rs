@@ -5,7 +5,18 @@
 //! A trajectory is a *reference* (the planner's geometric motion, `q_ref`) and, per arm,
 //! optionally a learned trajectory `q_LfD` on the same sample times. With one, the loop blends
 //! them every period by (32)-(33) ([`suture_lfd::blend`]): `q = w q_LfD + (1 - w) q_ref`,
-//! `w = -1 + 2 / (1 + exp(-k exp(d)))`, `d = ||q_current - q_ref(t)||`.
+//! `w = -1 + 2 / (1 + exp(-k exp(d)))`, with `d` chosen by the trajectory's [`BlendLaw`].
+//!
+//! The thesis (§5.4) reads the references as a few key configurations ("two reference points
+//! ... for opening and closing") with the learned trajectory leading elsewhere. With `d` the
+//! distance to the whole planned path (`d = ||q_current - q_ref(t)||`, [`BlendLaw::Path`]) the
+//! arm tracks the plan, so `d` stays near 0 and `w` near `tanh(k / 2)` (0.05 at k = 0.1): the
+//! executed motion was 95 % the plan's. [`BlendLaw::Keys`] (the default for learned motions)
+//! measures `d` to the nearest of the motion's key configurations (its start, every target the
+//! planner names, e.g. `grasp` or `insertion`, and its end) in units of `scale_rad`: near a key
+//! configuration the plan corrects (w = tanh(k / 2)), between them the model leads (w -> 1 once
+//! the arm is a few `scale_rad` away from every key). [`BlendLaw::Alone`] runs the learned
+//! trajectory with w = 1.
 
 use suture_kinematics::Robot;
 use suture_planner::{Arm, Contact, MotionPlan};
@@ -80,6 +91,40 @@ pub enum TrajectoryError {
     },
 }
 
+/// How the loop finds `d` of (33) for an arm with a learned trajectory (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BlendLaw {
+    /// `d = ||q_current - q_ref(t)||` (rad): the plan leads everywhere for small k.
+    Path,
+    /// `d = min_i ||q_current - key_i|| / scale_rad` over the arm's key configurations.
+    Keys {
+        /// The distance (rad) that counts as 1 in (33).
+        scale_rad: f64,
+    },
+    /// `w = 1`: the learned trajectory alone (`suture serve --lfd alone`).
+    Alone,
+}
+
+/// The default [`BlendLaw::Keys`] scale (rad): the success check's joint tolerance, so the plan
+/// corrects within a tolerance or two of a key configuration and the model leads from about four
+/// away (w(4) = 0.99 at k = 0.1).
+pub const KEY_SCALE_RAD: f64 = 0.05;
+
+/// The fastest change of w (per second) the loop lets a blend make. The weight is feedback on
+/// the measured joints, and through it the blended target moves by `dw/dt (q_LfD - q_ref)` on
+/// top of both trajectories' own speed; unlimited, that term drove a knot past the velocity
+/// limits (measured). At 2 /s a full hand-over from the plan to the model takes half a second.
+pub const BLEND_W_RATE_PER_S: f64 = 2.0;
+
+/// `w` moved from `prev` towards `w` by at most [`BLEND_W_RATE_PER_S`] `dt` (`prev` NaN: `w`).
+pub fn rate_limited_w(prev: f64, w: f64, dt: f64) -> f64 {
+    if !prev.is_finite() {
+        return w;
+    }
+    let step = BLEND_W_RATE_PER_S * dt.max(0.0);
+    prev + (w - prev).clamp(-step, step)
+}
+
 /// A precomputed joint trajectory of both arms.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trajectory {
@@ -96,6 +141,11 @@ pub struct Trajectory {
     pub lfd: [Option<Vec<f64>>; ARMS],
     /// `k` of (33).
     pub blend_k: f64,
+    /// How `d` of (33) is measured.
+    pub law: BlendLaw,
+    /// Per arm, the key configurations (`dof` values per key, row-major): the reference's
+    /// first sample, its named targets and its last sample ([`BlendLaw::Keys`]).
+    pub keys: [Vec<f64>; ARMS],
     /// Which contacts between the arms this motion allows (the loop's clearance check).
     pub contact: Contact,
 }
@@ -114,6 +164,22 @@ impl Trajectory {
         t.contact = plan
             .primitive
             .map_or(Contact::Instruments, Contact::for_primitive);
+        for (a, arm) in Arm::ALL.iter().enumerate() {
+            let last = plan.len().saturating_sub(1);
+            let mut at = vec![0];
+            at.extend(
+                plan.targets
+                    .iter()
+                    .filter(|x| x.arm == *arm && x.index <= last)
+                    .map(|x| x.index),
+            );
+            at.push(last);
+            at.dedup();
+            t.keys[a] = at
+                .iter()
+                .flat_map(|&k| plan.q(*arm, k).iter().copied())
+                .collect();
+        }
         t
     }
 
@@ -126,8 +192,66 @@ impl Trajectory {
             jaw,
             lfd: [None, None],
             blend_k: 0.0,
+            law: BlendLaw::Path,
+            keys: [Vec::new(), Vec::new()],
             contact: Contact::None,
         }
+    }
+
+    /// The blend weight (33) of `arm` at `q_now`, with `q_ref` the reference's sample there.
+    /// Does not allocate.
+    pub fn blend_weight(&self, arm: usize, q_now: &[f64], q_ref: &[f64]) -> f64 {
+        match self.law {
+            BlendLaw::Alone => 1.0,
+            BlendLaw::Path => suture_lfd::blend::blend_weight(
+                self.blend_k,
+                suture_lfd::blend::joint_distance(q_now, q_ref),
+            ),
+            BlendLaw::Keys { scale_rad } => {
+                let d = self.keys[arm]
+                    .chunks_exact(self.dof.max(1))
+                    .map(|key| suture_lfd::blend::joint_distance(q_now, key))
+                    .fold(f64::INFINITY, f64::min);
+                // No keys: the reference's sample is the one key.
+                let d = if d.is_finite() {
+                    d
+                } else {
+                    suture_lfd::blend::joint_distance(q_now, q_ref)
+                };
+                suture_lfd::blend::blend_weight(self.blend_k, d / scale_rad)
+            }
+        }
+    }
+
+    /// What the loop's blend would command for `arm` if the arm followed each command exactly
+    /// (w rate-limited as in the loop, [`rate_limited_w`]): per sample the blended joints
+    /// (row-major, the reference's layout) and the mean `w`. `None` when the arm has no learned
+    /// trajectory.
+    pub fn predicted_blend(&self, arm: usize, q_start: &[f64]) -> Option<(Vec<f64>, f64)> {
+        let d = self.dof;
+        let lfd = self.lfd[arm].as_deref()?;
+        let n = self.len();
+        let mut out = Vec::with_capacity(n * d);
+        let mut q_now = q_start.to_vec();
+        let mut w_sum = 0.0;
+        let mut prev = f64::NAN;
+        for k in 0..n {
+            let r = self.q_at(arm, k);
+            let l = lfd.get(k * d..(k + 1) * d)?;
+            let dt = if k == 0 {
+                0.0
+            } else {
+                self.t_s[k] - self.t_s[k - 1]
+            };
+            let w = rate_limited_w(prev, self.blend_weight(arm, &q_now, r), dt);
+            prev = w;
+            w_sum += w;
+            for ((q, x), y) in q_now.iter_mut().zip(l).zip(r) {
+                *q = w * x + (1.0 - w) * y;
+            }
+            out.extend_from_slice(&q_now);
+        }
+        Some((out, w_sum / n.max(1) as f64))
     }
 
     /// Learned joint angles of an arm at sample `k`, if the arm has a learned trajectory.
@@ -187,6 +311,7 @@ impl Trajectory {
         if n < 2 || !(max_dt_s > 0.0 && max_dt_s.is_finite()) {
             let mut t = Self::new(d, self.t_s.clone(), self.q.clone(), self.jaw.clone());
             t.contact = self.contact;
+            t.keys = self.keys.clone();
             return t;
         }
         let mut t_s = vec![self.t_s[0]];
@@ -208,6 +333,7 @@ impl Trajectory {
         }
         let mut t = Self::new(d, t_s, q, jaw);
         t.contact = self.contact;
+        t.keys = self.keys.clone();
         t
     }
 
@@ -259,6 +385,22 @@ impl Trajectory {
         if !(self.blend_k.is_finite() && self.blend_k >= 0.0) {
             return Err(TrajectoryError::Malformed {
                 what: "the blend constant k must be finite and >= 0",
+            });
+        }
+        if let BlendLaw::Keys { scale_rad } = self.law
+            && !(scale_rad.is_finite() && scale_rad > 0.0)
+        {
+            return Err(TrajectoryError::Malformed {
+                what: "the key scale must be finite and > 0",
+            });
+        }
+        if self
+            .keys
+            .iter()
+            .any(|k| k.len() % self.dof.max(1) != 0 || k.iter().any(|v| !v.is_finite()))
+        {
+            return Err(TrajectoryError::Malformed {
+                what: "key configurations must be whole, finite joint rows",
             });
         }
         if !self.t_s[0].is_finite() {
@@ -395,6 +537,111 @@ mod tests {
             ],
             [vec![0.0, 0.5], vec![0.0, 0.0]],
         )
+    }
+
+    /// (33) under each law against its closed form `w = tanh(k e^d / 2)`, computed here: at a
+    /// key configuration the plan leads, four key scales from every key the model does, the
+    /// path law keeps the plan leading wherever the arm tracks it, and alone is 1.
+    #[test]
+    fn the_key_law_lets_the_model_lead_between_key_configurations() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut t = simple(&robot, 1.0, 2.0);
+        let home = robot.home().to_vec();
+        let mut end = home.clone();
+        end[0] += 1.0;
+        t.keys[0] = [home.clone(), end.clone()].concat();
+        t.blend_k = 0.1;
+        let closed = |d: f64| (0.1 * d.exp() / 2.0).tanh();
+        let mut q = home.clone();
+        t.law = BlendLaw::Keys { scale_rad: 0.05 };
+        assert!((t.blend_weight(0, &q, &home) - closed(0.0)).abs() < 1e-12);
+        q[0] += 0.2;
+        // 0.2 rad from home, 0.8 from the end: d = 0.2 / 0.05 = 4.
+        let w = t.blend_weight(0, &q, &q);
+        assert!((w - closed(4.0)).abs() < 1e-12 && w > 0.99, "{w}");
+        t.law = BlendLaw::Path;
+        assert!((t.blend_weight(0, &q, &q) - closed(0.0)).abs() < 1e-12);
+        assert!((t.blend_weight(0, &q, &home) - closed(0.2)).abs() < 1e-12);
+        t.law = BlendLaw::Alone;
+        assert_eq!(t.blend_weight(0, &q, &home), 1.0);
+        // An arm without keys measures to its reference sample.
+        t.law = BlendLaw::Keys { scale_rad: 0.05 };
+        assert!((t.blend_weight(1, &q, &home) - closed(4.0)).abs() < 1e-12);
+        // A bad scale or ragged keys are refused.
+        t.law = BlendLaw::Keys { scale_rad: 0.0 };
+        assert!(t.validate(&robot).is_err());
+        t.law = BlendLaw::Keys { scale_rad: 0.05 };
+        t.keys[1] = vec![0.0; 3];
+        assert!(t.validate(&robot).is_err());
+    }
+
+    /// w moves by at most BLEND_W_RATE_PER_S per second; the first value is taken as it is.
+    #[test]
+    fn the_blend_weight_changes_at_a_bounded_rate() {
+        assert_eq!(rate_limited_w(f64::NAN, 0.7, 1e-3), 0.7);
+        assert!((rate_limited_w(0.1, 0.9, 1e-3) - (0.1 + BLEND_W_RATE_PER_S * 1e-3)).abs() < 1e-15);
+        assert!((rate_limited_w(0.9, 0.1, 1e-3) - (0.9 - BLEND_W_RATE_PER_S * 1e-3)).abs() < 1e-15);
+        assert_eq!(rate_limited_w(0.5, 0.5005, 1e-3), 0.5005);
+        assert_eq!(rate_limited_w(0.5, 0.9, 0.0), 0.5);
+    }
+
+    /// The roll-out of a learned trajectory equal to the reference is the reference (whatever
+    /// w is); one offset from it lies between the two, by w; its mean w is in (0, 1].
+    #[test]
+    fn the_predicted_blend_lies_between_the_plan_and_the_model() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut t = simple(&robot, 0.2, 1.0).densified(0.02);
+        t.blend_k = 0.1;
+        t.law = BlendLaw::Keys { scale_rad: 0.05 };
+        t.keys[0] = [t.q_at(0, 0).to_vec(), t.q_at(0, t.len() - 1).to_vec()].concat();
+        assert!(t.predicted_blend(0, robot.home()).is_none());
+        t.lfd[0] = Some(t.q[0].clone());
+        let (path, w) = t.predicted_blend(0, robot.home()).unwrap();
+        assert!(path.iter().zip(&t.q[0]).all(|(a, b)| (a - b).abs() < 1e-12));
+        assert!(w > 0.0 && w <= 1.0, "{w}");
+        let offset: Vec<f64> = t.q[0].iter().map(|v| v + 0.01).collect();
+        t.lfd[0] = Some(offset.clone());
+        let (path, _) = t.predicted_blend(0, robot.home()).unwrap();
+        for (k, (p, r)) in path.iter().zip(&t.q[0]).enumerate() {
+            let d = p - r;
+            assert!((-1e-12..=0.01 + 1e-12).contains(&d), "sample {k}: {d}");
+        }
+        t.law = BlendLaw::Alone;
+        let (path, w) = t.predicted_blend(0, robot.home()).unwrap();
+        assert_eq!(path, offset);
+        assert_eq!(w, 1.0);
+    }
+
+    /// A planned motion's key configurations: its start, each named target of the arm, its end.
+    #[test]
+    fn key_configurations_come_from_the_planned_targets() {
+        let plan = suture_planner::Plan::default_plan();
+        let mut mp =
+            suture_planner::MotionPlanner::new(&plan, suture_planner::MotionSettings::default())
+                .unwrap();
+        let start = mp.home_state();
+        let m = mp
+            .plan(suture_planner::PrimitiveKind::Grasp, 0, &start)
+            .unwrap();
+        let t = Trajectory::from_motion_plan(&m);
+        let d = t.dof;
+        let named = m.targets.iter().filter(|x| x.arm == Arm::Primary).count();
+        assert!(named >= 1);
+        assert_eq!(t.keys[0].len(), (named + 2) * d);
+        assert_eq!(&t.keys[0][..d], m.q(Arm::Primary, 0));
+        assert_eq!(
+            &t.keys[0][t.keys[0].len() - d..],
+            m.q(Arm::Primary, m.len() - 1)
+        );
+        let grasp = m.targets.iter().find(|x| x.what == "grasp").unwrap();
+        assert!(
+            t.keys[0]
+                .chunks_exact(d)
+                .any(|k| k == m.q(Arm::Primary, grasp.index))
+        );
+        // The secondary holds still: its start and end are its keys.
+        assert_eq!(t.keys[1].len(), 2 * d);
+        assert_eq!(t.densified(0.02).keys, t.keys);
     }
 
     #[test]

@@ -13,7 +13,7 @@
 //! | `/robot_description` | `std_msgs/msg/String` (JSON `{data}`) | the cell URDF ([`CellModel::urdf`]), sent to each new subscriber |
 //! | `/<arm>/joint_states` | `sensor_msgs/msg/JointState` (JSON) | q, dq, tau as recordings have them |
 //! | `/<arm>/wrench_estimated`, `/<arm>/wrench_sensor` | `geometry_msgs/msg/WrenchStamped` (JSON) | world axes |
-//! | `/suture/cost` | `suture_msgs/msg/ArmCosts` (JSON) | per arm `mu`, `h` (the cost H) and the force cue (N), as recordings have them |
+//! | `/suture/cost` | `suture_msgs/msg/ArmCosts` (JSON) | per arm `mu`, `h` (the cost H), the force cue (N) and `blend_w` (w of (33), null without a learned motion), as recordings have them |
 //! | `/suture/scene/cell` | `foxglove.SceneUpdate` | tissue pad, incision, planned insertion/exit points (on plan changes and to new subscribers) |
 //! | `/suture/scene/world` | `foxglove.SceneUpdate` | needle, thread, last entry/exit points, imaged tip |
 //! | `/suture/task` | `suture.TaskView` (JSON) | `GET /api/v1/task`'s body, on every change and to new subscribers |
@@ -248,7 +248,8 @@ impl Channels {
         };
         let arm_cost = json!({"type": "object", "properties": {
             "mu": {"type": ["number", "null"]}, "h": {"type": ["number", "null"]},
-            "force_cue": {"type": ["array", "null"], "items": {"type": "number"}}}});
+            "force_cue": {"type": ["array", "null"], "items": {"type": "number"}},
+            "blend_w": {"type": ["number", "null"]}}});
         let scene_cell = {
             let mut b = ctx
                 .channel_builder("/suture/scene/cell")
@@ -513,7 +514,8 @@ impl Publisher {
                 let c = &f.cues[a];
                 let finite = |v: f64| v.is_finite().then_some(v);
                 json!({"mu": finite(c.mu), "h": finite(c.h),
-                    "force_cue": c.force_cue.iter().all(|v| v.is_finite()).then_some(c.force_cue)})
+                    "force_cue": c.force_cue.iter().all(|v| v.is_finite()).then_some(c.force_cue),
+                    "blend_w": finite(f.blend_w[a])})
             };
             let v = json!({"sim_time_s": f.sim_time_s, "primary": arm(0), "secondary": arm(1)});
             self.ch.cost.log_with_meta(v.to_string().as_bytes(), meta);

@@ -12,5 +12,8 @@ describe("describeSources", () => {
   it("shows a dash before any motion or for a malformed event", () => {
     expect(describeSources(null)).toBe("–");
     expect(describeSources({ kind: "executing", sources: "model" })).toBe("–");
+    expect(describeSources({ kind: "executing", sources: ["model", "geometric"], mean_w: [0.5371, null], time_scale: 1 })).toBe(
+      "primary model (w 0.54) · secondary geometric",
+    );
   });
 });

@@ -153,6 +153,8 @@ export interface ArmFrame {
   mu?: number | null;
   H?: number | null;
   force_cue?: number[] | null;
+  /** The blend weight w (33) of the learned motion the arm runs; null on the plan. */
+  blend_w?: number | null;
   /** Optional: link frames a server may stream. */
   frames?: PoseXyzw[] | Vec3[];
 }

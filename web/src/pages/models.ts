@@ -68,7 +68,14 @@ export class ModelsPage implements Page {
           h("thead", {}, h("tr", {}, ...["primitive", "arm", "backend", "state", "dof", "duration", "condition", "folder"].map((c) => h("th", {}, c)))),
           h("tbody", {}, ...models.map((m) => {
             const man = (m.manifest ?? {}) as Record<string, unknown>;
-            const cond = Array.isArray(man.condition) ? (man.condition as { name?: string; unit?: string }[]).map((c) => `${c.name ?? "?"}${c.unit ? ` [${c.unit}]` : ""}`).join(", ") : "–";
+            // Each field with the range it was trained on: a primitive outside it runs on the plan.
+            const range = (man.training_range ?? null) as { condition_min?: number[]; condition_max?: number[] } | null;
+            const span = (i: number) => {
+              const lo = range?.condition_min?.[i];
+              const hi = range?.condition_max?.[i];
+              return typeof lo === "number" && typeof hi === "number" ? ` ${+lo.toPrecision(4)}…${+hi.toPrecision(4)}` : "";
+            };
+            const cond = Array.isArray(man.condition) ? (man.condition as { name?: string; unit?: string }[]).map((c, i) => `${c.name ?? "?"}${c.unit ? ` [${c.unit}]` : ""}${span(i)}`).join(", ") : "–";
             const bad = m.available === false || !!m.error;
             return h("tr", { class: bad ? "invalid" : "" },
               h("td", {}, cellText(m.primitive)), h("td", {}, cellText(m.arm)), h("td", {}, cellText(m.backend)),

@@ -54,6 +54,8 @@ export class MonitorPage implements Page {
         this.lastExec = e;
         const refused = Array.isArray(e.refused_models) ? (e.refused_models as string[]) : [];
         if (refused.length) toast(`Model refused, geometric motion used: ${refused.join("; ")}`, "error", 8000);
+        const outside = Array.isArray(e.outside_training_range) ? (e.outside_training_range as string[]) : [];
+        if (outside.length) toast(`Outside the model's training range, geometric motion used: ${outside.join("; ")}`, "error", 8000);
         this.renderInfo(live.task);
       }
       if (e.kind === "planning_failed") toast(`Planning failed: ${String(e.message ?? "")}`, "error", 8000);
