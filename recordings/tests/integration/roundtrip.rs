@@ -166,7 +166,7 @@ pub fn write_demo(path: &Path, frames: usize) -> RecordingInfo {
                     mu: s * k,
                     h: 0.5 * k,
                     force_cue: [k, -k, s],
-                    blend_w: f64::NAN,
+                    blend_w: 0.25 * k,
                 };
                 rec.write_costs(t, &[cost(1.0), cost(2.0)]).unwrap();
             }
