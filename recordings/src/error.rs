@@ -161,3 +161,23 @@ pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) ->
     let path = path.into();
     move |source| Error::Io { path, source }
 }
+
+/// Maps a Parquet writer error on `path` to [`Error::Parquet`] (for `map_err`).
+pub(crate) fn pq_err(
+    path: &std::path::Path,
+) -> impl FnOnce(parquet::errors::ParquetError) -> Error + '_ {
+    move |source| Error::Parquet {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Maps an Arrow error while writing `path` to [`Error::Output`] (for `map_err`).
+pub(crate) fn arrow_err(
+    path: &std::path::Path,
+) -> impl FnOnce(arrow_schema::ArrowError) -> Error + '_ {
+    move |e| Error::Output {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}

@@ -9,6 +9,8 @@ use std::sync::Arc;
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
 use parquet::arrow::ArrowWriter;
+
+use crate::error::{arrow_err, pq_err};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
@@ -66,20 +68,6 @@ fn props() -> WriterProperties {
         // 10 MB, so peak memory stays bounded however large the input is.
         .set_max_row_group_row_count(Some(16_384))
         .build()
-}
-
-fn pq_err(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> Error + '_ {
-    move |source| Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-fn arrow_err(path: &Path) -> impl FnOnce(arrow_schema::ArrowError) -> Error + '_ {
-    move |e| Error::Output {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    }
 }
 
 fn flat_schema(layout: &Layout, cond: &[String]) -> SchemaRef {

@@ -37,7 +37,7 @@ use super::{
     ActionSpace, CHUNK_SIZE, DEFAULT_VIDEO_FILE_SIZE_MB, LerobotOptions, POSE_NAMES, V21_DATA_PATH,
     V30_DATA_PATH, Version, WRENCH_NAMES, features, format_path,
 };
-use crate::error::{Error, Result, io_err};
+use crate::error::{Error, Result, arrow_err, io_err, pq_err};
 use crate::export::{Episode, Layout, Resample, Rows};
 
 /// The frame rate used when no episode tells one (the recorder's 100 Hz).
@@ -305,20 +305,6 @@ impl std::fmt::Debug for LerobotSink {
             .field("out_dir", &self.out_dir)
             .field("episodes", &self.episodes.len())
             .finish()
-    }
-}
-
-fn pq_err(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> Error + '_ {
-    move |source| Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-fn arrow_err(path: &Path) -> impl FnOnce(arrow_schema::ArrowError) -> Error + '_ {
-    move |e| Error::Output {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
     }
 }
 
