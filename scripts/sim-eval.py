@@ -39,6 +39,9 @@ EXECUTING = re.compile(
 # The supervisor's warning when a model was not used: `refused_models=[...]`, reasons quoted.
 NOT_USED = re.compile(r"refused_models=\[(.*)\] outside_training_range=\[(.*)\]")
 REASONS = [("would miss its", "misses a key pose"), ("velocity limits", "blend too fast"),
+           ("would leave the planned path", "leaves the path in the tissue"),
+           ("the IK cannot follow", "retarget (IK) fails"),
+           ("would end", "ends off the plan"),
            ("outside", "outside training range"), ("learned", "limits")]
 
 

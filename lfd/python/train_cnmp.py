@@ -79,7 +79,9 @@ def load(data, primitive, arm):
     dof = 0
     while f"q_{dof}" in df:
         dof += 1
-    cond_names = [c[5:] for c in cols if c.startswith("cond_")]
+    # cond_frame_* hold the segment's task frame (where a task-space model's poses live), not a
+    # model input; this trainer is joint-space (suture train --space task for task space).
+    cond_names = [c[5:] for c in cols if c.startswith("cond_") and not c.startswith("cond_frame_")]
     episodes = []
     ep = df["episode_index"][mask]
     for e in sorted(set(ep.tolist())):

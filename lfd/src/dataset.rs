@@ -26,8 +26,15 @@ pub struct Demo {
     pub t: Vec<f64>,
     /// Joint angles, `T x dof` row-major, radians.
     pub q: Vec<f64>,
-    /// Tool-tip positions in the base frame, `T x 3` row-major, metres (if exported).
+    /// Tool-tip positions in the recording's frame (the cell's world), `T x 3` row-major,
+    /// metres (if exported).
     pub tip: Option<Vec<f64>>,
+    /// Tool-tip orientations in the same frame, `T x 4` row-major quaternions `x y z w` (if
+    /// exported).
+    pub tip_rot: Option<Vec<f64>>,
+    /// `world_from_frame` of the segment's task frame, `[x y z qx qy qz qw]`, from the
+    /// `cond_frame_*` fields (recordings since task frames; not a model input).
+    pub frame: Option<[f64; 7]>,
     /// The condition vector (length C), in the units of [`Dataset::condition`].
     pub condition: Vec<f64>,
     /// Duration of the demonstration, seconds (from `timestamp`, 0 if absent).
@@ -53,10 +60,15 @@ pub struct Dataset {
     pub primitive: String,
     /// Arm name.
     pub arm: String,
-    /// Number of joints.
+    /// Number of channels per frame: joints, or 9 in task space.
     pub dof: usize,
-    /// Joint names (`q_0`.. unless the export names them otherwise).
+    /// Channel names (`q_0`.. unless the export names them otherwise; the task channels in
+    /// task space).
     pub joint_names: Vec<String>,
+    /// Joint space as read; task space after [`Dataset::to_task_space`].
+    pub space: crate::Space,
+    /// The task frame (task space only).
+    pub frame: Option<String>,
     /// Condition fields (names from `cond_<name>` columns, units from [`unit_for`]).
     pub condition: Vec<ConditionField>,
     /// Demonstrations, by episode index.
@@ -159,6 +171,8 @@ impl Dataset {
                 t: Vec::with_capacity(n),
                 q: Vec::with_capacity(n * dof),
                 tip: layout.tip.is_some().then(|| Vec::with_capacity(n * 3)),
+                tip_rot: layout.tip_rot.is_some().then(|| Vec::with_capacity(n * 4)),
+                frame: rows[0].task_frame,
                 condition: rows[0].condition.clone(),
                 duration_s: rows[n - 1].timestamp - rows[0].timestamp,
             };
@@ -167,6 +181,9 @@ impl Dataset {
                 demo.q.extend_from_slice(&r.q);
                 if let Some(tip) = &mut demo.tip {
                     tip.extend_from_slice(&r.tip);
+                }
+                if let Some(rot) = &mut demo.tip_rot {
+                    rot.extend_from_slice(&r.tip_rot);
                 }
             }
             if let Some(bad) = demo.t.windows(2).position(|w| w[1] < w[0]) {
@@ -187,6 +204,8 @@ impl Dataset {
             arm: arm.to_owned(),
             dof,
             joint_names: (0..dof).map(|i| format!("q_{i}")).collect(),
+            space: crate::Space::Joint,
+            frame: None,
             condition: layout
                 .cond_names
                 .iter()
@@ -303,6 +322,9 @@ struct Layout {
     arm: Option<usize>,
     q: Vec<usize>,
     tip: Option<[usize; 3]>,
+    tip_rot: Option<[usize; 4]>,
+    /// `cond_frame_*` columns in [`crate::task::FRAME_FIELDS`] order (all or none).
+    task_frame: Option<[usize; 7]>,
     cond: Vec<usize>,
     cond_names: Vec<String>,
 }
@@ -325,10 +347,32 @@ impl Layout {
             (Some(x), Some(y), Some(z)) => Some([x, y, z]),
             _ => None,
         };
+        let tip_rot = match (
+            find("tip_qx"),
+            find("tip_qy"),
+            find("tip_qz"),
+            find("tip_qw"),
+        ) {
+            (Some(x), Some(y), Some(z), Some(w)) => Some([x, y, z, w]),
+            _ => None,
+        };
+        let mut frame = [0usize; 7];
+        let mut frame_found = 0;
+        for (slot, name) in frame.iter_mut().zip(crate::task::FRAME_FIELDS) {
+            if let Some(i) = find(&format!("cond_{name}")) {
+                *slot = i;
+                frame_found += 1;
+            }
+        }
+        let task_frame = (frame_found == 7).then_some(frame);
         let mut cond = Vec::new();
         let mut cond_names = Vec::new();
         for (i, f) in schema.fields().iter().enumerate() {
             if let Some(n) = f.name().strip_prefix("cond_") {
+                // The task frame is where the motion is expressed, not what it depends on.
+                if n.starts_with("frame_") {
+                    continue;
+                }
                 cond.push(i);
                 cond_names.push(n.to_owned());
             }
@@ -342,6 +386,8 @@ impl Layout {
             arm: find("arm"),
             q,
             tip,
+            tip_rot,
+            task_frame,
             cond,
             cond_names,
         })
@@ -355,6 +401,8 @@ struct Row {
     timestamp: f64,
     q: Vec<f64>,
     tip: [f64; 3],
+    tip_rot: [f64; 4],
+    task_frame: Option<[f64; 7]>,
     condition: Vec<f64>,
 }
 
@@ -387,6 +435,18 @@ fn collect_rows(
         .tip
         .map(|ix| ix.iter().map(|&i| numbers(col(i), "tip_*")).collect())
         .transpose()?;
+    let tip_rot: Option<Vec<Vec<f64>>> = lay
+        .tip_rot
+        .map(|ix| ix.iter().map(|&i| numbers(col(i), "tip_q*")).collect())
+        .transpose()?;
+    let task_frame: Option<Vec<Vec<f64>>> = lay
+        .task_frame
+        .map(|ix| {
+            ix.iter()
+                .map(|&i| numbers(col(i), "cond_frame_*"))
+                .collect()
+        })
+        .transpose()?;
     let cond: Vec<Vec<f64>> = lay
         .cond
         .iter()
@@ -406,6 +466,12 @@ fn collect_rows(
             tip: tip
                 .as_ref()
                 .map_or([0.0; 3], |c| [c[0][r], c[1][r], c[2][r]]),
+            tip_rot: tip_rot
+                .as_ref()
+                .map_or([0.0; 4], |c| [c[0][r], c[1][r], c[2][r], c[3][r]]),
+            task_frame: task_frame
+                .as_ref()
+                .map(|c| std::array::from_fn(|k| c[k][r])),
             condition: cond.iter().map(|c| c[r]).collect(),
         });
     }

@@ -115,6 +115,17 @@ pub enum Error {
     /// The kinematics crate failed (forward kinematics in evaluation or synthesis).
     #[error(transparent)]
     Kinematics(#[from] suture_kinematics::Error),
+    /// A task-space motion could not be mapped to joints: the IK left the joint limits, the
+    /// velocity limits on the slowest allowed clock, or lost the path.
+    #[error("retarget failed at {t_s:.3} s (sample {sample}): {source}")]
+    Retarget {
+        /// Sample of the trajectory.
+        sample: usize,
+        /// Its time (s).
+        t_s: f64,
+        /// The IK's error.
+        source: suture_kinematics::Error,
+    },
     /// A fit did not succeed (singular normal equations...).
     #[error("fit failed: {0}")]
     Fit(String),

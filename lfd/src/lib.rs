@@ -47,7 +47,9 @@ mod manifest;
 mod model;
 mod promp;
 mod registry;
+pub mod retarget;
 pub mod synth;
+pub mod task;
 #[cfg(test)]
 mod testutil;
 #[cfg(feature = "torch")]
@@ -58,8 +60,8 @@ pub use dataset::{Dataset, Demo, unit_for};
 pub use dmp::{Dmp, DmpConfig, DmpParams};
 pub use error::{Error, Result};
 pub use manifest::{
-    Backend, ConditionField, FORMAT, Manifest, Normalization, OutputKind, Provenance,
-    TrainingRange, now_rfc3339,
+    Backend, ConditionField, FORMAT, FORMAT_V1, Manifest, Normalization, OutputKind, Provenance,
+    Space, TrainingRange, now_rfc3339,
 };
 pub use model::{Trajectory, TrajectoryModel, Workspace, fill_uniform_times, uniform_times};
 pub use promp::{ProMp, ProMpConfig, ProMpParams};

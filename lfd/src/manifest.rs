@@ -1,4 +1,5 @@
-//! `model.json`: the manifest beside every model file (format `suture-lfd/1`).
+//! `model.json`: the manifest beside every model file (format `suture-lfd/2`; `suture-lfd/1`
+//! folders, which are all joint-space, keep loading).
 
 use std::path::Path;
 
@@ -6,8 +7,35 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
-/// The manifest format version this crate reads and writes.
-pub const FORMAT: &str = "suture-lfd/1";
+/// The manifest format version this crate writes (and reads).
+pub const FORMAT: &str = "suture-lfd/2";
+
+/// The first format, still read: every `suture-lfd/1` model is joint-space (no `space` field).
+pub const FORMAT_V1: &str = "suture-lfd/1";
+
+/// What a model's output channels are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Space {
+    /// One channel per joint of the robot (radians); `joint_names` names them.
+    #[default]
+    Joint,
+    /// The instrument tip pose in the manifest's task `frame`: position (m) and the first two
+    /// columns of the rotation matrix ([`crate::task::TASK_CHANNELS`], 9 channels). The server
+    /// maps it to joints with the arm's IK at run time, so the model carries over to other
+    /// stitches, base poses and robots.
+    Task,
+}
+
+impl Space {
+    /// The name used in manifests and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Space::Joint => "joint",
+            Space::Task => "task",
+        }
+    }
+}
 
 /// Which code runs the model file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -106,10 +134,17 @@ pub struct Manifest {
     pub backend: Backend,
     /// Model file, relative to the manifest's folder (no path separators).
     pub file: String,
-    /// Number of joints produced.
+    /// Number of output channels: joints (`space: joint`) or 9 (`space: task`).
     pub dof: usize,
-    /// Joint names (length dof).
+    /// Channel names (length dof): the joints, or [`crate::task::TASK_CHANNELS`].
     pub joint_names: Vec<String>,
+    /// Joint or task space (absent in `suture-lfd/1`: joint).
+    #[serde(default)]
+    pub space: Space,
+    /// The task frame of a task-space model: `stitch` or `needle`
+    /// ([`crate::task::TASK_FRAMES`]); absent for joint-space models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<String>,
     /// Condition fields, in vector order.
     pub condition: Vec<ConditionField>,
     /// Duration of the trajectory at t = 1, seconds.
@@ -197,11 +232,38 @@ impl Manifest {
     /// [`Error::Manifest`] naming the first problem.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Manifest(m));
-        if self.format != FORMAT {
+        if self.format != FORMAT && self.format != FORMAT_V1 {
             return bad(format!(
-                "format is {:?}, this build reads {FORMAT:?}",
+                "format is {:?}, this build reads {FORMAT:?} and {FORMAT_V1:?}",
                 self.format
             ));
+        }
+        match (self.space, &self.frame) {
+            (Space::Joint, None) => {}
+            (Space::Joint, Some(f)) => {
+                return bad(format!(
+                    "a joint-space model has no task frame (frame {f:?})"
+                ));
+            }
+            (Space::Task, _) if self.format == FORMAT_V1 => {
+                return bad(format!("space \"task\" needs format {FORMAT:?}"));
+            }
+            (Space::Task, None) => return bad("a task-space model needs its frame".into()),
+            (Space::Task, Some(f)) => {
+                if !crate::task::TASK_FRAMES.contains(&f.as_str()) {
+                    return bad(format!(
+                        "frame {f:?} is not one of {:?}",
+                        crate::task::TASK_FRAMES
+                    ));
+                }
+                if self.joint_names != crate::task::TASK_CHANNELS {
+                    return bad(format!(
+                        "a task-space model's channels are {:?}, not {:?}",
+                        crate::task::TASK_CHANNELS,
+                        self.joint_names
+                    ));
+                }
+            }
         }
         if self.dof == 0 {
             return bad("dof is 0".into());
@@ -329,6 +391,8 @@ mod tests {
             file: "model.json.promp".into(),
             dof: 2,
             joint_names: vec!["j0".into(), "j1".into()],
+            space: Space::Joint,
+            frame: None,
             condition: vec![ConditionField {
                 name: "insertion_x".into(),
                 unit: "m".into(),
@@ -358,6 +422,8 @@ mod tests {
                            "created": "2026-01-01T00:00:00Z"}}"#;
         let m: Manifest = serde_json::from_str(text).unwrap();
         m.validate().unwrap();
+        // A suture-lfd/1 folder is a joint-space model.
+        assert_eq!((m.space, m.frame.as_deref()), (Space::Joint, None));
         assert_eq!(m.backend, Backend::Torchscript);
         assert_eq!(m.output, OutputKind::MeanLogstd);
         // Round trip.
@@ -373,7 +439,34 @@ mod tests {
             let err = m.validate().unwrap_err().to_string();
             assert!(err.contains(needle), "{err:?} lacks {needle:?}");
         };
-        check(&|m| m.format = "suture-lfd/2".into(), "format");
+        check(&|m| m.format = "suture-lfd/3".into(), "format");
+        check(&|m| m.frame = Some("stitch".into()), "no task frame");
+        check(
+            &|m| {
+                m.space = Space::Task;
+                m.frame = Some("stitch".into());
+            },
+            "channels are",
+        );
+        check(
+            &|m| {
+                m.space = Space::Task;
+                m.dof = 9;
+                m.joint_names = crate::task::TASK_CHANNELS.map(str::to_owned).to_vec();
+                m.normalization.q_mean = vec![0.0; 9];
+                m.normalization.q_std = vec![1.0; 9];
+                m.frame = Some("elbow".into());
+            },
+            "frame \"elbow\" is not one of",
+        );
+        check(
+            &|m| {
+                m.format = FORMAT_V1.into();
+                m.space = Space::Task;
+                m.frame = Some("stitch".into());
+            },
+            "needs format",
+        );
         check(
             &|m| m.joint_names.pop().map(drop).unwrap_or(()),
             "joint_names",

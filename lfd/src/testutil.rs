@@ -42,6 +42,8 @@ pub(crate) fn linear_dataset(nb: usize, width: f64, episodes: usize, frames: usi
                 t,
                 q,
                 tip: None,
+                tip_rot: None,
+                frame: None,
                 condition: c,
                 duration_s: 4.0,
             }
@@ -52,6 +54,8 @@ pub(crate) fn linear_dataset(nb: usize, width: f64, episodes: usize, frames: usi
         arm: "primary".into(),
         dof,
         joint_names: vec!["a".into(), "b".into(), "c".into()],
+        space: crate::Space::Joint,
+        frame: None,
         condition: vec![
             ConditionField {
                 name: "insertion_x".into(),

@@ -61,6 +61,8 @@ pub fn manifest_for(
         file: file.into(),
         dof: data.dof,
         joint_names: data.joint_names.clone(),
+        space: data.space,
+        frame: data.frame.clone(),
         condition: data.condition.clone(),
         duration_s: data.mean_duration_s(),
         output,

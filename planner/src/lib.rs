@@ -47,6 +47,7 @@
 
 mod clearance;
 mod error;
+mod frame;
 mod geometry;
 mod motion;
 mod optimize;
@@ -61,6 +62,7 @@ pub use clearance::{
     CellClearance, ClearancePolicy, Contact, OBSTACLE_PAD, OBSTACLE_TABLE, Violation,
 };
 pub use error::{Error, Result};
+pub use frame::TaskFrame;
 pub use geometry::{StitchGeometry, needle_from_grasp, to_isometry, to_transform};
 pub use motion::{ArmsState, MotionPlan, MotionPlanner, MotionSettings, Target};
 pub use optimize::{OptimizeSettings, Optimized, StitchCost, optimize};

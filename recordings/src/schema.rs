@@ -223,9 +223,10 @@ pub struct Frame<'a> {
     pub dq: &'a [f64],
     /// Joint torques, N·m or N (length n).
     pub tau: &'a [f64],
-    /// Flange (7-DOF arm end-effector) pose in the base frame.
+    /// Flange (7-DOF arm end-effector) pose in the cell's world frame (`/tf` has world ->
+    /// each arm's base), as the server records it.
     pub flange: Pose,
-    /// Tool-tip (10-DOF end-effector) pose in the base frame.
+    /// Tool-tip (10-DOF end-effector) pose in the cell's world frame, as the server records it.
     pub tip: Pose,
     /// Estimated wrench at the tip `[fx, fy, fz, tx, ty, tz]`, N and N·m.
     pub wrench_estimated: [f64; 6],

@@ -625,7 +625,7 @@ impl Session {
     ) -> Result<(), DemoError> {
         for arm in arms_of(kind) {
             let a = arm_index(*arm);
-            let condition = condition_json(&self.plan, stitch);
+            let condition = condition_json(&self.plan, stitch, Some(kind));
             self.rec
                 .write_primitive_event(&PrimitiveEvent {
                     t_ns: self.now_ns(),
@@ -906,10 +906,15 @@ fn twist_between(from: &Transform, to: &Transform, dt: f64) -> [f64; 6] {
 }
 
 /// A segment's condition JSON: [`condition_values`] of the stitch (the names the server fills
-/// in for a model at run time).
-pub fn condition_json(plan: &Plan, stitch: usize) -> String {
+/// in for a model at run time) and, for a primitive, its task frame in the world
+/// ([`crate::supervisor::frame_values`], what task-space training data is expressed in).
+pub fn condition_json(plan: &Plan, stitch: usize, kind: Option<PrimitiveKind>) -> String {
+    let frame = kind.map_or_else(Vec::new, |k| {
+        crate::supervisor::frame_values(plan, stitch, k)
+    });
     let map: BTreeMap<String, serde_json::Value> = condition_values(plan, stitch)
         .into_iter()
+        .chain(frame)
         .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
         .collect();
     serde_json::to_string(&map).unwrap_or_else(|_| "{}".to_owned())

@@ -784,8 +784,8 @@ impl Supervisor {
         };
         // The same conditions as generated demonstrations, so a run's recording is training
         // data like any demonstration.
-        let condition = crate::demo::condition_json(&self.plan, stitch);
         for arm in arms_of(p) {
+            let condition = crate::demo::condition_json(&self.plan, stitch, Some(p));
             self.deps.recorder.primitive(PrimitiveEvent {
                 t_ns: 0,
                 primitive: p.as_str().to_owned(),
@@ -795,7 +795,7 @@ impl Supervisor {
                 },
                 kind,
                 stitch_index: stitch as i32,
-                condition_json: condition.clone(),
+                condition_json: condition,
             });
         }
     }
@@ -1308,8 +1308,8 @@ pub fn arms_of(kind: PrimitiveKind) -> &'static [Arm] {
     }
 }
 
-/// The task parameters of a stitch by name (metres, world frame): `insertion_x|y|z`,
-/// `exit_x|y|z`, `stitch`.
+/// The task parameters of a stitch by name (metres, world frame): `bite_m` (insertion to exit),
+/// `insertion_x|y|z`, `exit_x|y|z`, `stitch`.
 pub fn condition_values(plan: &Plan, stitch: usize) -> Vec<(&'static str, f64)> {
     let Some(s) = plan.stitches.get(stitch) else {
         return Vec::new();
@@ -1317,6 +1317,7 @@ pub fn condition_values(plan: &Plan, stitch: usize) -> Vec<(&'static str, f64)> 
     let i = plan.to_world(s.insertion_cm);
     let e = plan.to_world(s.exit_cm);
     vec![
+        ("bite_m", (e - i).norm()),
         ("insertion_x", i.x),
         ("insertion_y", i.y),
         ("insertion_z", i.z),
@@ -1325,6 +1326,21 @@ pub fn condition_values(plan: &Plan, stitch: usize) -> Vec<(&'static str, f64)> 
         ("exit_z", e.z),
         ("stitch", stitch as f64),
     ]
+}
+
+/// The task frame of a primitive in the world frame the recorded tip poses are in
+/// (`world_from_frame`), by the names of the condition JSON's `frame_*` fields
+/// ([`suture_lfd::task::FRAME_FIELDS`]): what a task-space model's training data is expressed
+/// against. Empty for a stitch that has no frame.
+pub fn frame_values(plan: &Plan, stitch: usize, kind: PrimitiveKind) -> Vec<(&'static str, f64)> {
+    let Some(f) = suture_planner::TaskFrame::of(kind).world_from_frame(plan, stitch) else {
+        return Vec::new();
+    };
+    let (t, q) = (f.translation.vector, f.rotation.coords);
+    suture_lfd::task::FRAME_FIELDS
+        .into_iter()
+        .zip([t.x, t.y, t.z, q.x, q.y, q.z, q.w])
+        .collect()
 }
 
 /// The model's condition vector for a stitch: fields known by name, start joints as
@@ -1565,6 +1581,76 @@ fn check_key_poses(
     Ok(())
 }
 
+/// A task-space model's output (`T x 9` at the normalised `times`) as joints of `arm`: the poses
+/// in the arm's base frame (the model's task frame of this stitch), pinned to the arm's tip at
+/// the start, the plan's key poses at their moments and its last pose at the end
+/// ([`suture_lfd::retarget::align_pose_keys`]), then
+/// the IK along the path from the arm's joints, its nullspace drawn toward the plan's joints
+/// ([`suture_lfd::retarget::Retarget`]).
+#[allow(clippy::too_many_arguments)]
+fn retarget_task(
+    features: &[f64],
+    m: &suture_lfd::Manifest,
+    times: &[f64],
+    t: &Trajectory,
+    a: usize,
+    arm: Arm,
+    plan: &Plan,
+    stitch: usize,
+    robot: &suture_kinematics::Robot,
+    q_start: &[f64],
+    keys: &[KeyPose],
+) -> Result<Vec<f64>, String> {
+    use suture_lfd::retarget::{Retarget, align_pose_keys, poses_in_base};
+    let frame = m
+        .frame
+        .as_deref()
+        .and_then(suture_planner::TaskFrame::parse)
+        .ok_or_else(|| format!("unknown task frame {:?}", m.frame))?;
+    let base_from_frame = frame
+        .base_from_frame(plan, stitch, arm)
+        .ok_or_else(|| format!("stitch {stitch} has no {} frame", frame.as_str()))?;
+    let mut poses = Vec::with_capacity(times.len());
+    poses_in_base(
+        features,
+        &suture_planner::to_transform(&base_from_frame),
+        &mut poses,
+    )
+    .map_err(|e| e.to_string())?;
+    let n = t.len();
+    if poses.len() != n || n == 0 {
+        return Err(format!("{} poses for {n} samples", poses.len()));
+    }
+    let mut ws = robot.workspace();
+    let start_tip = *robot.forward(q_start, &mut ws).map_err(|e| e.to_string())?;
+    let end_tip = *robot
+        .forward(t.q_at(a, n - 1), &mut ws)
+        .map_err(|e| e.to_string())?;
+    // The plan's key poses of this arm at their planned moments, between the arm's tip now
+    // and the plan's last pose.
+    let base_from_world = plan.cell.base(arm).to_isometry().inverse();
+    let mut pins = vec![(0.0, 0.0, start_tip)];
+    for k in keys.iter().filter(|k| k.arm == a) {
+        let from = moment(t, a, &k.q);
+        // Held for as long as the plan holds it (a jaw opens or closes there).
+        let mut to = from;
+        while to + 1 < n && suture_lfd::blend::joint_distance(t.q_at(a, to + 1), &k.q) < 1e-9 {
+            to += 1;
+        }
+        let pose = suture_planner::to_transform(&(base_from_world * k.pose));
+        let at = |i: usize| times.get(i).copied().unwrap_or(0.0);
+        pins.push((at(from), at(to), pose));
+    }
+    pins.push((1.0, 1.0, end_tip));
+    align_pose_keys(&mut poses, times, &pins);
+    let posture: Vec<f64> = (0..n).flat_map(|k| t.q_at(a, k).iter().copied()).collect();
+    let mut out = vec![0.0; n * t.dof];
+    Retarget::default()
+        .run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out)
+        .map_err(|e| format!("the IK cannot follow the learned tip path: {e}"))?;
+    Ok(out)
+}
+
 /// Adds learned trajectories to a validated reference where the registry has a model, keeping
 /// each only if the result still validates and, rolled out through the blend, passes every key
 /// pose of its arm within tolerance. A model whose condition lies outside its training range is
@@ -1608,7 +1694,8 @@ fn prepare(
             };
             let m = model.manifest();
             let name = format!("{}/{}", kind.as_str(), arm.as_str());
-            if m.dof != t.dof {
+            let task_space = m.space == suture_lfd::Space::Task;
+            if !task_space && m.dof != t.dof {
                 refused_models.push(format!(
                     "{name}: the model has {} joints, the robot {}",
                     m.dof, t.dof
@@ -1631,10 +1718,32 @@ fn prepare(
                 }
             }
             let mut ws = model.workspace();
-            let mut q = vec![0.0; n * t.dof];
+            let mut q = vec![0.0; n * m.dof];
             if let Err(e) = model.generate_into(&c, &times, &mut ws, &mut q, None) {
                 refused_models.push(format!("{name}: {e}"));
                 continue;
+            }
+            if task_space {
+                // The model said where the tip goes in its frame; the arm's IK says how.
+                match retarget_task(
+                    &q,
+                    m,
+                    &times,
+                    &t,
+                    a,
+                    *arm,
+                    plan,
+                    stitch,
+                    robot,
+                    &start.q[a],
+                    keys,
+                ) {
+                    Ok(joints) => q = joints,
+                    Err(e) => {
+                        refused_models.push(format!("{name}: {e}"));
+                        continue;
+                    }
+                }
             }
             let mut aligned = q.clone();
             align_ends(

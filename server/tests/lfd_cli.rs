@@ -65,6 +65,9 @@ fn train_and_check(method: &str, extra: &[&str]) -> f64 {
         "primary",
         "--method",
         method,
+        // The synthetic export has joints only (no tip poses or task frames).
+        "--space",
+        "joint",
         "--out",
         s(&models),
     ];
@@ -73,7 +76,8 @@ fn train_and_check(method: &str, extra: &[&str]) -> f64 {
     let model = models.join("insert/primary");
     let manifest: Value =
         serde_json::from_str(&std::fs::read_to_string(model.join("model.json")).unwrap()).unwrap();
-    assert_eq!(manifest["format"], "suture-lfd/1");
+    assert_eq!(manifest["format"], "suture-lfd/2");
+    assert_eq!(manifest["space"], "joint");
     assert_eq!(manifest["primitive"], "insert");
     assert_eq!(manifest["dof"], 10);
 
@@ -190,6 +194,8 @@ fn cnmp_without_torch_says_it_was_not_compiled_in() {
         "insert",
         "--method",
         "cnmp",
+        "--space",
+        "joint",
         "--out",
         s(&dir.join("m")),
     ]);
@@ -211,6 +217,23 @@ fn malformed_models_and_conditions_exit_2_with_a_reason() {
         "8",
     ]));
     let models = dir.join("models");
+    // Task space (the default) needs tip poses and task frames, which this export lacks: a
+    // clear error, no model.
+    let r = suture(&[
+        "train",
+        "--data",
+        s(&data),
+        "--primitive",
+        "insert",
+        "--method",
+        "promp",
+        "--out",
+        s(&models),
+    ]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("task-space"), "{err}");
+    assert!(!models.join("insert/primary/model.json").exists());
     ok(&suture(&[
         "train",
         "--data",
@@ -219,6 +242,8 @@ fn malformed_models_and_conditions_exit_2_with_a_reason() {
         "insert",
         "--method",
         "promp",
+        "--space",
+        "joint",
         "--out",
         s(&models),
     ]));
@@ -253,7 +278,7 @@ fn malformed_models_and_conditions_exit_2_with_a_reason() {
     let r = suture(&["lfd", "generate", "--model", s(&model), "--json"]);
     assert_eq!(r.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&r.stderr).contains("model.json"));
-    std::fs::write(&manifest, good.replace("suture-lfd/1", "suture-lfd/9")).unwrap();
+    std::fs::write(&manifest, good.replace("suture-lfd/2", "suture-lfd/9")).unwrap();
     let r = suture(&["lfd", "generate", "--model", s(&model), "--json"]);
     assert_eq!(r.status.code(), Some(2));
     assert!(

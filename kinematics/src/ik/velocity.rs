@@ -147,7 +147,65 @@ impl VelocityIk {
     ) -> Result<StepReport> {
         self.check_inputs(robot, ws, q, twist, target, dt_s, active)?;
         let mut out = std::mem::take(&mut ws.q_d);
-        let r = self.solve_into(robot, ws, q, twist, target, dt_s, active.0, &mut out);
+        let r = self.solve_into(robot, ws, q, twist, target, dt_s, active.0, None, &mut out);
+        if r.is_ok() {
+            q.copy_from_slice(&out);
+        }
+        ws.q_d = out;
+        r
+    }
+
+    /// [`VelocityIk::step`] with a posture term added to the nullspace objective of (28):
+    /// `q_dot = J^+ X_dot + (I - J^+ J) (k dmu/dq + k_p (q_posture - q))`. The redundant joints
+    /// rise in manipulability and are drawn toward `posture` (e.g. where a planned motion has
+    /// the arm at the same time), so a retargeted task-space motion ends near the plan's
+    /// configuration instead of wherever the nullspace drifted; the tip is unaffected (the
+    /// term is projected into the nullspace).
+    ///
+    /// # Errors
+    /// As [`VelocityIk::step`]; [`Error::WrongLength`] for a posture of the wrong length,
+    /// [`Error::NotFinite`] / [`Error::InvalidParameter`] for a bad posture or gain.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step_posture(
+        &self,
+        robot: &Robot,
+        ws: &mut Workspace,
+        q: &mut [f64],
+        twist: &[f64; 6],
+        target: &Transform,
+        dt_s: f64,
+        posture: &[f64],
+        posture_gain: f64,
+    ) -> Result<StepReport> {
+        let active = ActiveSet::all(robot.dof());
+        self.check_inputs(robot, ws, q, twist, target, dt_s, active)?;
+        if posture.len() != robot.dof() {
+            return Err(Error::WrongLength {
+                what: "posture",
+                expected: robot.dof(),
+                actual: posture.len(),
+            });
+        }
+        check_finite("posture", posture)?;
+        if !(posture_gain >= 0.0 && posture_gain.is_finite()) {
+            return Err(Error::InvalidParameter {
+                what: "posture_gain",
+                value: posture_gain,
+                reason: "must be finite and >= 0",
+            });
+        }
+        let mut out = std::mem::take(&mut ws.q_d);
+        let r = self.solve_into(
+            robot,
+            ws,
+            q,
+            twist,
+            target,
+            dt_s,
+            active.0,
+            Some((posture, posture_gain)),
+            &mut out,
+        );
         if r.is_ok() {
             q.copy_from_slice(&out);
         }
@@ -273,6 +331,7 @@ impl VelocityIk {
         target: &Transform,
         dt_s: f64,
         active: u64,
+        posture: Option<(&[f64], f64)>,
         out: &mut [f64],
     ) -> Result<StepReport> {
         let n = robot.dof();
@@ -292,13 +351,19 @@ impl VelocityIk {
                 threshold: self.damping_threshold,
             });
         }
-        // (27)-(28): + (I - J^+ J) k dmu/dq.
-        if self.nullspace_gain > 0.0 {
+        // (27)-(28): + (I - J^+ J) k dmu/dq (+ k_p (q_posture - q), see `step_posture`).
+        let posture_on = posture.is_some_and(|(_, k)| k > 0.0);
+        if self.nullspace_gain > 0.0 || posture_on {
             let mut g = std::mem::take(&mut ws.grad);
-            mu_gradient(ws, active, &mut g);
+            if self.nullspace_gain > 0.0 {
+                mu_gradient(ws, active, &mut g);
+            } else {
+                g.fill(0.0);
+            }
             for (i, gi) in g.iter_mut().enumerate() {
                 *gi = if active & (1 << i) != 0 {
-                    *gi * self.nullspace_gain
+                    let pull = posture.map_or(0.0, |(p, k)| k * (p[i] - q[i]));
+                    *gi * self.nullspace_gain + pull
                 } else {
                     0.0
                 };

@@ -146,6 +146,60 @@ fn a_pure_nullspace_step_leaves_the_tip_still() {
     assert!((after.translation - target.translation).norm() <= 1e-9);
 }
 
+/// The posture term of `step_posture` draws the redundant joints toward a posture with the same
+/// tip pose (the distance shrinks tenfold over passive steps) while the tip holds its pose (FK, an independent check); a posture
+/// of the wrong length or a negative gain is refused.
+#[test]
+fn the_posture_term_moves_only_the_nullspace_toward_the_posture() {
+    let robot = Robot::builtin("panda-wrist").unwrap();
+    let mut ws = robot.workspace();
+    let q0 = robot.home().to_vec();
+    let target = *robot.forward(&q0, &mut ws).unwrap();
+    // A posture with the same tip pose: where passive manipulability maximisation takes home.
+    let mut posture = q0.clone();
+    let maximising = VelocityIk::manipulability_max(0.5);
+    for _ in 0..3000 {
+        maximising
+            .step(&robot, &mut ws, &mut posture, &[0.0; 6], &target, 1e-3)
+            .unwrap();
+    }
+    let dist = |q: &[f64]| -> f64 {
+        q.iter()
+            .zip(&posture)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let ik = VelocityIk::conventional();
+    let mut q = q0.clone();
+    for _ in 0..2000 {
+        ik.step_posture(
+            &robot, &mut ws, &mut q, &[0.0; 6], &target, 1e-3, &posture, 2.0,
+        )
+        .unwrap();
+    }
+    assert!(dist(&q0) > 0.05, "the posture must differ ({})", dist(&q0));
+    assert!(dist(&q) < 0.1 * dist(&q0), "{} vs {}", dist(&q), dist(&q0));
+    let after = *robot.forward(&q, &mut ws).unwrap();
+    let e = pose_error(&target, &after);
+    assert!(norm3(&e, 0) < 1e-6 && norm3(&e, 3) < 1e-5, "{e:?}");
+    let mut q1 = q0.clone();
+    let short = &posture[..9];
+    assert!(matches!(
+        ik.step_posture(
+            &robot, &mut ws, &mut q1, &[0.0; 6], &target, 1e-3, short, 1.0
+        ),
+        Err(Error::WrongLength { .. })
+    ));
+    assert!(
+        ik.step_posture(
+            &robot, &mut ws, &mut q1, &[0.0; 6], &target, 1e-3, &posture, -1.0
+        )
+        .is_err()
+    );
+    assert_eq!(q1, q0);
+}
+
 #[test]
 fn passive_maximisation_raises_mu_to_a_plateau_without_moving_the_tip() {
     let robot = Robot::builtin("panda-wrist").unwrap();

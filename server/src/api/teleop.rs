@@ -685,12 +685,10 @@ impl Session {
         let plan = self.st.supervisor.plan.borrow().clone();
         let condition = match m.stitch {
             Some(s) if s >= 0 => {
-                let map: serde_json::Map<String, Value> =
-                    crate::supervisor::condition_values(&plan, s as usize)
-                        .into_iter()
-                        .map(|(k, v)| (k.to_owned(), json!(v)))
-                        .collect();
-                Value::Object(map).to_string()
+                let kind = suture_planner::PrimitiveKind::ALL
+                    .into_iter()
+                    .find(|k| k.as_str() == m.primitive);
+                crate::demo::condition_json(&plan, s as usize, kind)
             }
             _ => "{}".to_owned(),
         };

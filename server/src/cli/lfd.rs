@@ -70,6 +70,14 @@ pub struct TrainArgs {
     /// cnmp (tch, TorchScript output), promp or dmp (native).
     #[arg(long)]
     method: String,
+    /// task (default): the model predicts the instrument tip pose in the primitive's task frame
+    /// (the stitch frame, or the needle frame for approach and grasp), mapped to joints by the
+    /// arm's IK at run time; joint: it predicts the joints.
+    #[arg(long, default_value = "task", value_parser = ["task", "joint"])]
+    space: String,
+    /// Task frame of a task-space model (stitch or needle); default: the primitive's own.
+    #[arg(long)]
+    frame: Option<String>,
     /// Registry root; the model goes to OUT/<primitive>/<arm>/.
     #[arg(long, default_value = "models")]
     out: PathBuf,
@@ -211,13 +219,42 @@ pub fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     let method: Method = args.method.parse()?;
     let data = Dataset::load(&args.data, &args.primitive, &args.arm)
         .with_context(|| format!("reading training data from {}", args.data.display()))?;
+    let data = if args.space == "task" {
+        let frame = match &args.frame {
+            Some(f) => f.clone(),
+            None => suture_planner::PrimitiveKind::ALL
+                .into_iter()
+                .find(|k| k.as_str() == args.primitive)
+                .map(|k| suture_planner::TaskFrame::of(k).as_str().to_owned())
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "primitive {:?} has no task frame of its own: pass --frame stitch|needle, \
+                         or --space joint",
+                        args.primitive
+                    )
+                })?,
+        };
+        data.to_task_space(&frame).with_context(|| {
+            format!(
+                "task-space training data for {}/{}",
+                args.primitive, args.arm
+            )
+        })?
+    } else {
+        data
+    };
     let dir = train::model_dir(&args.out, &data);
     eprintln!(
-        "training {} for {}/{} on {} demonstrations ({} joints, condition {:?})",
+        "training {} for {}/{} on {} demonstrations ({} space{}, {} channels, condition {:?})",
         method.as_str(),
         data.primitive,
         data.arm,
         data.demos.len(),
+        data.space.as_str(),
+        data.frame
+            .as_deref()
+            .map(|f| format!(" in the {f} frame"))
+            .unwrap_or_default(),
         data.dof,
         data.condition
             .iter()
@@ -235,6 +272,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     println!(
         "{}",
         json!({"model": dir, "method": method.as_str(), "backend": manifest.backend.as_str(),
+               "space": manifest.space.as_str(), "frame": manifest.frame,
                "episodes": data.demos.len(), "seconds": start.elapsed().as_secs_f64()})
     );
     Ok(ExitCode::SUCCESS)

@@ -3,4 +3,5 @@
 
 mod learned_run;
 mod plan_truth;
+mod task_space;
 mod util;

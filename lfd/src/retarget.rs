@@ -1,0 +1,406 @@
+//! Task space to joints: a task-space model's poses mapped onto an arm with its IK.
+//!
+//! The model says where the tip goes (in its task frame); the arm's redundancy says how. Each
+//! pose is reached with the velocity IK of (16)-(19) stepped at [`Retarget::substep_s`] along
+//! the path (a twist between consecutive poses plus the FK error correction), with the
+//! manipulability-maximising nullspace term of (27)-(28) and a posture term toward the plan's
+//! joints at the same time ([`suture_kinematics::VelocityIk::step_posture`]), starting from the
+//! arm's own joints. Every step is checked against the joint limits and, on the slowest clock the
+//! server may run the motion at, the velocity limits: a step outside them is an error, never a
+//! clamp. The result is a joint trajectory like any joint-space model's, checked and blended the
+//! same way afterwards.
+
+use suture_kinematics::{Robot, Transform, VelocityIk, Workspace, exp_so3, log_so3, pose_error};
+
+use crate::task::{TASK_DOF, features_to_pose};
+use crate::{Error, Result};
+
+/// Settings of [`Retarget::run`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Retarget {
+    /// The IK step period along the path (s); 1 ms, the control loop's.
+    pub substep_s: f64,
+    /// The IK: `k_error` of (17) and the manipulability gain `k` of (28).
+    pub ik: VelocityIk,
+    /// Gain of the posture term toward the plan's joints (1/s).
+    pub posture_gain: f64,
+    /// The slowest clock the motion may run on, as a factor on its own (the server slows a
+    /// learned motion down by up to 2x): joint speeds are checked at `speed / time_slack`.
+    pub time_slack: f64,
+}
+
+impl Default for Retarget {
+    fn default() -> Self {
+        Retarget {
+            substep_s: 1e-3,
+            ik: VelocityIk {
+                k_error: 0.5,
+                ..VelocityIk::manipulability_max(0.1)
+            },
+            posture_gain: 10.0,
+            time_slack: 2.0,
+        }
+    }
+}
+
+/// What [`Retarget::run`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RetargetReport {
+    /// IK steps taken.
+    pub steps: usize,
+    /// Largest tip position error at a sample, after its step (m).
+    pub max_position_error_m: f64,
+    /// Largest tip orientation error at a sample (rad).
+    pub max_orientation_error_rad: f64,
+}
+
+/// Minimum-jerk ramp 0 -> 1 on [0, 1] (clamped outside).
+fn ramp(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
+
+/// The poses of a task-space output (`T x 9`, [`crate::task::TASK_CHANNELS`]) in the arm's
+/// base frame: `base_from_frame * frame_from_tip`, into `out` (cleared first).
+///
+/// # Errors
+/// [`Error::WrongLength`] when `features` is not a whole number of poses;
+/// [`features_to_pose`]'s errors for an output that names no rotation.
+pub fn poses_in_base(
+    features: &[f64],
+    base_from_frame: &Transform,
+    out: &mut Vec<Transform>,
+) -> Result<()> {
+    if !features.len().is_multiple_of(TASK_DOF) {
+        return Err(Error::WrongLength {
+            what: "task-space trajectory",
+            expected: (features.len() / TASK_DOF + 1) * TASK_DOF,
+            actual: features.len(),
+        });
+    }
+    out.clear();
+    for f in features.chunks_exact(TASK_DOF) {
+        out.push(base_from_frame * &features_to_pose(f)?);
+    }
+    Ok(())
+}
+
+/// Pins the poses to key poses `(s, pose)` (normalised time, sorted; the motion's start and end
+/// among them): at each key's moment the pose is the key's, and in between the offset from the
+/// model's path moves from one key's to the next along the minimum-jerk ramp. The model keeps
+/// the shape of the path between keys and its timing; the plan says where the motion must be
+/// when it matters (where it starts, where a jaw closes, where the needle enters, where it
+/// ends), as a DMP's start and goal do for its ends. Positions shift by the offset, orientations
+/// rotate by it (rotation vector, base frame). Keys at the same moment: the last one counts.
+/// A key held over `[s_from, s_to]` (a jaw opening or closing there) is pinned at both ends and
+/// held in between: the tip stands still while the plan holds the pose.
+pub fn align_pose_keys(poses: &mut [Transform], s: &[f64], keys: &[(f64, f64, Transform)]) {
+    if poses.is_empty() || keys.is_empty() {
+        return;
+    }
+    let mut pins: Vec<(f64, Transform)> = keys
+        .iter()
+        .flat_map(|(a, b, p)| [(*a, *p), (*b, *p)])
+        .collect();
+    pins.sort_by(|x, y| x.0.total_cmp(&y.0));
+    pin(poses, s, &pins);
+    for (a, b, key) in keys.iter().filter(|(a, b, _)| b > a) {
+        for (p, si) in poses.iter_mut().zip(s) {
+            if si >= a && si <= b {
+                *p = *key;
+            }
+        }
+    }
+}
+
+fn pin(poses: &mut [Transform], s: &[f64], keys: &[(f64, Transform)]) {
+    // The model's pose at each key's moment (the nearest sample) and the offset to the key.
+    let at = |sk: f64| -> usize {
+        s.iter()
+            .enumerate()
+            .min_by(|a, b| (a.1 - sk).abs().total_cmp(&(b.1 - sk).abs()))
+            .map_or(0, |(i, _)| i)
+    };
+    let mut offsets: Vec<(f64, nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)> =
+        Vec::with_capacity(keys.len());
+    for (sk, key) in keys {
+        let p = poses[at(*sk).min(poses.len() - 1)];
+        let dp = key.translation - p.translation;
+        let dr = log_so3(&(key.rotation * p.rotation.transpose()));
+        match offsets.last_mut() {
+            Some(last) if (last.0 - sk).abs() < 1e-9 => *last = (*sk, dp, dr),
+            _ => offsets.push((*sk, dp, dr)),
+        }
+    }
+    for (p, &si) in poses.iter_mut().zip(s) {
+        let j = offsets.partition_point(|o| o.0 <= si);
+        let (dp, dr) = if j == 0 {
+            (offsets[0].1, offsets[0].2)
+        } else if j == offsets.len() {
+            let o = &offsets[j - 1];
+            (o.1, o.2)
+        } else {
+            let (a, b) = (&offsets[j - 1], &offsets[j]);
+            let u = ramp((si - a.0) / (b.0 - a.0).max(1e-12));
+            (a.1 + (b.1 - a.1) * u, a.2 + (b.2 - a.2) * u)
+        };
+        p.translation += dp;
+        p.rotation = exp_so3(&dr) * p.rotation;
+    }
+}
+
+impl Retarget {
+    /// Maps `poses` (base frame, one per time of `t_s`, seconds from 0, non-decreasing) to
+    /// joints in `out` (`T x dof`), from `q_start`, with `posture` (`T x dof`, the plan's joints
+    /// at the same times) as the nullspace's posture. The first row of `out` is `q_start`.
+    ///
+    /// # Errors
+    /// [`Error::WrongLength`] for mismatched lengths; [`Error::Retarget`] with the sample and the
+    /// IK's reason (joint limit, velocity limit on the slowest clock, singular, not finite).
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        &self,
+        robot: &Robot,
+        ws: &mut Workspace,
+        poses: &[Transform],
+        t_s: &[f64],
+        q_start: &[f64],
+        posture: &[f64],
+        out: &mut [f64],
+    ) -> Result<RetargetReport> {
+        let n = robot.dof();
+        let len = |what: &'static str, expected: usize, actual: usize| {
+            if expected == actual {
+                Ok(())
+            } else {
+                Err(Error::WrongLength {
+                    what,
+                    expected,
+                    actual,
+                })
+            }
+        };
+        let steps = poses.len();
+        len("times", steps, t_s.len())?;
+        len("start joints", n, q_start.len())?;
+        len("posture", steps * n, posture.len())?;
+        len("retargeted joints", steps * n, out.len())?;
+        let mut report = RetargetReport::default();
+        if steps == 0 {
+            return Ok(report);
+        }
+        out[..n].copy_from_slice(q_start);
+        let fail = |sample: usize, source| Error::Retarget {
+            sample,
+            t_s: t_s[sample],
+            source,
+        };
+        let mut prev = poses[0];
+        let mut q = [0.0f64; 16];
+        let q = &mut q[..n.min(16)];
+        if q.len() != n {
+            return Err(Error::WrongLength {
+                what: "robot joints (at most 16)",
+                expected: 16,
+                actual: n,
+            });
+        }
+        q.copy_from_slice(q_start);
+        let mut target_posture = [0.0f64; 16];
+        let target_posture = &mut target_posture[..n];
+        for k in 1..steps {
+            let span = (t_s[k] - t_s[k - 1]).max(0.0);
+            let subs = ((span / self.substep_s - 1e-9).ceil() as usize).max(1);
+            let dt = span.max(1e-9) / subs as f64;
+            let (a, b) = (poses[k - 1], poses[k]);
+            let dr = log_so3(&(b.rotation * a.rotation.transpose()));
+            for j in 1..=subs {
+                let u = j as f64 / subs as f64;
+                let target = Transform::from_parts(
+                    exp_so3(&(dr * u)) * a.rotation,
+                    a.translation + (b.translation - a.translation) * u,
+                );
+                let e = pose_error(&target, &prev);
+                let twist = [
+                    e[0] / dt,
+                    e[1] / dt,
+                    e[2] / dt,
+                    e[3] / dt,
+                    e[4] / dt,
+                    e[5] / dt,
+                ];
+                let (pa, pb) = (&posture[(k - 1) * n..k * n], &posture[k * n..(k + 1) * n]);
+                for ((t, x), y) in target_posture.iter_mut().zip(pa).zip(pb) {
+                    *t = x + (y - x) * u;
+                }
+                // The twist is per `dt` of the motion's own clock; the IK sees it on the slowest
+                // clock allowed, so its velocity check is against that clock.
+                let slow = self.time_slack.max(1.0);
+                let twist_slow = twist.map(|v| v / slow);
+                self.ik
+                    .step_posture(
+                        robot,
+                        ws,
+                        q,
+                        &twist_slow,
+                        &target,
+                        dt * slow,
+                        target_posture,
+                        self.posture_gain / slow,
+                    )
+                    .map_err(|e| fail(k, e))?;
+                prev = target;
+                report.steps += 1;
+            }
+            let tip = *robot.forward(q, ws).map_err(|e| fail(k, e))?;
+            let e = pose_error(&b, &tip);
+            report.max_position_error_m = report
+                .max_position_error_m
+                .max((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+            report.max_orientation_error_rad = report
+                .max_orientation_error_rad
+                .max((e[3] * e[3] + e[4] * e[4] + e[5] * e[5]).sqrt());
+            out[k * n..(k + 1) * n].copy_from_slice(q);
+        }
+        Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// A 1 cm circle with a 0.6 rad roll about the tip's approach, 2 s at 20 ms samples, from
+    /// home: the joints reach every pose (FK of the answer, an independent check, within 0.05 mm
+    /// and 1 mrad), stay inside the limits, and start at the arm's joints.
+    #[test]
+    fn a_task_space_path_is_reached_by_the_joints() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut ws = robot.workspace();
+        let q0 = robot.home().to_vec();
+        let home = *robot.forward(&q0, &mut ws).unwrap();
+        let n = 101;
+        let t_s: Vec<f64> = (0..n).map(|k| 0.02 * k as f64).collect();
+        let poses: Vec<Transform> = (0..n)
+            .map(|k| {
+                let s = k as f64 / (n - 1) as f64;
+                let a = std::f64::consts::TAU * s;
+                let offset = Vector3::new(0.01 * (a.cos() - 1.0), 0.01 * a.sin(), 0.005 * s);
+                let roll = exp_so3(&(home.rotation * Vector3::z() * 0.6 * s));
+                Transform::from_parts(roll * home.rotation, home.translation + offset)
+            })
+            .collect();
+        let posture: Vec<f64> = (0..n).flat_map(|_| q0.iter().copied()).collect();
+        let mut out = vec![0.0; n * robot.dof()];
+        let r = Retarget::default();
+        let report = r
+            .run(&robot, &mut ws, &poses, &t_s, &q0, &posture, &mut out)
+            .unwrap();
+        assert_eq!(report.steps, 2000);
+        assert_eq!(&out[..robot.dof()], q0.as_slice());
+        for (k, want) in poses.iter().enumerate() {
+            let q = &out[k * robot.dof()..(k + 1) * robot.dof()];
+            robot.check_limits(q).unwrap();
+            let got = *robot.forward(q, &mut ws).unwrap();
+            let e = pose_error(want, &got);
+            let (p, o) = (
+                Vector3::new(e[0], e[1], e[2]).norm(),
+                Vector3::new(e[3], e[4], e[5]).norm(),
+            );
+            assert!(p < 5e-5 && o < 1e-3, "sample {k}: {p} m, {o} rad");
+        }
+        assert!(report.max_position_error_m < 5e-5);
+    }
+
+    /// A pose out of reach is an error naming the sample, not a clamped or partial motion;
+    /// mismatched lengths are refused.
+    #[test]
+    fn an_unreachable_path_is_refused_with_the_sample() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut ws = robot.workspace();
+        let q0 = robot.home().to_vec();
+        let home = *robot.forward(&q0, &mut ws).unwrap();
+        let n = 51;
+        let t_s: Vec<f64> = (0..n).map(|k| 0.02 * k as f64).collect();
+        let poses: Vec<Transform> = (0..n)
+            .map(|k| {
+                let mut p = home;
+                p.translation.x += 1.5 * k as f64 / (n - 1) as f64;
+                p
+            })
+            .collect();
+        let posture: Vec<f64> = (0..n).flat_map(|_| q0.iter().copied()).collect();
+        let mut out = vec![0.0; n * robot.dof()];
+        let err = Retarget::default()
+            .run(&robot, &mut ws, &poses, &t_s, &q0, &posture, &mut out)
+            .unwrap_err();
+        assert!(
+            matches!(err, Error::Retarget { sample, .. } if sample > 0),
+            "{err}"
+        );
+        let err = Retarget::default()
+            .run(&robot, &mut ws, &poses, &t_s[1..], &q0, &posture, &mut out)
+            .unwrap_err();
+        assert!(
+            matches!(err, Error::WrongLength { what: "times", .. }),
+            "{err}"
+        );
+    }
+
+    /// Pinning to keys puts the first pose on the start, the last on the end and the sample at
+    /// an interior key's moment on that key; between keys the offset changes smoothly.
+    #[test]
+    fn poses_are_pinned_to_their_keys() {
+        let s: Vec<f64> = (0..=100).map(|k| f64::from(k) / 100.0).collect();
+        let base: Vec<Transform> = s
+            .iter()
+            .map(|&u| {
+                Transform::from_parts(
+                    exp_so3(&Vector3::new(0.0, 0.0, u)),
+                    Vector3::new(u, 0.0, 0.0),
+                )
+            })
+            .collect();
+        let mut p = base.clone();
+        let start = Transform::from_parts(
+            exp_so3(&Vector3::new(0.1, 0.0, 0.0)),
+            Vector3::new(0.0, 0.01, 0.0),
+        );
+        let mid = Transform::from_parts(
+            exp_so3(&Vector3::new(0.0, 0.05, 0.4)),
+            Vector3::new(0.4, -0.01, 0.003),
+        );
+        let end = Transform::from_parts(
+            exp_so3(&Vector3::new(0.0, 0.0, 1.2)),
+            Vector3::new(1.0, 0.0, 0.02),
+        );
+        align_pose_keys(
+            &mut p,
+            &s,
+            &[
+                (0.0, 0.0, start),
+                (0.4, 0.4, mid),
+                (0.6, 0.7, mid),
+                (1.0, 1.0, end),
+            ],
+        );
+        for (k, held) in p.iter().enumerate().take(71).skip(60) {
+            assert_eq!(*held, mid, "held at sample {k}");
+        }
+        for (k, key) in [(0, start), (40, mid), (100, end)] {
+            let e = pose_error(&key, &p[k]);
+            assert!(e.iter().all(|x| x.abs() < 1e-12), "sample {k}: {e:?}");
+        }
+        // Continuous: no step between samples jumps (the offsets ramp over 30 samples).
+        for k in 1..=100 {
+            let step = (p[k].translation - p[k - 1].translation).norm();
+            let own = (base[k].translation - base[k - 1].translation).norm();
+            assert!(step < own + 0.03, "sample {k}");
+        }
+        // No keys: unchanged.
+        let mut q = base.clone();
+        align_pose_keys(&mut q, &s, &[]);
+        assert_eq!(q, base);
+    }
+}
