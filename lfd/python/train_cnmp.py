@@ -260,8 +260,10 @@ def train(args):
 def load_model(model_dir):
     with open(os.path.join(model_dir, "model.json")) as f:
         m = json.load(f)
-    if m.get("format") != "suture-lfd/1" or m.get("backend") != "torchscript":
-        sys.exit("error: not a suture-lfd/1 TorchScript model")
+    # suture-lfd/2 adds `space` (joint or task) and `frame`; generation is the same for both
+    # (task-space channels are returned as they are, in the model's frame).
+    if m.get("format") not in ("suture-lfd/1", "suture-lfd/2") or m.get("backend") != "torchscript":
+        sys.exit("error: not a suture-lfd/1 or suture-lfd/2 TorchScript model")
     return m, torch.jit.load(os.path.join(model_dir, m["file"]))
 
 
