@@ -42,6 +42,7 @@ REASONS = [("would miss its", "misses a key pose"), ("velocity limits", "blend t
            ("would leave the planned path", "leaves the path in the tissue"),
            ("the IK cannot follow", "retarget (IK) fails"),
            ("would end", "ends off the plan"),
+           ("would wind the thread", "knot winds too little"),
            ("outside", "outside training range"), ("learned", "limits")]
 
 

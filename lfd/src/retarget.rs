@@ -22,7 +22,8 @@ pub struct Retarget {
     pub substep_s: f64,
     /// The IK: `k_error` of (17) and the manipulability gain `k` of (28).
     pub ik: VelocityIk,
-    /// Gain of the posture term toward the plan's joints (1/s).
+    /// Gain of the posture term toward the plan's joints (1/s), ten times this over the last
+    /// 30 % of the motion.
     pub posture_gain: f64,
     /// The slowest clock the motion may run on, as a factor on its own (the server slows a
     /// learned motion down by up to 2x): joint speeds are checked at `speed / time_slack`.
@@ -213,6 +214,10 @@ impl Retarget {
             let subs = ((span / self.substep_s - 1e-9).ceil() as usize).max(1);
             let dt = span.max(1e-9) / subs as f64;
             let (a, b) = (poses[k - 1], poses[k]);
+            // The posture term grows tenfold over the last 30 % of the motion, so the arm ends
+            // in the plan's configuration (the next motion is planned from there).
+            let progress = (t_s[k] - t_s[0]) / (t_s[steps - 1] - t_s[0]).max(1e-9);
+            let gain = self.posture_gain * (1.0 + 9.0 * ramp((progress - 0.7) / 0.3));
             let dr = log_so3(&(b.rotation * a.rotation.transpose()));
             for j in 1..=subs {
                 let u = j as f64 / subs as f64;
@@ -246,7 +251,7 @@ impl Retarget {
                         &target,
                         dt * slow,
                         target_posture,
-                        self.posture_gain / slow,
+                        gain / slow,
                     )
                     .map_err(|e| fail(k, e))?;
                 prev = target;

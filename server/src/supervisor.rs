@@ -1490,12 +1490,99 @@ const IN_TISSUE_FROM: [(PrimitiveKind, &str); 2] = [
     (PrimitiveKind::PullOut, "tip_grasp"),
 ];
 
+/// Turns of the thread's head (the needle's tail, carried by the driver's jaw) about the vertical
+/// axis through `post` over `path` (the reference's layout) from sample `from` to `to`.
+fn thread_turns(
+    path: &[f64],
+    dof: usize,
+    (from, to): (usize, usize),
+    post: &nalgebra::Point3<f64>,
+    world_from_base: &nalgebra::Isometry3<f64>,
+    tail_in_tip: &nalgebra::Point3<f64>,
+    robot: &suture_kinematics::Robot,
+) -> f64 {
+    let mut ws = robot.workspace();
+    let tails = (from..=to).filter_map(|k| {
+        let q = path.get(k * dof..(k + 1) * dof)?;
+        let tip = robot.forward(q, &mut ws).ok()?;
+        Some(world_from_base * suture_planner::to_isometry(tip) * tail_in_tip)
+    });
+    turns_about(tails, post)
+}
+
+/// Signed turns (counter-clockwise seen from above positive) of a sequence of points about the
+/// vertical axis through `post`.
+fn turns_about(
+    points: impl Iterator<Item = nalgebra::Point3<f64>>,
+    post: &nalgebra::Point3<f64>,
+) -> f64 {
+    let mut prev: Option<f64> = None;
+    let mut turns = 0.0;
+    for tail in points {
+        let a = (tail.y - post.y).atan2(tail.x - post.x);
+        if let Some(p) = prev {
+            let mut da = a - p;
+            while da > std::f64::consts::PI {
+                da -= std::f64::consts::TAU;
+            }
+            while da < -std::f64::consts::PI {
+                da += std::f64::consts::TAU;
+            }
+            turns += da / std::f64::consts::TAU;
+        }
+        prev = Some(a);
+    }
+    turns
+}
+
+/// How many fewer turns than the plan's a learned knot may wind the thread about the post.
+pub const WINDING_TOLERANCE_TURNS: f64 = 0.1;
+
+/// The point of a planned tip path (`planned`, from sample `from` on) nearest to `here`: the
+/// sample it lies closest to, and the distance (m, to the path's segments on either side of that
+/// sample) and angle (rad, to that sample's orientation). `None` for an empty path; an unknown
+/// pose (`here` `None`) is infinitely far.
+fn nearest_on_path(
+    here: Option<&nalgebra::Isometry3<f64>>,
+    planned: &[nalgebra::Isometry3<f64>],
+    from: usize,
+) -> Option<(usize, (f64, f64))> {
+    let last = planned.len().checked_sub(1)?;
+    let from = from.min(last);
+    let Some(here) = here else {
+        return Some((from, (f64::INFINITY, f64::INFINITY)));
+    };
+    let p = here.translation.vector;
+    let point = |j: usize| planned[j].translation.vector;
+    let to_segment = |a: nalgebra::Vector3<f64>, b: nalgebra::Vector3<f64>| {
+        let ab = b - a;
+        let l2 = ab.norm_squared();
+        let u = if l2 > 0.0 {
+            ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (a + ab * u - p).norm()
+    };
+    let j =
+        (from..=last).min_by(|&x, &y| (point(x) - p).norm().total_cmp(&(point(y) - p).norm()))?;
+    let mut lin = (point(j) - p).norm();
+    if j > from {
+        lin = lin.min(to_segment(point(j - 1), point(j)));
+    }
+    if j < last {
+        lin = lin.min(to_segment(point(j), point(j + 1)));
+    }
+    Some((j, (lin, here.rotation.angle_to(&planned[j].rotation))))
+}
+
 /// Checks the blended motion of `arm` (`path`, the reference's layout) before it moves: it is at
 /// each of its key poses at the planned moment (the jaws open and close on the plan's clock: a
 /// learned grasp that arrives a little late grasped the needle off its planned point, measured,
-/// and the insert after it missed by 3.5 mm), it follows the planned tip path wherever the
-/// instrument is in the tissue ([`IN_TISSUE_FROM`]), and it ends within half the success
-/// check's tolerance of the plan's end. `Err` says what it misses, and by how much.
+/// and the insert after it missed by 3.5 mm), it stays on the planned tip path, at its own speed
+/// along it, wherever the instrument is in the tissue ([`IN_TISSUE_FROM`]), a knot winds the
+/// thread as the plan's does, and it ends within half the success check's tolerance of the
+/// plan's end. `Err` says what it misses, and by how much.
 fn check_key_poses(
     t: &Trajectory,
     kind: PrimitiveKind,
@@ -1548,12 +1635,22 @@ fn check_key_poses(
             k += 1;
         }
         if IN_TISSUE_FROM.contains(&(kind, key.what)) {
+            // On the planned path in the tissue: each sample near the nearest point of it (on a
+            // segment between planned samples), never backing up along it. The needle's arc is
+            // fixed by the tissue; how fast the needle moves along it is the model's (comparing
+            // the two at the same moment refused every learned insert that drove the arc at its
+            // own speed, measured: 1.4 mm / 2.9 deg at 73 % of the motion).
+            let planned: Vec<nalgebra::Isometry3<f64>> =
+                (at..n).filter_map(|k| tip(t.q_at(arm, k))).collect();
+            let mut from = 0usize;
             for k in at..n {
-                let (Some(planned), Some(q)) = (tip(t.q_at(arm, k)), path.get(k * d..(k + 1) * d))
-                else {
+                let Some(q) = path.get(k * d..(k + 1) * d) else {
                     continue;
                 };
-                let off = miss(tip(q), &planned);
+                let here = tip(q);
+                let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
+                    continue;
+                };
                 if !within(off) {
                     return Err(format!(
                         "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion ({tolerance})",
@@ -1562,7 +1659,43 @@ fn check_key_poses(
                         100.0 * t.t_s[k] / t.duration_s().max(1e-9)
                     ));
                 }
+                from = j;
             }
+        }
+    }
+    // The knot's loops, rolled out, must wind the thread about the post (the receiver's jaw at
+    // its `post` key pose) as the plan's do, within WINDING_TOLERANCE_TURNS: the key poses at the
+    // loops' start and end say nothing of what lies between (measured: a learned knot that met
+    // every key pose wound 1.00 of the 1.75 turns the world needs).
+    'winding: {
+        if !(kind == PrimitiveKind::Knot && Arm::ALL[arm] == plan.assignment.driver) {
+            break 'winding;
+        }
+        let find = |what: &str| keys.iter().find(|k| k.what == what);
+        let (Some(start), Some(done), Some(post)) =
+            (find("loop_start"), find("loops_done"), find("post"))
+        else {
+            break 'winding;
+        };
+        let (from, to) = (moment(t, arm, &start.q), moment(t, arm, &done.q));
+        if to <= from {
+            break 'winding;
+        }
+        let needle = &plan.needle;
+        let tail_in_tip = suture_planner::needle_from_grasp(needle.radius_m, &needle.primary_grasp)
+            .inverse()
+            * nalgebra::Point3::new(needle.radius_m, 0.0, 0.0);
+        let world_from_base = plan.cell.base(Arm::ALL[arm]).to_isometry();
+        let post = nalgebra::Point3::from(post.pose.translation.vector);
+        let planned: Vec<f64> = (0..t.len()).flat_map(|k| t.q_at(arm, k).to_vec()).collect();
+        let args = (&post, &world_from_base, &tail_in_tip, robot);
+        let want = thread_turns(&planned, t.dof, (from, to), args.0, args.1, args.2, args.3);
+        let got = thread_turns(path, t.dof, (from, to), args.0, args.1, args.2, args.3);
+        if got * want.signum() < want.abs() - WINDING_TOLERANCE_TURNS {
+            return Err(format!(
+                "would wind the thread {got:.2} turns about the post, the plan {want:.2} (at most \
+                 {WINDING_TOLERANCE_TURNS} fewer)"
+            ));
         }
     }
     let (Some(end), Some(planned)) = (
@@ -1888,6 +2021,43 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The nearest point of a planned path: on its segments (not only at its samples), from the
+    /// last match on (a path that backs up is far from it), and an unknown pose is infinitely far.
+    /// Reference: the distance from a point to the x axis, by hand.
+    #[test]
+    fn a_tip_on_the_planned_path_at_another_speed_is_on_it() {
+        let planned: Vec<nalgebra::Isometry3<f64>> = (0..=10)
+            .map(|i| nalgebra::Isometry3::translation(0.001 * f64::from(i), 0.0, 0.0))
+            .collect();
+        let at = |x: f64, y: f64| nalgebra::Isometry3::translation(x, y, 0.0);
+        let (j, (lin, ang)) = nearest_on_path(Some(&at(0.0045, 0.0003)), &planned, 0).unwrap();
+        assert!(j == 4 || j == 5, "{j}");
+        assert!((lin - 0.0003).abs() < 1e-12 && ang.abs() < 1e-12, "{lin}");
+        let (j, (lin, _)) = nearest_on_path(Some(&at(0.002, 0.0)), &planned, 7).unwrap();
+        assert_eq!(j, 7);
+        assert!((lin - 0.005).abs() < 1e-9, "backing up is far: {lin}");
+        let (_, (lin, _)) = nearest_on_path(None, &planned, 0).unwrap();
+        assert!(lin.is_infinite());
+        assert!(nearest_on_path(Some(&at(0.0, 0.0)), &[], 0).is_none());
+    }
+
+    /// Turns about a vertical axis: two loops around it are 2 (clockwise -2), a loop beside it
+    /// is 0, whatever the height (reference: the loops as drawn).
+    #[test]
+    fn turns_about_the_post_count_loops_around_it_only() {
+        let post = nalgebra::Point3::new(0.1, 0.2, 0.0);
+        let circle = |cx: f64, sense: f64| {
+            (0..=400).map(move |k| {
+                let a = sense * std::f64::consts::TAU * 2.0 * f64::from(k) / 400.0;
+                nalgebra::Point3::new(cx + 0.01 * a.cos(), 0.2 + 0.01 * a.sin(), 0.03 * a.sin())
+            })
+        };
+        assert!((turns_about(circle(0.1, 1.0), &post) - 2.0).abs() < 1e-9);
+        assert!((turns_about(circle(0.1, -1.0), &post) + 2.0).abs() < 1e-9);
+        assert!(turns_about(circle(0.13, 1.0), &post).abs() < 1e-9);
+        assert_eq!(turns_about(std::iter::empty(), &post), 0.0);
     }
 
     fn world() -> WorldCheck {
