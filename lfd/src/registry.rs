@@ -96,6 +96,14 @@ pub fn canary(model: &dyn TrajectoryModel, limits: Option<&Limits>) -> Result<()
             index: i,
         });
     }
+    // A task-space model's channels are a tip pose, not joints: each row must name a pose
+    // (the joint limits are checked after the IK, at run time).
+    if m.space == crate::Space::Task {
+        for row in traj.q.chunks_exact(m.dof) {
+            crate::task::features_to_pose(row)?;
+        }
+        return Ok(());
+    }
     if let Some(l) = limits
         && l.lower.len() == m.dof
     {
@@ -444,6 +452,48 @@ mod tests {
                 .to_string()
                 .contains("outside its limits")
         );
+    }
+
+    /// A task-space model is not held to joint limits of the same length (its channels are a
+    /// pose), but every row of its canary must name a rotation.
+    #[test]
+    fn the_canary_of_a_task_space_model_checks_poses_not_joint_limits() {
+        let root = tempfile::tempdir().unwrap();
+        let task = |rot: [f64; 6]| {
+            let mut d = linear_dataset(6, 0.2, 6, 30);
+            for demo in &mut d.demos {
+                let pos: Vec<f64> = demo.q.chunks_exact(3).flat_map(|r| r.to_vec()).collect();
+                demo.q = pos
+                    .chunks_exact(3)
+                    .flat_map(|p| {
+                        [p[0] * 0.01, p[1] * 0.01, p[2] * 0.01]
+                            .into_iter()
+                            .chain(rot)
+                    })
+                    .collect();
+            }
+            d.dof = crate::task::TASK_DOF;
+            d.joint_names = crate::task::TASK_CHANNELS.map(str::to_owned).to_vec();
+            d.space = crate::Space::Task;
+            d.frame = Some("stitch".into());
+            d
+        };
+        let tight = Limits {
+            lower: vec![-1e-3; crate::task::TASK_DOF],
+            upper: vec![1e-3; crate::task::TASK_DOF],
+        };
+        let good = root.path().join("good/insert/primary");
+        fit_promp_to_dir(
+            &task([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            "insert",
+            "primary",
+            &good,
+        );
+        load_validated(&good, Some(&tight)).unwrap();
+        let bad = root.path().join("bad/insert/primary");
+        fit_promp_to_dir(&task([0.0; 6]), "insert", "primary", &bad);
+        let e = load_validated(&bad, Some(&tight)).unwrap_err();
+        assert!(matches!(e, Error::NonFinite { .. }), "{e}");
     }
 
     #[test]
