@@ -146,8 +146,24 @@ impl VelocityIk {
         active: ActiveSet,
     ) -> Result<StepReport> {
         self.check_inputs(robot, ws, q, twist, target, dt_s, active)?;
+        self.commit(robot, ws, q, twist, target, dt_s, active.0, None)
+    }
+
+    /// Solves one checked step and writes it to `q` only when it succeeds.
+    #[allow(clippy::too_many_arguments)]
+    fn commit(
+        &self,
+        robot: &Robot,
+        ws: &mut Workspace,
+        q: &mut [f64],
+        twist: &[f64; 6],
+        target: &Transform,
+        dt_s: f64,
+        active: u64,
+        posture: Option<(&[f64], f64)>,
+    ) -> Result<StepReport> {
         let mut out = std::mem::take(&mut ws.q_d);
-        let r = self.solve_into(robot, ws, q, twist, target, dt_s, active.0, None, &mut out);
+        let r = self.solve_into(robot, ws, q, twist, target, dt_s, active, posture, &mut out);
         if r.is_ok() {
             q.copy_from_slice(&out);
         }
@@ -194,23 +210,8 @@ impl VelocityIk {
                 reason: "must be finite and >= 0",
             });
         }
-        let mut out = std::mem::take(&mut ws.q_d);
-        let r = self.solve_into(
-            robot,
-            ws,
-            q,
-            twist,
-            target,
-            dt_s,
-            active.0,
-            Some((posture, posture_gain)),
-            &mut out,
-        );
-        if r.is_ok() {
-            q.copy_from_slice(&out);
-        }
-        ws.q_d = out;
-        r
+        let posture = Some((posture, posture_gain));
+        self.commit(robot, ws, q, twist, target, dt_s, active.0, posture)
     }
 
     /// Wrist mode (second pedal, thesis 3.1): the angular part of `twist` drives only the
