@@ -9,9 +9,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use futures_util::StreamExt;
 use serde_json::{Value, json};
-use tokio_tungstenite::tungstenite::Message;
 
 use crate::util::{Server, run, suture_bin};
 
@@ -135,38 +133,11 @@ async fn demonstrations_train_models_that_run_a_whole_plan() {
             "{p}/{a} not loaded: {listed}"
         );
     }
-    let stream = format!(
-        "{}?token={}",
-        srv.url("/stream").replace("http://", "ws://"),
-        srv.token
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(stream).await.unwrap();
     let mut plan = srv.get("/plan").await;
     plan["stitches"] = json!(plan["stitches"].as_array().unwrap()[..STITCHES]);
     let (s, v) = srv.call(reqwest::Method::PUT, "/plan", Some(&plan)).await;
     assert_eq!(s, 200, "{v}");
-    let (s, v) = srv.call(reqwest::Method::POST, "/plan/go", None).await;
-    assert_eq!(s, 202, "{v}");
-
-    let mut executing = Vec::new();
-    let mut finished = None;
-    let until = Instant::now() + Duration::from_secs(600);
-    while finished.is_none() && Instant::now() < until {
-        let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(30), ws.next()).await else {
-            break;
-        };
-        let Message::Text(text) = m else { continue };
-        let m: Value = serde_json::from_str(text.as_str()).unwrap();
-        if m["type"] != "event" {
-            continue;
-        }
-        let ev = m["event"].clone();
-        match ev["kind"].as_str() {
-            Some("executing") => executing.push(ev),
-            Some("run_finished") => finished = Some(ev),
-            _ => {}
-        }
-    }
+    let (executing, finished) = srv.go_and_watch(Duration::from_secs(600)).await;
     let task = srv.get("/task").await;
     let finished = finished.unwrap_or_else(|| panic!("the run never finished: {task}"));
     assert_eq!(finished["outcome"], "completed", "{finished}\n{task}");

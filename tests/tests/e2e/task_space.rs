@@ -4,11 +4,9 @@
 //! the grasp of every stitch on those models, mapped onto the moved arms by the IK, and completes
 //! the plan.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use futures_util::StreamExt;
 use serde_json::{Value, json};
-use tokio_tungstenite::tungstenite::Message;
 
 use crate::util::{Server, run};
 
@@ -83,32 +81,7 @@ async fn task_space_models_learned_at_one_base_pose_run_at_another() {
     plan["cell"]["primary_base"]["rpy_rad"][2] = json!(yaw + 0.1);
     let (s, v) = srv.call(reqwest::Method::PUT, "/plan", Some(&plan)).await;
     assert_eq!(s, 200, "{v}");
-    let stream = format!(
-        "{}?token={}",
-        srv.url("/stream").replace("http://", "ws://"),
-        srv.token
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(stream).await.unwrap();
-    let (s, v) = srv.call(reqwest::Method::POST, "/plan/go", None).await;
-    assert_eq!(s, 202, "{v}");
-    let mut executing = Vec::new();
-    let mut finished = None;
-    let until = Instant::now() + Duration::from_secs(300);
-    while finished.is_none() && Instant::now() < until {
-        let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(30), ws.next()).await else {
-            break;
-        };
-        let Message::Text(text) = m else { continue };
-        let m: Value = serde_json::from_str(text.as_str()).unwrap();
-        if m["type"] != "event" {
-            continue;
-        }
-        match m["event"]["kind"].as_str() {
-            Some("executing") => executing.push(m["event"].clone()),
-            Some("run_finished") => finished = Some(m["event"].clone()),
-            _ => {}
-        }
-    }
+    let (executing, finished) = srv.go_and_watch(Duration::from_secs(300)).await;
     let task = srv.get("/task").await;
     let finished = finished.unwrap_or_else(|| panic!("the run never finished: {task}"));
     assert_eq!(finished["outcome"], "completed", "{finished}\n{task}");

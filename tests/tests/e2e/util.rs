@@ -2,8 +2,11 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
 
+use futures_util::StreamExt;
 use serde_json::Value;
+use tokio_tungstenite::tungstenite::Message;
 
 /// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
 /// test. `cargo test --workspace` (make test) builds it in the same invocation; a bare `cargo
@@ -108,5 +111,38 @@ impl Server {
         let (s, v) = self.call(reqwest::Method::GET, path, None).await;
         assert_eq!(s, 200, "GET {path}: {v}");
         v
+    }
+
+    /// `POST /plan/go` (asserting 202) with `WS /stream` open from before: the run's
+    /// `executing` events, and its `run_finished` event (`None` when none came within
+    /// `timeout`, or the stream stayed silent for 30 s).
+    pub async fn go_and_watch(&self, timeout: Duration) -> (Vec<Value>, Option<Value>) {
+        let stream = format!(
+            "{}?token={}",
+            self.url("/stream").replace("http://", "ws://"),
+            self.token
+        );
+        let (mut ws, _) = tokio_tungstenite::connect_async(stream).await.unwrap();
+        let (s, v) = self.call(reqwest::Method::POST, "/plan/go", None).await;
+        assert_eq!(s, 202, "{v}");
+        let mut executing = Vec::new();
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(30), ws.next()).await
+            else {
+                break;
+            };
+            let Message::Text(text) = m else { continue };
+            let m: Value = serde_json::from_str(text.as_str()).unwrap();
+            if m["type"] != "event" {
+                continue;
+            }
+            match m["event"]["kind"].as_str() {
+                Some("executing") => executing.push(m["event"].clone()),
+                Some("run_finished") => return (executing, Some(m["event"].clone())),
+                _ => {}
+            }
+        }
+        (executing, None)
     }
 }
