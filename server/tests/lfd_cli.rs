@@ -7,6 +7,7 @@ mod common;
 use common::{numbers, ok, rows, suture, tempdir};
 
 use std::path::Path;
+use std::process::Output;
 
 use serde_json::Value;
 use suture_kinematics::Robot;
@@ -186,22 +187,26 @@ fn cnmp_without_torch_says_it_was_not_compiled_in() {
         "--episodes",
         "4",
     ]));
-    let r = suture(&[
-        "train",
-        "--data",
-        s(&data),
-        "--primitive",
-        "insert",
-        "--method",
-        "cnmp",
-        "--space",
-        "joint",
-        "--out",
-        s(&dir.join("m")),
-    ]);
+    let r = train_insert(&data, &dir.join("m"), "cnmp", &["--space", "joint"]);
     assert!(!r.status.success());
     let err = String::from_utf8_lossy(&r.stderr).to_lowercase();
     assert!(err.contains("torch"), "{err}");
+}
+
+/// `suture train --primitive insert --method METHOD --data DATA --out OUT` plus `extra`.
+fn train_insert(data: &Path, out: &Path, method: &str, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "train",
+        "--data",
+        s(data),
+        "--primitive",
+        "insert",
+        "--method",
+        method,
+    ];
+    args.extend_from_slice(extra);
+    args.extend(["--out", s(out)]);
+    suture(&args)
 }
 
 #[test]
@@ -219,34 +224,17 @@ fn malformed_models_and_conditions_exit_2_with_a_reason() {
     let models = dir.join("models");
     // Task space (the default) needs tip poses and task frames, which this export lacks: a
     // clear error, no model.
-    let r = suture(&[
-        "train",
-        "--data",
-        s(&data),
-        "--primitive",
-        "insert",
-        "--method",
-        "promp",
-        "--out",
-        s(&models),
-    ]);
+    let r = train_insert(&data, &models, "promp", &[]);
     assert!(!r.status.success());
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(err.contains("task-space"), "{err}");
     assert!(!models.join("insert/primary/model.json").exists());
-    ok(&suture(&[
-        "train",
-        "--data",
-        s(&data),
-        "--primitive",
-        "insert",
-        "--method",
+    ok(&train_insert(
+        &data,
+        &models,
         "promp",
-        "--space",
-        "joint",
-        "--out",
-        s(&models),
-    ]));
+        &["--space", "joint"],
+    ));
     let model = models.join("insert/primary");
     // Wrong number of condition values: names the fields it needs.
     let r = suture(&[
