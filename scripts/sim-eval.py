@@ -43,6 +43,7 @@ REASONS = [("would miss its", "misses a key pose"), ("velocity limits", "blend t
            ("the IK cannot follow", "retarget (IK) fails"),
            ("would end", "ends off the plan"),
            ("would wind the thread", "knot winds too little"),
+           ("would break the clearance", "breaks the clearance"),
            ("outside", "outside training range"), ("learned", "limits")]
 
 

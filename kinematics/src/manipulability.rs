@@ -49,6 +49,16 @@ impl ActiveSet {
         i < 64 && self.0 & (1 << i) != 0
     }
 
+    /// This set with joint `i` locked (unchanged when `i` is not in it).
+    #[must_use]
+    pub fn without(self, i: usize) -> Self {
+        if i < 64 {
+            Self(self.0 & !(1 << i))
+        } else {
+            self
+        }
+    }
+
     /// Number of active joints.
     pub fn len(&self) -> usize {
         self.0.count_ones() as usize

@@ -10,7 +10,10 @@
 //! clamp. The result is a joint trajectory like any joint-space model's, checked and blended the
 //! same way afterwards.
 
-use suture_kinematics::{Robot, Transform, VelocityIk, Workspace, exp_so3, log_so3, pose_error};
+use suture_kinematics::{
+    ActiveSet, Error as KinError, Robot, Transform, VelocityIk, Workspace, exp_so3, log_so3,
+    pose_error,
+};
 
 use crate::task::{TASK_DOF, features_to_pose};
 use crate::{Error, Result};
@@ -53,6 +56,8 @@ pub struct RetargetReport {
     pub max_position_error_m: f64,
     /// Largest tip orientation error at a sample (rad).
     pub max_orientation_error_rad: f64,
+    /// Steps solved again with a joint locked at its limit.
+    pub locked_steps: usize,
 }
 
 /// Minimum-jerk ramp 0 -> 1 on [0, 1] (clamped outside).
@@ -150,6 +155,105 @@ fn pin(poses: &mut [Transform], s: &[f64], keys: &[(f64, Transform)]) {
     }
 }
 
+/// How much a tip rotation counts in [`follow_path`]'s path length (m per rad): a turn of the
+/// needle about its centre moves its tip by about its radius (the default needle's is 8.5 mm).
+pub const ROTATION_LENGTH_M: f64 = 0.01;
+
+/// How much faster than the plan a learned motion may move along the needle's arc
+/// ([`follow_path`]): 1.5x the plan's fastest progress along it.
+pub const MAX_ARC_SPEEDUP: f64 = 1.5;
+
+/// Puts `model` (poses at the same times as `path`) on `path` (a planned tip path, poses in the
+/// same frame) at the model's own progress: a pose that has come a share `f` of the way along
+/// the model's path (its length from `model[0]`, position plus [`ROTATION_LENGTH_M`] per radian
+/// turned) is the point a share `f` of the way along `path` (position interpolated linearly and
+/// orientation along the geodesic between the two samples it lies between). Where that would
+/// move faster along the path than `max_speedup` times the plan's fastest progress, the model's
+/// progress is drawn toward the plan's clock, uniformly, just enough (a model whose
+/// demonstrations started the arc at different moments averages to a slow start and a rush at
+/// the end, measured: 5.7 rad/s at a wrist joint where the plan turns it at 1.5). The first pose
+/// is the path's start and the last its end; the progress never backs up. A model that stands
+/// still keeps the plan's clock.
+///
+/// This is the needle in the tissue: a rigid curved needle can only follow its own arc (any
+/// sideways motion cuts the tissue), so the arc is the plan's and how the needle moves along it
+/// the model's. Measured before this: every learned insert and pull-out on 13 held-out plans left
+/// the planned arc by 1.3-1.6 mm at 70-77 % of the motion (an average of demonstrations that
+/// drove the arc at different speeds falls inside the circle).
+///
+/// # Errors
+/// [`Error::WrongLength`] when `model` and `path` differ in length.
+pub fn follow_path(model: &mut [Transform], path: &[Transform], max_speedup: f64) -> Result<()> {
+    if model.len() != path.len() {
+        return Err(Error::WrongLength {
+            what: "learned poses along the planned path",
+            expected: path.len(),
+            actual: model.len(),
+        });
+    }
+    if path.is_empty() {
+        return Ok(());
+    }
+    let step = |a: &Transform, b: &Transform| {
+        (b.translation - a.translation).norm()
+            + ROTATION_LENGTH_M * log_so3(&(b.rotation * a.rotation.transpose())).norm()
+    };
+    // Length along the path: the plan's own at each sample, and the model's share of its own.
+    let mut plan = Vec::with_capacity(path.len());
+    let mut own = Vec::with_capacity(path.len());
+    let (mut lp, mut lm) = (0.0, 0.0);
+    for k in 0..path.len() {
+        if k > 0 {
+            lp += step(&path[k - 1], &path[k]);
+            lm += step(&model[k - 1], &model[k]);
+        }
+        plan.push(lp);
+        own.push(lm);
+    }
+    let want: Vec<f64> = if lm > 1e-12 {
+        own.iter().map(|x| x / lm * lp).collect()
+    } else {
+        plan.clone()
+    };
+    let fastest = |x: &[f64]| x.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    let (vm, vp) = (fastest(&want), fastest(&plan));
+    let alpha = if vm <= max_speedup * vp {
+        1.0
+    } else {
+        ((max_speedup - 1.0).max(0.0) * vp / (vm - vp)).clamp(0.0, 1.0)
+    };
+    let last = path.len() - 1;
+    let mut j = 0usize;
+    for (k, p) in model.iter_mut().enumerate() {
+        if k == last {
+            *p = path[last];
+            continue;
+        }
+        let want = alpha * want[k] + (1.0 - alpha) * plan[k];
+        // The segment of `path` that holds length `want` (never behind the last one).
+        while j < last && plan[j + 1] < want {
+            j += 1;
+        }
+        *p = if j >= last {
+            path[last]
+        } else {
+            let (a, b) = (&path[j], &path[j + 1]);
+            let seg = plan[j + 1] - plan[j];
+            let u = if seg > 0.0 {
+                ((want - plan[j]) / seg).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            Transform {
+                rotation: a.rotation
+                    * exp_so3(&(log_so3(&(a.rotation.transpose() * b.rotation)) * u)),
+                translation: a.translation + (b.translation - a.translation) * u,
+            }
+        };
+    }
+    Ok(())
+}
+
 impl Retarget {
     /// Maps `poses` (base frame, one per time of `t_s`, seconds from 0, non-decreasing) to
     /// joints in `out` (`T x dof`), from `q_start`, with `posture` (`T x dof`, the plan's joints
@@ -235,15 +339,29 @@ impl Retarget {
                     e[5] / dt,
                 ];
                 let (pa, pb) = (&posture[(k - 1) * n..k * n], &posture[k * n..(k + 1) * n]);
-                for ((t, x), y) in target_posture.iter_mut().zip(pa).zip(pb) {
-                    *t = x + (y - x) * u;
-                }
                 // The twist is per `dt` of the motion's own clock; the IK sees it on the slowest
                 // clock allowed, so its velocity check is against that clock.
                 let slow = self.time_slack.max(1.0);
+                // The posture is an objective, not a command: its pull on each joint is capped
+                // at a third of the joint's speed limit (on the slowest clock), so a posture far
+                // away at a stiff gain draws the joints at a steady speed instead of past their
+                // speed limit (measured: pull-outs refused at 3.07 rad/s on joint 9 in the last
+                // 10 %, where the gain is 100/s).
+                for (i, ((t, x), y)) in target_posture.iter_mut().zip(pa).zip(pb).enumerate() {
+                    let reach = robot.limits()[i].velocity * slow / (3.0 * gain.max(1e-9));
+                    *t = (x + (y - x) * u).clamp(q[i] - reach, q[i] + reach);
+                }
                 let twist_slow = twist.map(|v| v / slow);
-                self.ik
-                    .step_posture(
+                // A step that would take a joint past its limit is solved again with that joint
+                // locked where it is (inside its limits), the others taking over the tip: the
+                // saturation-in-the-nullspace idea of Flacco, De Luca and Khatib (2012). The
+                // plan's posture may sit on a limit (its IK stops there) and the error
+                // correction would push past it by a fraction of a milliradian (measured: every
+                // learned pull-out of one held-out plan refused at joint 9 = -1.57094 rad). A
+                // step with fewer than six joints left is the error.
+                let mut active = ActiveSet::all(n);
+                loop {
+                    match self.ik.step_posture(
                         robot,
                         ws,
                         q,
@@ -252,8 +370,18 @@ impl Retarget {
                         dt * slow,
                         target_posture,
                         gain / slow,
-                    )
-                    .map_err(|e| fail(k, e))?;
+                        active,
+                    ) {
+                        Ok(_) => break,
+                        Err(KinError::JointLimit { joint, .. })
+                            if active.contains(joint) && active.len() > 6 =>
+                        {
+                            active = active.without(joint);
+                            report.locked_steps += 1;
+                        }
+                        Err(e) => return Err(fail(k, e)),
+                    }
+                }
                 prev = target;
                 report.steps += 1;
             }
@@ -407,5 +535,159 @@ mod tests {
         let mut q = base.clone();
         align_pose_keys(&mut q, &s, &[]);
         assert_eq!(q, base);
+    }
+
+    /// The planned path, the model's poses, and what a pose measures on the circle.
+    type ArcCase = (
+        Vec<Transform>,
+        Vec<Transform>,
+        Box<dyn Fn(&Transform) -> (f64, f64, f64)>,
+    );
+
+    /// A planned half turn on an 8 mm circle, `n` samples at even angles, and the model's poses
+    /// at the same times beside it (1.5 mm farther out, 0.5 mm off its plane, turned 0.05 rad)
+    /// at progress `progress(s)`.
+    fn arc_and_model(n: usize, progress: impl Fn(f64) -> f64) -> ArcCase {
+        let (r, c) = (0.008, Vector3::new(0.02, 0.0, -0.005));
+        let pi = std::f64::consts::PI;
+        let on_circle = move |theta: f64, dr: f64| {
+            Transform::from_parts(
+                exp_so3(&(Vector3::y() * theta)),
+                c + Vector3::new(-theta.cos(), 0.0, -theta.sin()) * (r + dr),
+            )
+        };
+        let s = |k: usize| k as f64 / (n - 1) as f64;
+        let path = (0..n).map(|k| on_circle(pi * s(k), 0.0)).collect();
+        let turned = exp_so3(&Vector3::new(0.05, 0.0, 0.02));
+        let model = (0..n)
+            .map(|k| {
+                let mut p = on_circle(pi * progress(s(k)), 0.0015);
+                p.rotation = turned * p.rotation;
+                p.translation.y += 0.0005;
+                p
+            })
+            .collect();
+        // (angle on the circle, distance off it, orientation error to the circle's at that angle)
+        let measure = Box::new(move |p: &Transform| {
+            let d = p.translation - c;
+            let a = (-d.z).atan2(-d.x);
+            let off = (d.norm() - r).abs().max(d.y.abs());
+            let e = pose_error(&on_circle(a, 0.0), p);
+            (a, off, Vector3::new(e[3], e[4], e[5]).norm())
+        });
+        (path, model, measure)
+    }
+
+    /// Poses beside the arc, moving along it at their own uneven speed (1.3x the plan's at the
+    /// start, 0.7x at the end), are put on the arc: on the analytic circle (not only on the
+    /// path's samples) at their own angle, with the circle's orientation there, never backing
+    /// up, the first on the path's start and the last on its end.
+    #[test]
+    fn poses_are_put_on_the_path_at_their_own_progress() {
+        let n = 301;
+        let progress = |s: f64| s + 0.3 * s * (1.0 - s);
+        let (path, mut poses, measure) = arc_and_model(n, progress);
+        follow_path(&mut poses, &path, MAX_ARC_SPEEDUP).unwrap();
+        assert_eq!(poses[0], path[0]);
+        assert_eq!(poses[n - 1], path[n - 1]);
+        let mut prev = f64::NEG_INFINITY;
+        for (k, p) in poses.iter().enumerate() {
+            let (a, off, turn) = measure(p);
+            // The chord between path samples 1/300 of a half turn apart sags 0.11 um.
+            assert!(off < 5e-7, "sample {k}: {off} m off the circle");
+            let want = std::f64::consts::PI * progress(k as f64 / (n - 1) as f64);
+            assert!(
+                (a - want).abs() < 1e-3,
+                "sample {k}: at {a} rad, not {want}"
+            );
+            assert!(a >= prev - 1e-12, "sample {k} backs up");
+            assert!(
+                turn < 1e-6,
+                "sample {k}: turned {turn} rad off the circle's"
+            );
+            prev = a;
+        }
+        // A model standing still keeps the plan's clock; lengths must match.
+        let mut still = vec![poses[7]; n];
+        follow_path(&mut still, &path, MAX_ARC_SPEEDUP).unwrap();
+        let e = pose_error(&path[150], &still[150]);
+        assert!(e.iter().all(|x| x.abs() < 1e-12), "{e:?}");
+        let err = follow_path(&mut still[1..], &path, MAX_ARC_SPEEDUP).unwrap_err();
+        assert!(matches!(err, Error::WrongLength { .. }), "{err}");
+    }
+
+    /// A model that idles over the first 60 % and rushes the rest (2.5x the plan's speed) is
+    /// drawn toward the plan's clock just enough: no step along the arc longer than 1.5x the
+    /// plan's (measured on the circle, an independent check), still on the arc, still ending on
+    /// its end, and still slower than the plan where the model idles.
+    #[test]
+    fn a_rushed_arc_is_drawn_toward_the_plan_clock() {
+        let n = 301;
+        let progress = |s: f64| ((s - 0.6) / 0.4).clamp(0.0, 1.0);
+        let (path, mut poses, measure) = arc_and_model(n, progress);
+        follow_path(&mut poses, &path, MAX_ARC_SPEEDUP).unwrap();
+        let plan_step = std::f64::consts::PI / (n - 1) as f64;
+        let angles: Vec<f64> = poses.iter().map(|p| measure(p).0).collect();
+        for (k, w) in angles.windows(2).enumerate() {
+            assert!(
+                w[1] - w[0] <= 1.5 * plan_step + 1e-9,
+                "step {k}: {}",
+                w[1] - w[0]
+            );
+            assert!(w[1] >= w[0] - 1e-12, "step {k} backs up");
+        }
+        assert!(poses.iter().all(|p| measure(p).1 < 5e-7));
+        assert_eq!(poses[n - 1], path[n - 1]);
+        // Drawn only partly: at 60 % the model has not moved, the plan is at 60 % of the arc.
+        let at = angles[180] / std::f64::consts::PI;
+        assert!(
+            at > 0.05 && at < 0.5,
+            "at {at} of the arc at 60 % of the time"
+        );
+    }
+
+    /// A path that turns the tip 0.05 rad in 2 s the way the last wrist joint would turn past its limit (the arm
+    /// starting 0.1 mrad inside it, the posture on it): the step that would cross the limit is
+    /// solved again with that joint locked, the other joints turn the tip, and every sample is
+    /// reached (FK within 0.05 mm / 1 mrad) with every joint inside its limits.
+    #[test]
+    fn a_joint_at_its_limit_is_locked_and_the_others_follow_the_path() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut ws = robot.workspace();
+        let last = robot.dof() - 1;
+        let mut q0 = robot.home().to_vec();
+        q0[last] = robot.limits()[last].lower + 1e-4;
+        let start = *robot.forward(&q0, &mut ws).unwrap();
+        // The tip rotation that lowering the last joint makes (base axes, per rad).
+        let mut lowered = q0.clone();
+        lowered[last] -= 1e-3;
+        let after = *robot.forward(&lowered, &mut ws).unwrap();
+        let axis = log_so3(&(after.rotation * start.rotation.transpose())) / 1e-3;
+        let n = 101;
+        let t_s: Vec<f64> = (0..n).map(|k| 0.02 * k as f64).collect();
+        let poses: Vec<Transform> = (0..n)
+            .map(|k| {
+                let turn = exp_so3(&(axis * 0.05 * k as f64 / (n - 1) as f64));
+                Transform::from_parts(turn * start.rotation, start.translation)
+            })
+            .collect();
+        let mut on_limit = q0.clone();
+        on_limit[last] = robot.limits()[last].lower;
+        let posture: Vec<f64> = (0..n).flat_map(|_| on_limit.iter().copied()).collect();
+        let mut out = vec![0.0; n * robot.dof()];
+        let report = Retarget::default()
+            .run(&robot, &mut ws, &poses, &t_s, &q0, &posture, &mut out)
+            .unwrap();
+        assert!(report.locked_steps > 0);
+        for (k, want) in poses.iter().enumerate() {
+            let q = &out[k * robot.dof()..(k + 1) * robot.dof()];
+            robot.check_limits(q).unwrap();
+            let e = pose_error(want, robot.forward(q, &mut ws).unwrap());
+            let (p, o) = (
+                Vector3::new(e[0], e[1], e[2]).norm(),
+                Vector3::new(e[3], e[4], e[5]).norm(),
+            );
+            assert!(p < 5e-5 && o < 1e-3, "sample {k}: {p} m, {o} rad");
+        }
     }
 }

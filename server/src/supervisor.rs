@@ -1481,14 +1481,29 @@ fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
         .unwrap_or(0)
 }
 
-/// The key poses at which a primitive's instrument is in the tissue from then on: a learned
-/// insert or pull-out must follow the planned path from there (the needle's arc), not only meet
-/// its key poses (measured: blends that met both of the insert's key poses left the tissue 4.5 mm
-/// off the exit point, or never entered it).
-const IN_TISSUE_FROM: [(PrimitiveKind, &str); 2] = [
-    (PrimitiveKind::Insert, "insertion"),
-    (PrimitiveKind::PullOut, "tip_grasp"),
+/// The key poses between which a primitive's instrument is in the tissue: a learned insert or
+/// pull-out must follow the planned path there (the needle's arc), not only meet its key poses
+/// (measured: blends that met both of the insert's key poses left the tissue 4.5 mm off the exit
+/// point, or never entered it).
+const IN_TISSUE: [(PrimitiveKind, &str, &str); 2] = [
+    (PrimitiveKind::Insert, "insertion", "insert_end"),
+    (PrimitiveKind::PullOut, "tip_grasp", "pulled_out"),
 ];
+
+/// The samples of `arm` in the tissue during a `kind` motion of `t`: from the moment of the key
+/// pose where the needle enters (or is taken) to the one where it is left (or out), as
+/// [`IN_TISSUE`] names them. `None` when the motion has no such span for this arm.
+fn in_tissue(
+    t: &Trajectory,
+    kind: PrimitiveKind,
+    arm: usize,
+    keys: &[KeyPose],
+) -> Option<std::ops::RangeInclusive<usize>> {
+    let (_, from, to) = IN_TISSUE.iter().find(|(k, _, _)| *k == kind)?;
+    let key = |what: &str| keys.iter().find(|k| k.arm == arm && k.what == what);
+    let (a, b) = (moment(t, arm, &key(from)?.q), moment(t, arm, &key(to)?.q));
+    (b > a).then_some(a..=b)
+}
 
 /// Turns of the thread's head (the needle's tail, carried by the driver's jaw) about the vertical
 /// axis through `post` over `path` (the reference's layout) from sample `from` to `to`.
@@ -1580,7 +1595,7 @@ fn nearest_on_path(
 /// each of its key poses at the planned moment (the jaws open and close on the plan's clock: a
 /// learned grasp that arrives a little late grasped the needle off its planned point, measured,
 /// and the insert after it missed by 3.5 mm), it stays on the planned tip path, at its own speed
-/// along it, wherever the instrument is in the tissue ([`IN_TISSUE_FROM`]), a knot winds the
+/// along it, wherever the instrument is in the tissue ([`IN_TISSUE`]), a knot winds the
 /// thread as the plan's does, and it ends within half the success check's tolerance of the
 /// plan's end. `Err` says what it misses, and by how much.
 fn check_key_poses(
@@ -1634,33 +1649,33 @@ fn check_key_poses(
             }
             k += 1;
         }
-        if IN_TISSUE_FROM.contains(&(kind, key.what)) {
-            // On the planned path in the tissue: each sample near the nearest point of it (on a
-            // segment between planned samples), never backing up along it. The needle's arc is
-            // fixed by the tissue; how fast the needle moves along it is the model's (comparing
-            // the two at the same moment refused every learned insert that drove the arc at its
-            // own speed, measured: 1.4 mm / 2.9 deg at 73 % of the motion).
-            let planned: Vec<nalgebra::Isometry3<f64>> =
-                (at..n).filter_map(|k| tip(t.q_at(arm, k))).collect();
-            let mut from = 0usize;
-            for k in at..n {
-                let Some(q) = path.get(k * d..(k + 1) * d) else {
-                    continue;
-                };
-                let here = tip(q);
-                let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
-                    continue;
-                };
-                if !within(off) {
-                    return Err(format!(
-                        "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion ({tolerance})",
-                        off.0 * 1e3,
-                        off.1.to_degrees(),
-                        100.0 * t.t_s[k] / t.duration_s().max(1e-9)
-                    ));
-                }
-                from = j;
+    }
+    if let Some(span) = in_tissue(t, kind, arm, keys) {
+        // On the planned path in the tissue: each sample near the nearest point of it (on a
+        // segment between planned samples), never backing up along it. The needle's arc is
+        // fixed by the tissue; how fast the needle moves along it is the model's (comparing
+        // the two at the same moment refused every learned insert that drove the arc at its
+        // own speed, measured: 1.4 mm / 2.9 deg at 73 % of the motion).
+        let planned: Vec<nalgebra::Isometry3<f64>> =
+            span.clone().filter_map(|k| tip(t.q_at(arm, k))).collect();
+        let mut from = 0usize;
+        for k in span {
+            let Some(q) = path.get(k * d..(k + 1) * d) else {
+                continue;
+            };
+            let here = tip(q);
+            let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
+                continue;
+            };
+            if !within(off) {
+                return Err(format!(
+                    "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion ({tolerance})",
+                    off.0 * 1e3,
+                    off.1.to_degrees(),
+                    100.0 * t.t_s[k] / t.duration_s().max(1e-9)
+                ));
             }
+            from = j;
         }
     }
     // The knot's loops, rolled out, must wind the thread about the post (the receiver's jaw at
@@ -1714,6 +1729,45 @@ fn check_key_poses(
     Ok(())
 }
 
+/// Checks the blended motion of `arm` (`path`, the reference's layout) against the cell's
+/// clearance at every sample, with the other arm where it will be: on its own blend when it
+/// already has a learned motion, on the plan otherwise (the arms are decided in order, so the
+/// last one decided sees the final pair). `None` (no clearance model for this cell): nothing
+/// to check here; the control loop has none either.
+fn check_clearance(
+    t: &Trajectory,
+    arm: usize,
+    path: &[f64],
+    start: &ArmsState,
+    clearance: Option<&mut CellClearance>,
+) -> Result<(), String> {
+    let Some(c) = clearance else {
+        return Ok(());
+    };
+    let d = t.dof;
+    let other = 1 - arm;
+    let other_path = t.predicted_blend(other, &start.q[other]).map(|(p, _)| p);
+    for k in 0..t.len() {
+        let (Some(q), Some(o)) = (
+            path.get(k * d..(k + 1) * d),
+            other_path
+                .as_deref()
+                .map_or(Some(t.q_at(other, k)), |p| p.get(k * d..(k + 1) * d)),
+        ) else {
+            return Err(format!("sample {k} missing from the motion"));
+        };
+        let (p, s) = if arm == 0 { (q, o) } else { (o, q) };
+        if let Err(v) = c.check(t.contact, p, s) {
+            return Err(format!(
+                "would break the clearance at {:.0} % of the motion: {}",
+                100.0 * t.t_s[k] / t.duration_s().max(1e-9),
+                c.describe(&v)
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A task-space model's output (`T x 9` at the normalised `times`) as joints of `arm`: the poses
 /// in the arm's base frame (the model's task frame of this stitch), pinned to the arm's tip at
 /// the start, the plan's key poses at their moments and its last pose at the end
@@ -1733,8 +1787,11 @@ fn retarget_task(
     robot: &suture_kinematics::Robot,
     q_start: &[f64],
     keys: &[KeyPose],
+    kind: PrimitiveKind,
 ) -> Result<Vec<f64>, String> {
-    use suture_lfd::retarget::{Retarget, align_pose_keys, poses_in_base};
+    use suture_lfd::retarget::{
+        MAX_ARC_SPEEDUP, Retarget, align_pose_keys, follow_path, poses_in_base,
+    };
     let frame = m
         .frame
         .as_deref()
@@ -1776,6 +1833,18 @@ fn retarget_task(
     }
     pins.push((1.0, 1.0, end_tip));
     align_pose_keys(&mut poses, times, &pins);
+    // In the tissue the needle follows its arc: the plan's tip path between the key poses where
+    // it enters and leaves, at the model's progress along it.
+    if let Some(span) = in_tissue(t, kind, a, keys) {
+        let planned = span
+            .clone()
+            .map(|j| robot.forward(t.q_at(a, j), &mut ws).copied())
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| e.to_string())?;
+        if let Some(model) = poses.get_mut(span) {
+            follow_path(model, &planned, MAX_ARC_SPEEDUP).map_err(|e| e.to_string())?;
+        }
+    }
     let posture: Vec<f64> = (0..n).flat_map(|k| t.q_at(a, k).iter().copied()).collect();
     let mut out = vec![0.0; n * t.dof];
     Retarget::default()
@@ -1870,6 +1939,7 @@ fn prepare(
                     robot,
                     &start.q[a],
                     keys,
+                    kind,
                 ) {
                     Ok(joints) => q = joints,
                     Err(e) => {
@@ -1913,6 +1983,13 @@ fn prepare(
             }
             t.lfd[a] = None;
         }
+        // The cell's clearance, as the control loop checks every target (a learned insert that
+        // met every key pose brushed the pad and was stopped mid-motion, measured).
+        let mut clearance = candidates
+            .iter()
+            .any(Option::is_some)
+            .then(|| clearance_for(plan))
+            .flatten();
         if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
             time_scale = ratio * TIME_SCALE_SLACK;
             t.stretch(time_scale);
@@ -1946,6 +2023,7 @@ fn prepare(
                     ));
                 }
                 check_key_poses(&t, kind, a, &path, keys, plan, robot)?;
+                check_clearance(&t, a, &path, start, clearance.as_deref_mut())?;
                 Ok(w)
             });
             match checked {
@@ -2041,6 +2119,74 @@ mod tests {
         let (_, (lin, _)) = nearest_on_path(None, &planned, 0).unwrap();
         assert!(lin.is_infinite());
         assert!(nearest_on_path(Some(&at(0.0, 0.0)), &[], 0).is_none());
+    }
+
+    /// The default plan's first insert and pull-out as Go plans them (home, approach, grasp,
+    /// then those), with their key poses.
+    fn planned(kind: PrimitiveKind) -> (Plan, Trajectory, Vec<KeyPose>) {
+        use suture_planner::{MotionPlanner, MotionSettings};
+        let plan = Plan::default_plan();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        for k in PrimitiveKind::ALL {
+            let m = mp.plan(k, 0, &state).unwrap();
+            if k == kind {
+                return (plan, Trajectory::from_motion_plan(&m), key_poses(&m));
+            }
+            state = suture_planner::MotionPlanner::end_state(&m);
+        }
+        unreachable!("{kind:?} is a primitive")
+    }
+
+    /// The insert's needle is in the tissue from its insertion pose to its end pose, the
+    /// pull-out's from the tip grasp to the pulled-out pose, on the arm that holds it (the
+    /// samples where the plan's FK is at those key poses, an independent check); other motions
+    /// and the other arm have no such span.
+    #[test]
+    fn the_needle_is_in_the_tissue_between_its_entry_and_exit_key_poses() {
+        for (kind, arm, from, to) in [
+            (PrimitiveKind::Insert, 0, "insertion", "insert_end"),
+            (PrimitiveKind::PullOut, 1, "tip_grasp", "pulled_out"),
+        ] {
+            let (plan, t, keys) = planned(kind);
+            let span = in_tissue(&t, kind, arm, &keys).unwrap();
+            let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+            let mut ws = robot.workspace();
+            let world = plan.cell.base(Arm::ALL[arm]).to_isometry();
+            for (k, what) in [(*span.start(), from), (*span.end(), to)] {
+                let key = keys.iter().find(|x| x.what == what).unwrap();
+                let tip = world
+                    * suture_planner::to_isometry(robot.forward(t.q_at(arm, k), &mut ws).unwrap());
+                let gap = (tip.translation.vector - key.pose.translation.vector).norm();
+                assert!(gap < 1e-6, "{kind:?} sample {k} is {gap} m from {what}");
+            }
+            assert!(span.end() - span.start() > 10, "{kind:?}: {span:?}");
+            assert!(in_tissue(&t, kind, 1 - arm, &keys).is_none());
+        }
+        let (_, t, keys) = planned(PrimitiveKind::Grasp);
+        assert!(in_tissue(&t, PrimitiveKind::Grasp, 0, &keys).is_none());
+    }
+
+    /// The plan's own insert keeps the cell's clearance; the same motion with the primary's
+    /// shoulder lowered by 0.8 rad drives it into the pad and table and is refused with the
+    /// bodies named.
+    #[test]
+    fn a_learned_motion_into_the_cell_is_refused_before_it_moves() {
+        let (plan, t, _) = planned(PrimitiveKind::Insert);
+        let mut c = clearance_for(&plan).unwrap();
+        let start = ArmsState {
+            q: [t.q_at(0, 0).to_vec(), t.q_at(1, 0).to_vec()],
+            jaw: [0.0, 0.0],
+        };
+        let own: Vec<f64> = (0..t.len()).flat_map(|k| t.q_at(0, k).to_vec()).collect();
+        check_clearance(&t, 0, &own, &start, Some(&mut c)).unwrap();
+        let mut low = own.clone();
+        for q in low.chunks_exact_mut(t.dof) {
+            q[1] += 0.8;
+        }
+        let err = check_clearance(&t, 0, &low, &start, Some(&mut c)).unwrap_err();
+        assert!(err.contains("would break the clearance"), "{err}");
+        assert!(check_clearance(&t, 0, &low, &start, None).is_ok());
     }
 
     /// Turns about a vertical axis: two loops around it are 2 (clockwise -2), a loop beside it

@@ -176,10 +176,11 @@ impl VelocityIk {
     /// rise in manipulability and are drawn toward `posture` (e.g. where a planned motion has
     /// the arm at the same time), so a retargeted task-space motion ends near the plan's
     /// configuration instead of wherever the nullspace drifted; the tip is unaffected (the
-    /// term is projected into the nullspace).
+    /// term is projected into the nullspace). Only the joints of `active` move (the posture
+    /// term too); the others stay where they are.
     ///
     /// # Errors
-    /// As [`VelocityIk::step`]; [`Error::WrongLength`] for a posture of the wrong length,
+    /// As [`VelocityIk::step_active`]; [`Error::WrongLength`] for a posture of the wrong length,
     /// [`Error::NotFinite`] / [`Error::InvalidParameter`] for a bad posture or gain.
     #[allow(clippy::too_many_arguments)]
     pub fn step_posture(
@@ -192,8 +193,8 @@ impl VelocityIk {
         dt_s: f64,
         posture: &[f64],
         posture_gain: f64,
+        active: ActiveSet,
     ) -> Result<StepReport> {
-        let active = ActiveSet::all(robot.dof());
         self.check_inputs(robot, ws, q, twist, target, dt_s, active)?;
         if posture.len() != robot.dof() {
             return Err(Error::WrongLength {

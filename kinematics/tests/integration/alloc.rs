@@ -78,7 +78,17 @@ fn a_control_tick_allocates_nothing_after_setup() {
             .step(&robot, &mut ws, &mut q, &[0.0; 6], &t, 0.001)
             .unwrap();
         maximising
-            .step_posture(&robot, &mut ws, &mut q, &twist, &t, 0.001, &q_target, 1.0)
+            .step_posture(
+                &robot,
+                &mut ws,
+                &mut q,
+                &twist,
+                &t,
+                0.001,
+                &q_target,
+                1.0,
+                ActiveSet::all(n),
+            )
             .unwrap();
         conventional
             .step_wrist(

@@ -171,10 +171,11 @@ fn the_posture_term_moves_only_the_nullspace_toward_the_posture() {
             .sqrt()
     };
     let ik = VelocityIk::conventional();
+    let all = ActiveSet::all(robot.dof());
     let mut q = q0.clone();
     for _ in 0..2000 {
         ik.step_posture(
-            &robot, &mut ws, &mut q, &[0.0; 6], &target, 1e-3, &posture, 2.0,
+            &robot, &mut ws, &mut q, &[0.0; 6], &target, 1e-3, &posture, 2.0, all,
         )
         .unwrap();
     }
@@ -187,17 +188,33 @@ fn the_posture_term_moves_only_the_nullspace_toward_the_posture() {
     let short = &posture[..9];
     assert!(matches!(
         ik.step_posture(
-            &robot, &mut ws, &mut q1, &[0.0; 6], &target, 1e-3, short, 1.0
+            &robot, &mut ws, &mut q1, &[0.0; 6], &target, 1e-3, short, 1.0, all
         ),
         Err(Error::WrongLength { .. })
     ));
     assert!(
         ik.step_posture(
-            &robot, &mut ws, &mut q1, &[0.0; 6], &target, 1e-3, &posture, -1.0
+            &robot, &mut ws, &mut q1, &[0.0; 6], &target, 1e-3, &posture, -1.0, all
         )
         .is_err()
     );
     assert_eq!(q1, q0);
+    // With joint 3 locked the others take the posture term and the tip; joint 3 does not move.
+    let locked = all.without(3);
+    assert!(!locked.contains(3) && locked.len() == robot.dof() - 1);
+    let mut q2 = q0.clone();
+    let twist = [0.01, 0.0, -0.01, 0.0, 0.05, 0.0];
+    let mut moving = target;
+    for _ in 0..500 {
+        moving = moving.integrate_twist(&twist, 1e-3);
+        ik.step_posture(
+            &robot, &mut ws, &mut q2, &twist, &moving, 1e-3, &posture, 2.0, locked,
+        )
+        .unwrap();
+    }
+    assert_eq!(q2[3], q0[3]);
+    let e = pose_error(&moving, robot.forward(&q2, &mut ws).unwrap());
+    assert!(norm3(&e, 0) < 1e-5 && norm3(&e, 3) < 1e-4, "{e:?}");
 }
 
 #[test]

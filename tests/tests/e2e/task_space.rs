@@ -1,8 +1,8 @@
 //! Task-space models carry over to a cell they were not demonstrated in: demonstrations
 //! recorded with the default base poses train ProMPs (`suture train`, task space by default),
-//! and a server whose plan has both bases moved (the cell rebuilt to match) runs the approach and
-//! the grasp of every stitch on those models, mapped onto the moved arms by the IK, and completes
-//! the plan.
+//! and a server whose plan has both bases moved (the cell rebuilt to match) runs the approach,
+//! the grasp and the insert (the needle's arc through the tissue at the model's pace) of every
+//! stitch on those models, mapped onto the moved arms by the IK, and completes the plan.
 
 use std::time::Duration;
 
@@ -50,7 +50,11 @@ async fn task_space_models_learned_at_one_base_pose_run_at_another() {
         "--quiet",
     ]);
     run(&args);
-    for p in ["approach", "grasp"] {
+    for (p, frame) in [
+        ("approach", "needle"),
+        ("grasp", "needle"),
+        ("insert", "stitch"),
+    ] {
         let out = run(&[
             "train",
             "--method",
@@ -66,7 +70,7 @@ async fn task_space_models_learned_at_one_base_pose_run_at_another() {
         ]);
         let report: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(report["space"], "task", "{report}");
-        assert_eq!(report["frame"], "needle", "{report}");
+        assert_eq!(report["frame"], frame, "{report}");
     }
 
     // Both bases 3 cm outwards and the primary turned by 0.1 rad: no demonstration saw them.
@@ -90,10 +94,10 @@ async fn task_space_models_learned_at_one_base_pose_run_at_another() {
         .iter()
         .filter(|e| {
             let kind = e["activity"]["kind"].as_str().unwrap_or_default();
-            kind == "approach" || kind == "grasp"
+            kind == "approach" || kind == "grasp" || kind == "insert"
         })
         .collect();
-    assert_eq!(learned.len(), 2 * STITCHES, "{executing:#?}");
+    assert_eq!(learned.len(), 3 * STITCHES, "{executing:#?}");
     for e in learned {
         assert_eq!(
             e["sources"][0], "model",
