@@ -38,7 +38,8 @@ EXECUTING = re.compile(
     r"(?: mean_w=\[([^\]]*)\])?")
 # The supervisor's warning when a model was not used: `refused_models=[...]`, reasons quoted.
 NOT_USED = re.compile(r"refused_models=\[(.*)\] outside_training_range=\[(.*)\]")
-REASONS = [("would miss its", "misses a key pose"), ("velocity limits", "blend too fast"),
+REASONS = [("would miss its", "misses a key pose"),
+           ("would take the needle", "grasps the needle off"), ("velocity limits", "blend too fast"),
            ("would leave the planned path", "leaves the path in the tissue"),
            ("the IK cannot follow", "retarget (IK) fails"),
            ("would end", "ends off the plan"),

@@ -173,7 +173,10 @@ pub const MAX_ARC_SPEEDUP: f64 = 1.5;
 /// demonstrations started the arc at different moments averages to a slow start and a rush at
 /// the end, measured: 5.7 rad/s at a wrist joint where the plan turns it at 1.5). The first pose
 /// is the path's start and the last its end; the progress never backs up. A model that stands
-/// still keeps the plan's clock.
+/// still keeps the plan's clock. Returns where on `path` each pose was put, as a fractional
+/// sample index (`j + u`: `u` of the way from sample `j` to `j + 1`), so the caller can take
+/// anything else the plan has at those samples (its joints, as the IK's posture) at the same
+/// progress.
 ///
 /// This is the needle in the tissue: a rigid curved needle can only follow its own arc (any
 /// sideways motion cuts the tissue), so the arc is the plan's and how the needle moves along it
@@ -183,7 +186,11 @@ pub const MAX_ARC_SPEEDUP: f64 = 1.5;
 ///
 /// # Errors
 /// [`Error::WrongLength`] when `model` and `path` differ in length.
-pub fn follow_path(model: &mut [Transform], path: &[Transform], max_speedup: f64) -> Result<()> {
+pub fn follow_path(
+    model: &mut [Transform],
+    path: &[Transform],
+    max_speedup: f64,
+) -> Result<Vec<f64>> {
     if model.len() != path.len() {
         return Err(Error::WrongLength {
             what: "learned poses along the planned path",
@@ -192,7 +199,7 @@ pub fn follow_path(model: &mut [Transform], path: &[Transform], max_speedup: f64
         });
     }
     if path.is_empty() {
-        return Ok(());
+        return Ok(Vec::new());
     }
     let step = |a: &Transform, b: &Transform| {
         (b.translation - a.translation).norm()
@@ -223,10 +230,12 @@ pub fn follow_path(model: &mut [Transform], path: &[Transform], max_speedup: f64
         ((max_speedup - 1.0).max(0.0) * vp / (vm - vp)).clamp(0.0, 1.0)
     };
     let last = path.len() - 1;
+    let mut at = Vec::with_capacity(path.len());
     let mut j = 0usize;
     for (k, p) in model.iter_mut().enumerate() {
         if k == last {
             *p = path[last];
+            at.push(last as f64);
             continue;
         }
         let want = alpha * want[k] + (1.0 - alpha) * plan[k];
@@ -234,24 +243,25 @@ pub fn follow_path(model: &mut [Transform], path: &[Transform], max_speedup: f64
         while j < last && plan[j + 1] < want {
             j += 1;
         }
-        *p = if j >= last {
-            path[last]
+        if j >= last {
+            *p = path[last];
+            at.push(last as f64);
+            continue;
+        }
+        let (a, b) = (&path[j], &path[j + 1]);
+        let seg = plan[j + 1] - plan[j];
+        let u = if seg > 0.0 {
+            ((want - plan[j]) / seg).clamp(0.0, 1.0)
         } else {
-            let (a, b) = (&path[j], &path[j + 1]);
-            let seg = plan[j + 1] - plan[j];
-            let u = if seg > 0.0 {
-                ((want - plan[j]) / seg).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            Transform {
-                rotation: a.rotation
-                    * exp_so3(&(log_so3(&(a.rotation.transpose() * b.rotation)) * u)),
-                translation: a.translation + (b.translation - a.translation) * u,
-            }
+            0.0
         };
+        *p = Transform {
+            rotation: a.rotation * exp_so3(&(log_so3(&(a.rotation.transpose() * b.rotation)) * u)),
+            translation: a.translation + (b.translation - a.translation) * u,
+        };
+        at.push(j as f64 + u);
     }
-    Ok(())
+    Ok(at)
 }
 
 impl Retarget {
@@ -587,7 +597,7 @@ mod tests {
         let n = 301;
         let progress = |s: f64| s + 0.3 * s * (1.0 - s);
         let (path, mut poses, measure) = arc_and_model(n, progress);
-        follow_path(&mut poses, &path, MAX_ARC_SPEEDUP).unwrap();
+        let at = follow_path(&mut poses, &path, MAX_ARC_SPEEDUP).unwrap();
         assert_eq!(poses[0], path[0]);
         assert_eq!(poses[n - 1], path[n - 1]);
         let mut prev = f64::NEG_INFINITY;
@@ -604,6 +614,13 @@ mod tests {
             assert!(
                 turn < 1e-6,
                 "sample {k}: turned {turn} rad off the circle's"
+            );
+            // Where on the path: the same angle as a share of the path's samples.
+            let index = a / std::f64::consts::PI * (n - 1) as f64;
+            assert!(
+                (at[k] - index).abs() < 1e-3,
+                "sample {k}: at {} not {index}",
+                at[k]
             );
             prev = a;
         }

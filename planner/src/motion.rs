@@ -419,6 +419,8 @@ impl MotionPlanner {
                 let start = g.world_from_needle(g.enter_rad) * drive;
                 let above = up(&start, c);
                 self.move_to(&mut b, p, &above, 0.0, kind, stitch)?;
+                // Where the needle's tip starts down onto the entry point.
+                b.target(p, "above_insertion", &above);
                 self.follow(&mut b, p, &|t| above.lerp_slerp(&start, t), kind, stitch)?;
                 b.target(p, "insertion", &start);
                 let (t0, t1) = (g.enter_rad, insert_end);

@@ -1424,6 +1424,36 @@ struct Candidate {
     aligned: Vec<f64>,
     /// As the model generated it.
     raw: Vec<f64>,
+    /// The reference in the tissue retimed to the model's pace: from this sample on, these
+    /// rows replace the plan's ([`retarget_task`]); the plan's own rows, to put back if the
+    /// model is refused.
+    retimed: Option<Retimed>,
+}
+
+/// The reference of one arm in the tissue, retimed to a learned motion's pace along the same
+/// arc ([`suture_lfd::retarget::follow_path`]): the plan's path, the model's clock. With the
+/// reference and the learned motion at the same point of the arc, the blend (32) of the two is
+/// on the arc whatever `w` is (blending joints at two points of the arc cut across it, measured:
+/// 3.9 deg off the planned path at 90 % of a learned insert).
+#[derive(Debug, Clone)]
+struct Retimed {
+    /// The first sample it replaces.
+    from: usize,
+    /// The retimed rows (`dof` per sample).
+    rows: Vec<f64>,
+    /// The plan's rows they replace.
+    plan: Vec<f64>,
+}
+
+impl Retimed {
+    /// Puts the retimed rows (`true`) or the plan's (`false`) into `arm`'s reference.
+    fn apply(&self, t: &mut Trajectory, arm: usize, retimed: bool) {
+        let d = t.dof;
+        let rows = if retimed { &self.rows } else { &self.plan };
+        if let Some(dst) = t.q[arm].get_mut(self.from * d..self.from * d + rows.len()) {
+            dst.copy_from_slice(rows);
+        }
+    }
 }
 
 /// How learned motions are blended: `k` of (33) and the `--lfd` mode.
@@ -1452,6 +1482,23 @@ pub const KEY_POSE_TOLERANCE_M: f64 = 0.75 * ENTRY_TOLERANCE_M;
 /// radius or two from the jaw, so 3 degrees move it by about 1 mm (with 0.2 rad a learned
 /// insert passed its key poses and entered the tissue 3.3 mm off).
 pub const KEY_POSE_TOLERANCE_RAD: f64 = 0.05;
+/// How far a learned motion may pass from the planned path in the tissue (m): a quarter of the
+/// entry and exit tolerance. Learned poses there are put on the path ([`retarget_task`]), so
+/// only the IK and the blend move them off it; with the key poses' 1.5 mm / 3 degrees, a jaw
+/// 1.4 mm and 2.5 degrees off put the needle's tip 2.38 mm from the planned entry (tolerance
+/// 2 mm), measured.
+pub const IN_TISSUE_TOLERANCE_M: f64 = 0.25 * ENTRY_TOLERANCE_M;
+/// The orientation part of [`IN_TISSUE_TOLERANCE_M`] (rad): 1 degree moves the needle's tip
+/// by about 0.3 mm.
+pub const IN_TISSUE_TOLERANCE_RAD: f64 = 0.0175;
+
+/// The key poses where a jaw closes on the needle: where it takes the needle, the needle sits
+/// in the jaw until the next grasp, and every later needle tip position inherits the offset, so
+/// a learned motion must meet these within [`IN_TISSUE_TOLERANCE_M`] /
+/// [`IN_TISSUE_TOLERANCE_RAD`] (measured: a learned grasp within the key poses' 1.5 mm / 3
+/// degrees, then an insert on the planned path, entered the tissue 2.37 mm from the planned
+/// point).
+const NEEDLE_GRASPS: [&str; 3] = ["grasp", "tip_grasp", "regrasp"];
 /// The largest share of the velocity limits the rolled-out blend may use (the loop blends every
 /// millisecond, the roll-out every [`LEARNED_SAMPLE_S`]: a margin for what lies between).
 pub const BLEND_SPEED_SHARE: f64 = 0.9;
@@ -1481,12 +1528,15 @@ fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
         .unwrap_or(0)
 }
 
-/// The key poses between which a primitive's instrument is in the tissue: a learned insert or
-/// pull-out must follow the planned path there (the needle's arc), not only meet its key poses
-/// (measured: blends that met both of the insert's key poses left the tissue 4.5 mm off the exit
-/// point, or never entered it).
+/// The key poses between which a primitive's needle is on its planned path through the tissue:
+/// the insert's from where its tip starts down onto the entry point (a learned descent that met
+/// the insertion pose had pierced the tissue 2.37 mm away on the way, measured) to where the
+/// needle is left; the pull-out's from the tip grasp to where the needle is out. A learned
+/// insert or pull-out must follow the planned path there, not only meet its key poses (measured:
+/// blends that met both of the insert's key poses left the tissue 4.5 mm off the exit point, or
+/// never entered it).
 const IN_TISSUE: [(PrimitiveKind, &str, &str); 2] = [
-    (PrimitiveKind::Insert, "insertion", "insert_end"),
+    (PrimitiveKind::Insert, "above_insertion", "insert_end"),
     (PrimitiveKind::PullOut, "tip_grasp", "pulled_out"),
 ];
 
@@ -1639,6 +1689,17 @@ fn check_key_poses(
         while k < n && (k == at || suture_lfd::blend::joint_distance(t.q_at(arm, k), &key.q) < 1e-9)
         {
             let off = miss(path.get(k * d..(k + 1) * d).and_then(&mut tip), &key.pose);
+            let grasp = NEEDLE_GRASPS.contains(&key.what);
+            if grasp && !(off.0 <= IN_TISSUE_TOLERANCE_M && off.1 <= IN_TISSUE_TOLERANCE_RAD) {
+                return Err(format!(
+                    "would take the needle {:.1} mm / {:.1} deg off its {} pose (tolerance {:.1} mm / {:.0} deg: the needle stays where the jaw takes it)",
+                    off.0 * 1e3,
+                    off.1.to_degrees(),
+                    key.what,
+                    IN_TISSUE_TOLERANCE_M * 1e3,
+                    IN_TISSUE_TOLERANCE_RAD.to_degrees()
+                ));
+            }
             if !within(off) {
                 return Err(format!(
                     "would miss its {} pose by {:.1} mm / {:.1} deg ({tolerance})",
@@ -1667,12 +1728,14 @@ fn check_key_poses(
             let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
                 continue;
             };
-            if !within(off) {
+            if !(off.0 <= IN_TISSUE_TOLERANCE_M && off.1 <= IN_TISSUE_TOLERANCE_RAD) {
                 return Err(format!(
-                    "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion ({tolerance})",
+                    "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion (tolerance {:.1} mm / {:.0} deg)",
                     off.0 * 1e3,
                     off.1.to_degrees(),
-                    100.0 * t.t_s[k] / t.duration_s().max(1e-9)
+                    100.0 * t.t_s[k] / t.duration_s().max(1e-9),
+                    IN_TISSUE_TOLERANCE_M * 1e3,
+                    IN_TISSUE_TOLERANCE_RAD.to_degrees()
                 ));
             }
             from = j;
@@ -1727,6 +1790,44 @@ fn check_key_poses(
         ));
     }
     Ok(())
+}
+
+/// Puts `lfd` in as `arm`'s learned motion and checks it: the trajectory validates (limits,
+/// speeds), and the blend the loop will command, rolled out, stays inside the speed share, passes
+/// the motion's key poses ([`check_key_poses`]) and keeps the clearance ([`check_clearance`]).
+/// `Ok` is the blend's mean `w`; on `Err` the motion stays in `t` (the caller takes it out).
+fn run_checks(
+    t: &mut Trajectory,
+    arm: usize,
+    lfd: Vec<f64>,
+    (kind, keys, plan, robot, start): (
+        PrimitiveKind,
+        &[KeyPose],
+        &Plan,
+        &suture_kinematics::Robot,
+        &ArmsState,
+    ),
+    clearance: Option<&mut CellClearance>,
+) -> Result<f64, String> {
+    t.lfd[arm] = Some(lfd);
+    t.validate(robot).map_err(|e| e.to_string())?;
+    let (path, w) = t
+        .predicted_blend(arm, &start.q[arm])
+        .ok_or_else(|| "no learned trajectory".to_owned())?;
+    // The blend moves between the plan and the model as w changes, which adds speed neither
+    // has: the loop would refuse it mid-motion (measured: a knot stopped at the velocity
+    // limit), so it is refused here, before it moves.
+    let speed = t.speed_ratio(&path, robot);
+    if speed > BLEND_SPEED_SHARE {
+        return Err(format!(
+            "the blend would move at {:.0} % of the velocity limits (at most {:.0} %)",
+            speed * 100.0,
+            BLEND_SPEED_SHARE * 100.0
+        ));
+    }
+    check_key_poses(t, kind, arm, &path, keys, plan, robot)?;
+    check_clearance(t, arm, &path, start, clearance)?;
+    Ok(w)
 }
 
 /// Checks the blended motion of `arm` (`path`, the reference's layout) against the cell's
@@ -1788,7 +1889,7 @@ fn retarget_task(
     q_start: &[f64],
     keys: &[KeyPose],
     kind: PrimitiveKind,
-) -> Result<Vec<f64>, String> {
+) -> Result<(Vec<f64>, Option<Retimed>), String> {
     use suture_lfd::retarget::{
         MAX_ARC_SPEEDUP, Retarget, align_pose_keys, follow_path, poses_in_base,
     };
@@ -1833,24 +1934,45 @@ fn retarget_task(
     }
     pins.push((1.0, 1.0, end_tip));
     align_pose_keys(&mut poses, times, &pins);
+    let d = t.dof;
+    let mut posture: Vec<f64> = (0..n).flat_map(|k| t.q_at(a, k).iter().copied()).collect();
     // In the tissue the needle follows its arc: the plan's tip path between the key poses where
-    // it enters and leaves, at the model's progress along it.
+    // it enters and leaves, at the model's progress along it, and the IK's posture the plan's
+    // joints at that same progress (at the same moment they would pull the arm toward another
+    // point of the arc: measured, a wrist joint lagging 0.8 rad and then rushing at 6 rad/s).
+    let mut retimed = None;
     if let Some(span) = in_tissue(t, kind, a, keys) {
         let planned = span
             .clone()
             .map(|j| robot.forward(t.q_at(a, j), &mut ws).copied())
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| e.to_string())?;
+        let first = *span.start();
+        let len = span.end() + 1 - first;
         if let Some(model) = poses.get_mut(span) {
-            follow_path(model, &planned, MAX_ARC_SPEEDUP).map_err(|e| e.to_string())?;
+            let at = follow_path(model, &planned, MAX_ARC_SPEEDUP).map_err(|e| e.to_string())?;
+            for (i, x) in at.iter().enumerate() {
+                let (j, u) = (x.floor() as usize, x.fract());
+                let (qa, qb) = (t.q_at(a, first + j), t.q_at(a, (first + j + 1).min(n - 1)));
+                for (p, (ya, yb)) in posture[(first + i) * d..(first + i + 1) * d]
+                    .iter_mut()
+                    .zip(qa.iter().zip(qb))
+                {
+                    *p = ya + (yb - ya) * u;
+                }
+            }
+            retimed = Some(Retimed {
+                from: first,
+                rows: posture[first * d..(first + len) * d].to_vec(),
+                plan: t.q[a][first * d..(first + len) * d].to_vec(),
+            });
         }
     }
-    let posture: Vec<f64> = (0..n).flat_map(|k| t.q_at(a, k).iter().copied()).collect();
     let mut out = vec![0.0; n * t.dof];
     Retarget::default()
         .run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out)
         .map_err(|e| format!("the IK cannot follow the learned tip path: {e}"))?;
-    Ok(out)
+    Ok((out, retimed))
 }
 
 /// Adds learned trajectories to a validated reference where the registry has a model, keeping
@@ -1890,6 +2012,7 @@ fn prepare(
             .map(|x| (x / duration).clamp(0.0, 1.0))
             .collect();
         let mut candidates: [Option<Candidate>; ARMS] = [None, None];
+        let mut task_spaces = [false; ARMS];
         for (a, arm) in Arm::ALL.iter().enumerate() {
             let Ok(model) = registry.get(kind.as_str(), arm.as_str()) else {
                 continue;
@@ -1897,6 +2020,7 @@ fn prepare(
             let m = model.manifest();
             let name = format!("{}/{}", kind.as_str(), arm.as_str());
             let task_space = m.space == suture_lfd::Space::Task;
+            task_spaces[a] = task_space;
             if !task_space && m.dof != t.dof {
                 refused_models.push(format!(
                     "{name}: the model has {} joints, the robot {}",
@@ -1925,6 +2049,7 @@ fn prepare(
                 refused_models.push(format!("{name}: {e}"));
                 continue;
             }
+            let mut retimed = None;
             if task_space {
                 // The model said where the tip goes in its frame; the arm's IK says how.
                 match retarget_task(
@@ -1941,7 +2066,10 @@ fn prepare(
                     keys,
                     kind,
                 ) {
-                    Ok(joints) => q = joints,
+                    Ok((joints, r)) => {
+                        q = joints;
+                        retimed = r;
+                    }
                     Err(e) => {
                         refused_models.push(format!("{name}: {e}"));
                         continue;
@@ -1959,6 +2087,7 @@ fn prepare(
                 name,
                 aligned,
                 raw: q,
+                retimed,
             });
         }
         t.blend_k = blending.k;
@@ -1973,6 +2102,12 @@ fn prepare(
         // reference's clock is run slower: the whole motion, uniformly, by up to
         // MAX_TIME_SCALE, never clamped (the checks below roll the blend out again on the
         // stretched clock).
+        // In the tissue the reference moves at the model's pace (see `Retimed`).
+        for (a, c) in candidates.iter().enumerate() {
+            if let Some(r) = c.as_ref().and_then(|c| c.retimed.as_ref()) {
+                r.apply(&mut t, a, true);
+            }
+        }
         let mut ratio = 0.0f64;
         for (a, c) in candidates.iter().enumerate() {
             let Some(c) = c else { continue };
@@ -1995,37 +2130,45 @@ fn prepare(
             t.stretch(time_scale);
         }
         for (a, candidate) in candidates.into_iter().enumerate() {
-            let Some(Candidate { name, aligned, raw }) = candidate else {
+            let Some(Candidate {
+                name,
+                aligned,
+                raw,
+                retimed,
+            }) = candidate
+            else {
                 continue;
             };
-            // Aligned first; when moving the ends onto the arm and the plan makes it too fast
-            // (a model far from both), the model's own output is tried as it came.
-            t.lfd[a] = Some(aligned);
-            let mut checked = t.validate(robot).map_err(|e| e.to_string());
+            // Aligned first, and when that fails a check (moving the ends onto the arm and the
+            // plan can make a model far from both too fast), the model's own output as it came.
+            // A task-space model's retargeted joints already start on the arm and end on the
+            // plan's pose: they are tried as they came first (moving their end joints onto the
+            // plan's shifts every pose in between, the tissue's too: measured, an insert entered
+            // 2.38 mm off). The first failure's reason is reported.
+            let (first, second) = if task_spaces[a] {
+                (raw, aligned)
+            } else {
+                (aligned, raw)
+            };
+            let mut checked = run_checks(
+                &mut t,
+                a,
+                first,
+                (kind, keys, plan, robot, start),
+                clearance.as_deref_mut(),
+            );
             if checked.is_err() {
-                t.lfd[a] = Some(raw);
-                checked = t.validate(robot).map_err(|e| e.to_string());
-            }
-            // What the blend will command, rolled out: it must pass the motion's key poses.
-            let checked = checked.and_then(|()| {
-                let (path, w) = t
-                    .predicted_blend(a, &start.q[a])
-                    .ok_or_else(|| "no learned trajectory".to_owned())?;
-                // The blend moves between the plan and the model as w changes, which adds
-                // speed neither has: the loop would refuse it mid-motion (measured: a knot
-                // stopped at the velocity limit), so it is refused here, before it moves.
-                let speed = t.speed_ratio(&path, robot);
-                if speed > BLEND_SPEED_SHARE {
-                    return Err(format!(
-                        "the blend would move at {:.0} % of the velocity limits (at most {:.0} %)",
-                        speed * 100.0,
-                        BLEND_SPEED_SHARE * 100.0
-                    ));
+                let again = run_checks(
+                    &mut t,
+                    a,
+                    second,
+                    (kind, keys, plan, robot, start),
+                    clearance.as_deref_mut(),
+                );
+                if again.is_ok() {
+                    checked = again;
                 }
-                check_key_poses(&t, kind, a, &path, keys, plan, robot)?;
-                check_clearance(&t, a, &path, start, clearance.as_deref_mut())?;
-                Ok(w)
-            });
+            }
             match checked {
                 Ok(w) => {
                     sources[a] = Source::Model;
@@ -2034,6 +2177,9 @@ fn prepare(
                 Err(e) => {
                     refused_models.push(format!("{name}: {e}"));
                     t.lfd[a] = None;
+                    if let Some(r) = &retimed {
+                        r.apply(&mut t, a, false);
+                    }
                 }
             }
         }
@@ -2138,14 +2284,14 @@ mod tests {
         unreachable!("{kind:?} is a primitive")
     }
 
-    /// The insert's needle is in the tissue from its insertion pose to its end pose, the
+    /// The insert's needle is on its path from above the insertion point to its end pose, the
     /// pull-out's from the tip grasp to the pulled-out pose, on the arm that holds it (the
     /// samples where the plan's FK is at those key poses, an independent check); other motions
     /// and the other arm have no such span.
     #[test]
     fn the_needle_is_in_the_tissue_between_its_entry_and_exit_key_poses() {
         for (kind, arm, from, to) in [
-            (PrimitiveKind::Insert, 0, "insertion", "insert_end"),
+            (PrimitiveKind::Insert, 0, "above_insertion", "insert_end"),
             (PrimitiveKind::PullOut, 1, "tip_grasp", "pulled_out"),
         ] {
             let (plan, t, keys) = planned(kind);
