@@ -60,13 +60,18 @@
 //!
 //! FK runs once per arm, starting from `world_from_base`, so joint frames come out in the world
 //! frame and the default bodies' end points are read off them. Each body's capsule has a
-//! bounding sphere (centre at the segment's midpoint). A pair is computed exactly only if its
-//! bounding spheres could beat the best distance found so far, and its square root only if the
-//! squared axis distance could; a box is bounded by the sphere and then by the axis's
-//! bounding box in the box frame (a half-space is cheaper exactly). Only the winning pair gets
-//! witness points, normal and gradient. The search starts from the pair that was closest in the
-//! previous call: the result is the same (ties are broken by the lowest index), the search
-//! shorter.
+//! bounding sphere (centre at the segment's midpoint, radius fixed at construction: the body is
+//! rigid) and an axis-aligned box of its axis (world). The arm-arm broad phase skips a primary
+//! body whose box, less the radii, is out of reach of the box around all the secondary's axes,
+//! then tests its row of secondary bodies' bounding spheres branch-free against the best
+//! distance found so far; a surviving pair is computed exactly, and its square root taken only
+//! if the squared axis distance could win. (Per-pair box tests and a line-line bound were
+//! tried too: they cost more than they saved on the benchmark configurations.) A box obstacle is bounded by the sphere
+//! and then by the axis's bounding box in the box frame (a half-space is cheaper exactly).
+//! Every bound rejects only past the best distance plus 1 nm of slack, so skipping never
+//! changes the result. Only the winning pair gets witness points, normal and gradient. The
+//! search starts from the pair that was closest in the previous call (and does not compute it
+//! twice): the result is the same (ties are broken by the lowest index), the search shorter.
 //!
 //! # Why capsules, and the limits
 //!
@@ -569,8 +574,22 @@ fn aabb_box_lower_bound(p0: &V3, p1: &V3, h: &V3) -> f64 {
     }
 }
 
-/// Signed distance of a point (box frame) to the box `|x_i| <= h_i`.
+/// Whether the signed distance of a point (box frame) to the box `|x_i| <= h_i` exceeds `d`
+/// (the signed distance without its square root).
 #[inline]
+fn point_box_beyond(x: &V3, h: &V3, d: f64) -> bool {
+    let q = [x[0].abs() - h[0], x[1].abs() - h[1], x[2].abs() - h[2]];
+    let out = [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0)];
+    let o2 = norm2(&out);
+    if o2 > 0.0 {
+        d < 0.0 || o2 > d * d
+    } else {
+        q[0].max(q[1]).max(q[2]) > d
+    }
+}
+
+/// Signed distance of a point (box frame) to the box `|x_i| <= h_i` (the tests' reference).
+#[cfg(test)]
 fn point_box_signed_distance(x: &V3, h: &V3) -> f64 {
     let q = [x[0].abs() - h[0], x[1].abs() - h[1], x[2].abs() - h[2]];
     let out = [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0)];
@@ -1053,6 +1072,17 @@ struct ArmModel {
     world_from_base: Transform,
     /// Per body: whether FK already gives its world end points.
     spans: Vec<Span>,
+    /// Per body: its bounding sphere's radius, half the axis length plus the capsule radius
+    /// (the same in every pose: the body is rigid).
+    sphere_radii: Vec<f64>,
+}
+
+fn sphere_radii(bodies: &ArmBodies) -> Vec<f64> {
+    bodies
+        .bodies
+        .iter()
+        .map(|b| 0.5 * b.capsule.length_m() + b.capsule.radius_m)
+        .collect()
 }
 
 /// Where a body's world end points come from.
@@ -1191,12 +1221,14 @@ impl CellCollision {
                 ArmModel {
                     robot: primary.clone(),
                     spans: spans(primary, &primary_bodies),
+                    sphere_radii: sphere_radii(&primary_bodies),
                     bodies: primary_bodies,
                     world_from_base: world_from_primary,
                 },
                 ArmModel {
                     robot: secondary.clone(),
                     spans: spans(secondary, &secondary_bodies),
+                    sphere_radii: sphere_radii(&secondary_bodies),
                     bodies: secondary_bodies,
                     world_from_base: world_from_secondary,
                 },
@@ -1241,7 +1273,7 @@ impl CellCollision {
                 vec![WorldCapsule::default(); self.arms[0].bodies.len()],
                 vec![WorldCapsule::default(); self.arms[1].bodies.len()],
             ],
-            spheres: [Spheres::default(); 2],
+            bounds: [Bounds::default(); 2],
             clearance: Clearance {
                 arms: Proximity::new(dof),
                 environment: Proximity::new(dof),
@@ -1453,10 +1485,13 @@ impl CellCollision {
             // FK straight into the world frame: frames, axes and tip of `ws.arms[k]`.
             arm.robot
                 .fk_unchecked_from(&arm.world_from_base, q, &mut ws.arms[k]);
-            let spheres = &mut ws.spheres[k];
+            let bounds = &mut ws.bounds[k];
             let fk = &ws.arms[k];
+            let (mut arm_lo, mut arm_hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            let mut arm_r = 0.0f64;
             let bodies = ws.world[k].iter_mut().zip(&arm.bodies.bodies);
-            for (idx, ((wc, body), body_span)) in bodies.zip(&arm.spans).enumerate() {
+            let bodies = bodies.zip(arm.spans.iter().zip(&arm.sphere_radii));
+            for (idx, ((wc, body), (body_span, &bound))) in bodies.enumerate() {
                 let f = match body.attachment {
                     Attachment::Base => &arm.world_from_base,
                     Attachment::Joint(j) => &fk.frames[j],
@@ -1470,21 +1505,32 @@ impl CellCollision {
                     Span::General => (apply(f, &body.capsule.a), apply(f, &body.capsule.b)),
                 };
                 let d = sub(&b, &a);
-                let len2 = norm2(&d);
+                let r = body.capsule.radius_m;
                 *wc = WorldCapsule {
                     a,
                     b,
                     d,
-                    len2,
-                    r: body.capsule.radius_m,
+                    len2: norm2(&d),
+                    r,
                     c: axpy(&a, 0.5, &d),
-                    bound: 0.5 * len2.sqrt() + body.capsule.radius_m,
+                    bound,
                 };
-                spheres.x[idx] = wc.c[0];
-                spheres.y[idx] = wc.c[1];
-                spheres.z[idx] = wc.c[2];
-                spheres.bound[idx] = wc.bound;
+                bounds.x[idx] = wc.c[0];
+                bounds.y[idx] = wc.c[1];
+                bounds.z[idx] = wc.c[2];
+                bounds.bound[idx] = bound;
+                for c in 0..3 {
+                    let (lo, hi) = (a[c].min(b[c]), a[c].max(b[c]));
+                    bounds.lo[c][idx] = lo;
+                    bounds.hi[c][idx] = hi;
+                    arm_lo[c] = arm_lo[c].min(lo);
+                    arm_hi[c] = arm_hi[c].max(hi);
+                }
+                arm_r = arm_r.max(r);
             }
+            bounds.arm_lo = arm_lo;
+            bounds.arm_hi = arm_hi;
+            bounds.arm_r = arm_r;
         }
         self.arm_arm(ws);
         self.environment(ws);
@@ -1500,10 +1546,13 @@ impl CellCollision {
         };
         // Start from last call's closest pair (the result does not depend on it).
         let (wi, wj) = ws.warm_arms;
+        let mut warm_bit = (0, 0u64);
         if wi < wa.len() && wj < wb.len() && !self.is_allowed(wi, wj) {
             best.consider(wi, wj, &wa[wi], &wb[wj]);
+            // Considered: not again in its row.
+            warm_bit = (wi, 1u64 << wj);
         }
-        let sb = &ws.spheres[1];
+        let (sa, sb) = (&ws.bounds[0], &ws.bounds[1]);
         let nb = wb.len();
         let all_b = if nb >= 64 { u64::MAX } else { (1u64 << nb) - 1 };
         for (i, x) in wa.iter().enumerate() {
@@ -1511,9 +1560,19 @@ impl CellCollision {
             if checked == 0 {
                 continue;
             }
+            // The body's axis box against the box of all the secondary's axes: no body of it is
+            // nearer than their gap minus the radii (the largest secondary radius).
+            let x_lo = [sa.lo[0][i], sa.lo[1][i], sa.lo[2][i]];
+            let x_hi = [sa.hi[0][i], sa.hi[1][i], sa.hi[2][i]];
+            let reach_arm = best.distance_m + x.r + sb.arm_r + PRUNE_SLACK_M;
+            if reach_arm < 0.0
+                || box_gap2(&x_lo, &x_hi, &sb.arm_lo, &sb.arm_hi) > reach_arm * reach_arm
+            {
+                continue;
+            }
             // Bounding spheres, branch-free over the row: candidate when
             // |c_x - c_y| - R_x - R_y <= best (with the best at the row's start).
-            let base = best.distance_m + x.bound;
+            let base = best.distance_m + x.bound + PRUNE_SLACK_M;
             let mut candidates = 0u64;
             let row = sb.x[..nb]
                 .iter()
@@ -1527,6 +1586,9 @@ impl CellCollision {
                 candidates |= (hit as u64) << j;
             }
             candidates &= checked;
+            if i == warm_bit.0 {
+                candidates &= !warm_bit.1;
+            }
             while candidates != 0 {
                 let j = candidates.trailing_zeros() as usize;
                 candidates &= candidates - 1;
@@ -1584,15 +1646,21 @@ impl CellCollision {
         };
         // Start from last call's closest triple (the result does not depend on it).
         let (wk, warm, wbody) = ws.warm_environment;
+        let mut warm_key = (usize::MAX, usize::MAX, 0u64);
         if wk < self.shapes.len() && warm < 2 && self.obstacle_checks[wk][warm] & (1 << wbody) != 0
         {
             let w = &ws.world[warm][wbody];
             best.offer(self.shapes[wk].signed_distance(w), (wk, warm, wbody));
+            // Offered: not again in the loop.
+            warm_key = (wk, warm, 1u64 << wbody);
         }
         for (k, shape) in self.shapes.iter().enumerate() {
             for arm in 0..2 {
                 let world = &ws.world[arm];
                 let mut mask = self.obstacle_checks[k][arm];
+                if (k, arm) == (warm_key.0, warm_key.1) {
+                    mask &= !warm_key.2;
+                }
                 while mask != 0 {
                     let body = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
@@ -1608,12 +1676,14 @@ impl CellCollision {
                             half,
                         } => {
                             let c = apply_inverse(world_from_box, &w.c);
-                            if point_box_signed_distance(&c, half) - w.bound > best.distance_m {
+                            let reach = best.distance_m + w.bound + PRUNE_SLACK_M;
+                            if point_box_beyond(&c, half, reach) {
                                 continue;
                             }
                             let p0 = apply_inverse(world_from_box, &w.a);
                             let p1 = apply_inverse(world_from_box, &w.b);
-                            if aabb_box_lower_bound(&p0, &p1, half) - w.r > best.distance_m {
+                            let reach = best.distance_m + w.r + PRUNE_SLACK_M;
+                            if aabb_box_lower_bound(&p0, &p1, half) > reach {
                                 continue;
                             }
                             segment_box(&p0, &sub(&p1, &p0), half).distance_m - w.r
@@ -1678,24 +1748,52 @@ impl CellCollision {
     }
 }
 
-/// Bounding-sphere centres and radii of one arm's bodies, one array per coordinate.
+/// The broad phase's bounds of one arm's bodies, one array per coordinate (for the branch-free
+/// row test): bounding-sphere centres and radii, the axes' axis-aligned boxes (`lo`, `hi`,
+/// world), the box around all the arm's axes and its largest capsule radius.
 #[derive(Debug, Clone, Copy)]
-struct Spheres {
+struct Bounds {
     x: [f64; MAX_BODIES],
     y: [f64; MAX_BODIES],
     z: [f64; MAX_BODIES],
     bound: [f64; MAX_BODIES],
+    lo: [[f64; MAX_BODIES]; 3],
+    hi: [[f64; MAX_BODIES]; 3],
+    arm_lo: V3,
+    arm_hi: V3,
+    arm_r: f64,
 }
 
-impl Default for Spheres {
+impl Default for Bounds {
     fn default() -> Self {
         Self {
             x: [0.0; MAX_BODIES],
             y: [0.0; MAX_BODIES],
             z: [0.0; MAX_BODIES],
             bound: [0.0; MAX_BODIES],
+            lo: [[0.0; MAX_BODIES]; 3],
+            hi: [[0.0; MAX_BODIES]; 3],
+            arm_lo: [0.0; 3],
+            arm_hi: [0.0; 3],
+            arm_r: 0.0,
         }
     }
+}
+
+/// Slack of every broad-phase rejection (m): a pair is skipped only when its lower bound exceeds
+/// the best distance by more than this, far above the bounds' rounding, so that skipping never
+/// changes the result.
+const PRUNE_SLACK_M: f64 = 1e-9;
+
+/// Squared distance between the boxes `[lo_a, hi_a]` and `[lo_b, hi_b]` (0 when they meet).
+#[inline]
+fn box_gap2(lo_a: &V3, hi_a: &V3, lo_b: &V3, hi_b: &V3) -> f64 {
+    let mut s = 0.0;
+    for k in 0..3 {
+        let g = (lo_b[k] - hi_a[k]).max(lo_a[k] - hi_b[k]).max(0.0);
+        s += g * g;
+    }
+    s
 }
 
 /// The best arm-arm pair found so far.
@@ -1712,11 +1810,14 @@ impl PairBest {
     /// that can win. Ties go to the lower `(i, j)`.
     #[inline]
     fn consider(&mut self, i: usize, j: usize, x: &WorldCapsule, y: &WorldCapsule) {
-        let (s, t) = closest_params(&x.a, &x.d, x.len2, &y.a, &y.d, y.len2);
-        let gap = sub(&axpy(&x.a, s, &x.d), &axpy(&y.a, t, &y.d));
         let radii = x.r + y.r;
         let reach = self.distance_m + radii;
-        if reach < 0.0 || norm2(&gap) > reach * reach {
+        if reach < 0.0 {
+            return;
+        }
+        let (s, t) = closest_params(&x.a, &x.d, x.len2, &y.a, &y.d, y.len2);
+        let gap = sub(&axpy(&x.a, s, &x.d), &axpy(&y.a, t, &y.d));
+        if norm2(&gap) > reach * reach {
             return;
         }
         let d = norm2(&gap).sqrt() - radii;
@@ -1769,8 +1870,8 @@ pub struct CollisionWorkspace {
     cell_id: u64,
     arms: [Workspace; 2],
     world: [Vec<WorldCapsule>; 2],
-    /// The bounding spheres again, one array per coordinate (for the branch-free row test).
-    spheres: [Spheres; 2],
+    /// The broad phase's bounds of each arm's bodies.
+    bounds: [Bounds; 2],
     clearance: Clearance,
     /// The closest pairs of the last call, tried first by the next.
     warm_arms: (usize, usize),
