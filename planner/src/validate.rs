@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::geometry::StitchGeometry;
 use crate::plan::{Plan, PointKind, Stitch};
 
 /// Minimum distance between points of different stitches (cm): 3 mm.
@@ -32,6 +33,10 @@ pub enum Code {
     BiteTooWide,
     /// The needle would pass deeper than the tissue is thick.
     TooDeep,
+    /// The bite is too wide for the needle as the driver holds it: at the end of the insert
+    /// (the tip driven the overshoot past the exit) the driver's jaw tip, its grasp point on the
+    /// needle, would be inside the tissue.
+    JawInTissue,
     /// Two stitches are closer than 3 mm.
     TooClose,
     /// The plan has no stitches.
@@ -68,6 +73,7 @@ impl Code {
             Code::ZeroBite => "zero_bite",
             Code::BiteTooWide => "bite_too_wide",
             Code::TooDeep => "too_deep",
+            Code::JawInTissue => "jaw_in_tissue",
             Code::TooClose => "too_close",
             Code::NoStitches => "no_stitches",
             Code::UnknownRobot => "unknown_robot",
@@ -458,7 +464,64 @@ fn check_stitch(plan: &Plan, i: usize, s: &Stitch, out: &mut Vec<Diagnostic>) {
                 ),
             ));
         }
+        if let Some(depth_m) = driver_depth_m(plan, s.insertion_cm, s.exit_cm)
+            && depth_m > 0.0
+        {
+            let widest = widest_bite_cm(plan);
+            out.push(Diagnostic::new(
+                Some(i),
+                "exit_cm",
+                Code::JawInTissue,
+                format!(
+                    "insertion and exit are {:.1} mm apart: at the end of the insert the {}'s jaw would be {:.1} mm inside the tissue; this needle, held at {:.0} deg with {:.0} deg overshoot, spans at most {:.1} mm with the jaw above it",
+                    bite_cm * 10.0,
+                    plan.assignment.driver,
+                    depth_m * 1e3,
+                    plan.needle.primary_grasp.angle_rad.to_degrees(),
+                    plan.needle.overshoot_rad.to_degrees(),
+                    widest * 10.0
+                ),
+            ));
+        }
     }
+}
+
+/// How far (m) the driver's jaw tip (its grasp point on the wire) goes below the tissue surface
+/// while the insert turns the needle from the tip at the insertion point to the exit plus the
+/// overshoot (the motion the planner plans); 0 when it stays above, `None` for a stitch the
+/// needle cannot make. The simulated cell pushes a tip under the surface back out (a spring),
+/// which moves the needle off the pose the receiver's tip grasp is planned for: a plan whose
+/// jaw enters the tissue does not run.
+pub fn driver_depth_m(plan: &Plan, insertion_cm: [f64; 2], exit_cm: [f64; 2]) -> Option<f64> {
+    let g = StitchGeometry::new(plan, insertion_cm, exit_cm)?;
+    let phi = plan.needle.primary_grasp.angle_rad;
+    let end = g.exit_rad + plan.needle.overshoot_rad;
+    let surface = g.insertion_m.z;
+    // The grasp point's height is h + r sin(phi + theta) (see `StitchGeometry`): sampled
+    // finely along the turn, both ends included.
+    const SAMPLES: usize = 256;
+    let lowest = (0..=SAMPLES)
+        .map(|k| g.enter_rad + (end - g.enter_rad) * k as f64 / SAMPLES as f64)
+        .map(|t| g.wire_point(t, phi).z)
+        .fold(f64::INFINITY, f64::min);
+    // Rounding of a grasp point on the surface is not a finding.
+    Some((surface - lowest - 1e-9).max(0.0))
+}
+
+/// The widest bite (cm) whose insert keeps the driver's jaw above the tissue (bisection on
+/// [`driver_depth_m`], which grows with the bite), for the plan's needle, grasp and overshoot.
+fn widest_bite_cm(plan: &Plan) -> f64 {
+    // The depth depends on the bite's length only, not on where or which way it lies.
+    let at = |d: f64| driver_depth_m(plan, [0.0, 0.0], [d, 0.0]);
+    let (mut lo, mut hi) = (0.0, 2.0 * plan.needle.radius_m * 100.0);
+    for _ in 0..50 {
+        let mid = 0.5 * (lo + hi);
+        match at(mid) {
+            Some(depth) if depth <= 0.0 => lo = mid,
+            _ => hi = mid,
+        }
+    }
+    lo
 }
 
 #[cfg(test)]
@@ -470,6 +533,62 @@ mod tests {
             .into_iter()
             .map(|d| (d.stitch, d.field, d.code))
             .collect()
+    }
+
+    /// The driver's grasp point at body angle `phi` is at height `h + r sin(phi + theta)`
+    /// (`h = r sin(alpha)`, bite `d = 2 r cos(alpha)`); at the insert's end, `theta = pi -
+    /// alpha + overshoot`, it is `r (sin(alpha) - sin(phi + overshoot - alpha))`, the lowest
+    /// of the turn while `phi + overshoot - alpha <= pi / 2`: below the surface exactly when
+    /// `alpha < (phi + overshoot) / 2`, i.e. for bites wider than `2 r cos((phi + overshoot) / 2)`
+    /// (14.72 mm for the default 8.5 mm needle held at 30 deg with 30 deg overshoot).
+    #[test]
+    fn the_drivers_jaw_depth_matches_the_closed_form() {
+        let p = Plan::default_plan();
+        let r = p.needle.radius_m;
+        let (phi, o) = (p.needle.primary_grasp.angle_rad, p.needle.overshoot_rad);
+        for k in 1..=40 {
+            let d_m = 2.0 * r * k as f64 / 40.0;
+            let alpha = (d_m / (2.0 * r)).acos();
+            let expect = (-r * (alpha.sin() - (phi + o - alpha).sin())).max(0.0);
+            let got = driver_depth_m(&p, [3.0, 2.0], [3.0 + 100.0 * d_m, 2.0]).unwrap();
+            assert!((got - expect).abs() < 1e-7, "d {d_m}: {got} vs {expect}");
+        }
+        let widest_cm = 200.0 * r * ((phi + o) / 2.0).cos();
+        assert!((widest_cm - 1.4722).abs() < 1e-4, "{widest_cm}");
+        assert!((widest_bite_cm(&p) - widest_cm).abs() < 1e-6);
+        // Nothing for a bite the needle cannot make at all.
+        assert_eq!(driver_depth_m(&p, [3.0, 2.0], [4.8, 2.0]), None);
+    }
+
+    /// Stitch 2 of random plan 5119 (`suture plan random --seed 5119 --bite-max 0.85`): a
+    /// 16.7 mm bite validated, then its pull-out failed in the simulated cell (the needle held
+    /// by nothing): at the insert's end the primary's jaw was 4.7 mm inside the tissue, the
+    /// tissue's spring pushed the tip and needle off the planned pose and the secondary's jaw
+    /// closed beside the needle. Validation now refuses the stitch, with the reason.
+    #[test]
+    fn a_bite_that_pushes_the_drivers_jaw_into_the_tissue_is_refused() {
+        let mut p = Plan::default_plan();
+        p.stitches.truncate(1);
+        p.incision.start_cm = [8.17472863359588, 6.986454262379806];
+        p.incision.end_cm = [9.4810387489926, 0.9102875309001943];
+        p.stitches[0].insertion_cm = [9.526080703122176, 4.696271475534525];
+        p.stitches[0].exit_cm = [7.881356135314934, 4.422435290306927];
+        let found = check_geometry(&p);
+        assert_eq!(
+            found.iter().map(|d| d.code).collect::<Vec<_>>(),
+            vec![Code::JawInTissue],
+            "{found:?}"
+        );
+        let m = &found[0].message;
+        assert!(
+            m.contains("16.7 mm apart") && m.contains("4.7 mm inside") && m.contains("14.7 mm"),
+            "{m}"
+        );
+        // The same stitch shortened to 14.5 mm about its midpoint is fine.
+        p.stitches[0].insertion_cm = [9.41884, 4.67840];
+        p.stitches[0].exit_cm = [7.98860, 4.44030];
+        assert!((p.stitches[0].bite_cm() - 1.45).abs() < 1e-4);
+        assert_eq!(codes(&p), vec![]);
     }
 
     #[test]
@@ -550,13 +669,28 @@ mod tests {
                     (Some(1), "exit_cm", Code::ZeroBite),
                 ],
             ),
-            // Bite 16 mm with r = 8.5 mm: depth = 8.5 - sqrt(72.25 - 64) = 5.63 mm > 5 mm.
+            // Bite 16 mm with r = 8.5 mm: depth = 8.5 - sqrt(72.25 - 64) = 5.63 mm > 5 mm; wider
+            // than 14.72 mm, so the driver's jaw enters the tissue too (see below).
             (
                 "deep",
                 |p| {
                     p.tissue.thickness_mm = 5.0;
                     p.stitches[1].insertion_cm = [2.5, 4.8];
                     p.stitches[1].exit_cm = [2.5, 3.2];
+                },
+                vec![
+                    (Some(1), "exit_cm", Code::TooDeep),
+                    (Some(1), "exit_cm", Code::JawInTissue),
+                ],
+            ),
+            // Bite 14 mm, 8.5 - sqrt(72.25 - 49) = 3.68 mm deep: too deep for 3 mm of tissue;
+            // the jaw stays above it.
+            (
+                "deep, jaw above",
+                |p| {
+                    p.tissue.thickness_mm = 3.0;
+                    p.stitches[1].insertion_cm = [2.5, 4.7];
+                    p.stitches[1].exit_cm = [2.5, 3.3];
                 },
                 vec![(Some(1), "exit_cm", Code::TooDeep)],
             ),
