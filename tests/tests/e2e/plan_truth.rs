@@ -132,12 +132,14 @@ fn a_plan_whose_insert_cannot_be_planned_is_invalid_and_says_where() {
     std::fs::create_dir_all(&tmp).unwrap();
     let out = run(&["plan", "default"]);
     let mut plan: Value = serde_json::from_slice(&out.stdout).unwrap();
-    // Every bite widened to 0.8 cm each side: the key poses are reachable, the insert is not.
-    // (The default incision runs along image y = 4 cm.)
+    // Every bite widened to 0.73 cm each side: the key poses are reachable, the insert is not.
+    // (The default incision runs along image y = 4 cm. At 0.8 cm each side, 16 mm, the geometry
+    // check already refuses the bites, `jaw_in_tissue`: wider than 14.7 mm the driver's jaw
+    // would enter the tissue at the insert's end.)
     for s in plan["stitches"].as_array_mut().unwrap() {
         for key in ["insertion_cm", "exit_cm"] {
             let y = s[key][1].as_f64().unwrap();
-            s[key][1] = json!(4.0 + (y - 4.0).signum() * 0.8);
+            s[key][1] = json!(4.0 + (y - 4.0).signum() * 0.73);
         }
     }
     let file = tmp.join("wide.json");
