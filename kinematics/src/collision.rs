@@ -66,8 +66,9 @@
 //! then tests its row of secondary bodies' bounding spheres branch-free against the best
 //! distance found so far; a surviving pair is computed exactly, and its square root taken only
 //! if the squared axis distance could win. (Per-pair box tests and a line-line bound were
-//! tried too: they cost more than they saved on the benchmark configurations.) A box obstacle is bounded by the sphere
-//! and then by the axis's bounding box in the box frame (a half-space is cheaper exactly).
+//! tried too: they cost more than they saved on the benchmark configurations.) A box obstacle
+//! is bounded by the sphere and then by the axis's bounding box in the box frame (a half-space
+//! is cheaper exactly).
 //! Every bound rejects only past the best distance plus 1 nm of slack, so skipping never
 //! changes the result. Only the winning pair gets witness points, normal and gradient. The
 //! search starts from the pair that was closest in the previous call (and does not compute it

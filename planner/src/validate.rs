@@ -467,20 +467,25 @@ fn check_stitch(plan: &Plan, i: usize, s: &Stitch, out: &mut Vec<Diagnostic>) {
         if let Some(depth_m) = driver_depth_m(plan, s.insertion_cm, s.exit_cm)
             && depth_m > 0.0
         {
-            let widest = widest_bite_cm(plan);
+            let why = format!(
+                "insertion and exit are {:.1} mm apart: at the end of the insert the {}'s jaw \
+                 would be {:.1} mm inside the tissue",
+                bite_cm * 10.0,
+                plan.assignment.driver,
+                depth_m * 1e3,
+            );
+            let limit = format!(
+                "this needle, held at {:.0} deg with {:.0} deg overshoot, spans at most {:.1} mm \
+                 with the jaw above it",
+                plan.needle.primary_grasp.angle_rad.to_degrees(),
+                plan.needle.overshoot_rad.to_degrees(),
+                widest_bite_cm(plan) * 10.0
+            );
             out.push(Diagnostic::new(
                 Some(i),
                 "exit_cm",
                 Code::JawInTissue,
-                format!(
-                    "insertion and exit are {:.1} mm apart: at the end of the insert the {}'s jaw would be {:.1} mm inside the tissue; this needle, held at {:.0} deg with {:.0} deg overshoot, spans at most {:.1} mm with the jaw above it",
-                    bite_cm * 10.0,
-                    plan.assignment.driver,
-                    depth_m * 1e3,
-                    plan.needle.primary_grasp.angle_rad.to_degrees(),
-                    plan.needle.overshoot_rad.to_degrees(),
-                    widest * 10.0
-                ),
+                format!("{why}; {limit}"),
             ));
         }
     }
@@ -739,6 +744,7 @@ mod tests {
             Code::MissesIncision,
             Code::HighCost,
             Code::NearSingular,
+            Code::JawInTissue,
         ] {
             assert_eq!(
                 serde_json::to_value(c).unwrap(),
