@@ -98,9 +98,14 @@ pub fn to_transform(iso: &Isometry3<f64>) -> Transform {
     )
 }
 
-/// The kinematics crate's transform as an isometry (re-orthonormalised through a quaternion).
+/// The kinematics crate's transform as an isometry (its rotation as a unit quaternion).
 pub fn to_isometry(t: &Transform) -> Isometry3<f64> {
-    let rot = Rotation3::from_matrix(&t.rotation);
+    // The rotation is already orthonormal (a product of rotations): converted directly.
+    // `Rotation3::from_matrix` re-extracts it by an iteration from the identity that can stop
+    // at a wrong rotation for one near a half turn from it (measured: a receiver's jaw at its
+    // knot post pose, pointing down, came back pointing up, and every learned knot's receiver
+    // was refused for "missing its post pose by 180 degrees").
+    let rot = Rotation3::from_matrix_unchecked(t.rotation);
     Isometry3::from_parts(
         Translation3::from(t.translation),
         UnitQuaternion::from_rotation_matrix(&rot),
@@ -110,6 +115,49 @@ pub fn to_isometry(t: &Transform) -> Isometry3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tip rotation of a receiver at its knot post pose (joints from a held-out plan's run)
+    /// comes through the conversion as the matrix it is (compared column by column): through
+    /// `Rotation3::from_matrix`'s iteration it came back pointing up, 180 degrees off.
+    #[test]
+    fn a_tip_rotation_near_a_half_turn_survives_the_conversion() {
+        let robot = suture_kinematics::Robot::builtin("panda-wrist").unwrap();
+        let mut ws = robot.workspace();
+        let q = [
+            -0.7439831706636386,
+            -1.0158889498993864,
+            -0.12037910861943868,
+            -2.5949618888101154,
+            0.34333641394611936,
+            1.456352003487539,
+            1.9292992309391914,
+            1.1442992305646607,
+            -0.09455905954246832,
+            0.4530852252805905,
+        ];
+        let mut cases = vec![*robot.forward(&q, &mut ws).unwrap()];
+        for axis in [
+            Vector3::x(),
+            Vector3::new(0.3, -0.8, 0.52) / 0.3f64.hypot(0.8).hypot(0.52),
+        ] {
+            for angle in [std::f64::consts::PI, 3.1, 1.0] {
+                let m = suture_kinematics::exp_so3(&(axis * angle));
+                cases.push(Transform::from_parts(m, Vector3::new(0.1, 0.2, 0.3)));
+            }
+        }
+        for t in cases {
+            let iso = to_isometry(&t);
+            for i in 0..3 {
+                let e = Vector3::ith(i, 1.0);
+                let (got, want) = (iso.rotation * e, t.rotation * e);
+                assert!(
+                    (got - want).norm() < 1e-9,
+                    "{}: {got:?} not {want:?}",
+                    t.rotation
+                );
+            }
+        }
+    }
 
     #[test]
     fn needle_passes_through_insertion_and_exit() {

@@ -1482,20 +1482,20 @@ pub const KEY_POSE_TOLERANCE_M: f64 = 0.75 * ENTRY_TOLERANCE_M;
 /// radius or two from the jaw, so 3 degrees move it by about 1 mm (with 0.2 rad a learned
 /// insert passed its key poses and entered the tissue 3.3 mm off).
 pub const KEY_POSE_TOLERANCE_RAD: f64 = 0.05;
-/// How far a learned motion may pass from the planned path in the tissue (m): a quarter of the
+/// How far a learned motion may pass from a fixed path ([`FIXED_PATHS`], m): a quarter of the
 /// entry and exit tolerance. Learned poses there are put on the path ([`retarget_task`]), so
 /// only the IK and the blend move them off it; with the key poses' 1.5 mm / 3 degrees, a jaw
 /// 1.4 mm and 2.5 degrees off put the needle's tip 2.38 mm from the planned entry (tolerance
 /// 2 mm), measured.
-pub const IN_TISSUE_TOLERANCE_M: f64 = 0.25 * ENTRY_TOLERANCE_M;
-/// The orientation part of [`IN_TISSUE_TOLERANCE_M`] (rad): 1 degree moves the needle's tip
+pub const PATH_TOLERANCE_M: f64 = 0.25 * ENTRY_TOLERANCE_M;
+/// The orientation part of [`PATH_TOLERANCE_M`] (rad): 1 degree moves the needle's tip
 /// by about 0.3 mm.
-pub const IN_TISSUE_TOLERANCE_RAD: f64 = 0.0175;
+pub const PATH_TOLERANCE_RAD: f64 = 0.0175;
 
 /// The key poses where a jaw closes on the needle: where it takes the needle, the needle sits
 /// in the jaw until the next grasp, and every later needle tip position inherits the offset, so
-/// a learned motion must meet these within [`IN_TISSUE_TOLERANCE_M`] /
-/// [`IN_TISSUE_TOLERANCE_RAD`] (measured: a learned grasp within the key poses' 1.5 mm / 3
+/// a learned motion must meet these within [`PATH_TOLERANCE_M`] /
+/// [`PATH_TOLERANCE_RAD`] (measured: a learned grasp within the key poses' 1.5 mm / 3
 /// degrees, then an insert on the planned path, entered the tissue 2.37 mm from the planned
 /// point).
 const NEEDLE_GRASPS: [&str; 3] = ["grasp", "tip_grasp", "regrasp"];
@@ -1528,28 +1528,30 @@ fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
         .unwrap_or(0)
 }
 
-/// The key poses between which a primitive's needle is on its planned path through the tissue:
-/// the insert's from where its tip starts down onto the entry point (a learned descent that met
-/// the insertion pose had pierced the tissue 2.37 mm away on the way, measured) to where the
-/// needle is left; the pull-out's from the tip grasp to where the needle is out. A learned
-/// insert or pull-out must follow the planned path there, not only meet its key poses (measured:
-/// blends that met both of the insert's key poses left the tissue 4.5 mm off the exit point, or
-/// never entered it).
-const IN_TISSUE: [(PrimitiveKind, &str, &str); 2] = [
+/// The key poses between which the task fixes the instrument's path, so that a learned motion
+/// follows the plan's path there at its own pace ([`suture_lfd::retarget::follow_path`]) and is
+/// checked against it, not only at its key poses. The insert's needle from where its tip starts
+/// down onto the entry point (a learned descent that met the insertion pose had pierced the
+/// tissue 2.37 mm away on the way, measured) to where it is left; the pull-out's from the tip
+/// grasp to where the needle is out (blends that met both of the insert's key poses left the
+/// tissue 4.5 mm off the exit point, or never entered it, measured). (The knot's loops are not
+/// here: put on the planned loops, learned knots still left them by 1.0 mm near their start,
+/// not understood yet.)
+const FIXED_PATHS: [(PrimitiveKind, &str, &str); 2] = [
     (PrimitiveKind::Insert, "above_insertion", "insert_end"),
     (PrimitiveKind::PullOut, "tip_grasp", "pulled_out"),
 ];
 
-/// The samples of `arm` in the tissue during a `kind` motion of `t`: from the moment of the key
-/// pose where the needle enters (or is taken) to the one where it is left (or out), as
-/// [`IN_TISSUE`] names them. `None` when the motion has no such span for this arm.
-fn in_tissue(
+/// The samples of `arm` on a fixed path during a `kind` motion of `t`: from the moment of the
+/// first key pose [`FIXED_PATHS`] names to the second's. `None` when the motion has no such
+/// span for this arm.
+fn fixed_path(
     t: &Trajectory,
     kind: PrimitiveKind,
     arm: usize,
     keys: &[KeyPose],
 ) -> Option<std::ops::RangeInclusive<usize>> {
-    let (_, from, to) = IN_TISSUE.iter().find(|(k, _, _)| *k == kind)?;
+    let (_, from, to) = FIXED_PATHS.iter().find(|(k, _, _)| *k == kind)?;
     let key = |what: &str| keys.iter().find(|k| k.arm == arm && k.what == what);
     let (a, b) = (moment(t, arm, &key(from)?.q), moment(t, arm, &key(to)?.q));
     (b > a).then_some(a..=b)
@@ -1645,7 +1647,7 @@ fn nearest_on_path(
 /// each of its key poses at the planned moment (the jaws open and close on the plan's clock: a
 /// learned grasp that arrives a little late grasped the needle off its planned point, measured,
 /// and the insert after it missed by 3.5 mm), it stays on the planned tip path, at its own speed
-/// along it, wherever the instrument is in the tissue ([`IN_TISSUE`]), a knot winds the
+/// along it, wherever the task fixes the path ([`FIXED_PATHS`]), a knot winds the
 /// thread as the plan's does, and it ends within half the success check's tolerance of the
 /// plan's end. `Err` says what it misses, and by how much.
 fn check_key_poses(
@@ -1690,14 +1692,14 @@ fn check_key_poses(
         {
             let off = miss(path.get(k * d..(k + 1) * d).and_then(&mut tip), &key.pose);
             let grasp = NEEDLE_GRASPS.contains(&key.what);
-            if grasp && !(off.0 <= IN_TISSUE_TOLERANCE_M && off.1 <= IN_TISSUE_TOLERANCE_RAD) {
+            if grasp && !(off.0 <= PATH_TOLERANCE_M && off.1 <= PATH_TOLERANCE_RAD) {
                 return Err(format!(
                     "would take the needle {:.1} mm / {:.1} deg off its {} pose (tolerance {:.1} mm / {:.0} deg: the needle stays where the jaw takes it)",
                     off.0 * 1e3,
                     off.1.to_degrees(),
                     key.what,
-                    IN_TISSUE_TOLERANCE_M * 1e3,
-                    IN_TISSUE_TOLERANCE_RAD.to_degrees()
+                    PATH_TOLERANCE_M * 1e3,
+                    PATH_TOLERANCE_RAD.to_degrees()
                 ));
             }
             if !within(off) {
@@ -1711,7 +1713,7 @@ fn check_key_poses(
             k += 1;
         }
     }
-    if let Some(span) = in_tissue(t, kind, arm, keys) {
+    if let Some(span) = fixed_path(t, kind, arm, keys) {
         // On the planned path in the tissue: each sample near the nearest point of it (on a
         // segment between planned samples), never backing up along it. The needle's arc is
         // fixed by the tissue; how fast the needle moves along it is the model's (comparing
@@ -1728,14 +1730,14 @@ fn check_key_poses(
             let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
                 continue;
             };
-            if !(off.0 <= IN_TISSUE_TOLERANCE_M && off.1 <= IN_TISSUE_TOLERANCE_RAD) {
+            if !(off.0 <= PATH_TOLERANCE_M && off.1 <= PATH_TOLERANCE_RAD) {
                 return Err(format!(
                     "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion (tolerance {:.1} mm / {:.0} deg)",
                     off.0 * 1e3,
                     off.1.to_degrees(),
                     100.0 * t.t_s[k] / t.duration_s().max(1e-9),
-                    IN_TISSUE_TOLERANCE_M * 1e3,
-                    IN_TISSUE_TOLERANCE_RAD.to_degrees()
+                    PATH_TOLERANCE_M * 1e3,
+                    PATH_TOLERANCE_RAD.to_degrees()
                 ));
             }
             from = j;
@@ -1936,12 +1938,12 @@ fn retarget_task(
     align_pose_keys(&mut poses, times, &pins);
     let d = t.dof;
     let mut posture: Vec<f64> = (0..n).flat_map(|k| t.q_at(a, k).iter().copied()).collect();
-    // In the tissue the needle follows its arc: the plan's tip path between the key poses where
-    // it enters and leaves, at the model's progress along it, and the IK's posture the plan's
-    // joints at that same progress (at the same moment they would pull the arm toward another
+    // Where the task fixes the path (the needle's arc in the tissue, FIXED_PATHS): the plan's
+    // tip path, at the model's progress along it, and the IK's posture the plan's joints at that
+    // same progress (at the same moment they would pull the arm toward another
     // point of the arc: measured, a wrist joint lagging 0.8 rad and then rushing at 6 rad/s).
     let mut retimed = None;
-    if let Some(span) = in_tissue(t, kind, a, keys) {
+    if let Some(span) = fixed_path(t, kind, a, keys) {
         let planned = span
             .clone()
             .map(|j| robot.forward(t.q_at(a, j), &mut ws).copied())
@@ -2295,7 +2297,7 @@ mod tests {
             (PrimitiveKind::PullOut, 1, "tip_grasp", "pulled_out"),
         ] {
             let (plan, t, keys) = planned(kind);
-            let span = in_tissue(&t, kind, arm, &keys).unwrap();
+            let span = fixed_path(&t, kind, arm, &keys).unwrap();
             let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
             let mut ws = robot.workspace();
             let world = plan.cell.base(Arm::ALL[arm]).to_isometry();
@@ -2307,10 +2309,10 @@ mod tests {
                 assert!(gap < 1e-6, "{kind:?} sample {k} is {gap} m from {what}");
             }
             assert!(span.end() - span.start() > 10, "{kind:?}: {span:?}");
-            assert!(in_tissue(&t, kind, 1 - arm, &keys).is_none());
+            assert!(fixed_path(&t, kind, 1 - arm, &keys).is_none());
         }
         let (_, t, keys) = planned(PrimitiveKind::Grasp);
-        assert!(in_tissue(&t, PrimitiveKind::Grasp, 0, &keys).is_none());
+        assert!(fixed_path(&t, PrimitiveKind::Grasp, 0, &keys).is_none());
     }
 
     /// The plan's own insert keeps the cell's clearance; the same motion with the primary's
