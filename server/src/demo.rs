@@ -48,6 +48,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use suture_control::{ARMS, MAX_DOF, RobotBackend, Scene, SceneLayout, TipImage, Trajectory};
 use suture_kinematics::{HapticCost, Robot, Transform, VelocityIk, Workspace};
 use suture_lfd::synth::SplitMix;
 use suture_planner::{
@@ -55,10 +56,9 @@ use suture_planner::{
     ReachSettings,
 };
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, Recorder, RecorderOptions};
+use suture_sim::{SimCell, SimParams};
 
-use crate::control::Trajectory;
 use crate::recorder::{self, RECORD_HZ};
-use crate::sim::{ARMS, MAX_DOF, RobotBackend, Scene, SimCell, SimParams, TipImage};
 use crate::supervisor::{
     StitchResult, arm_index, arms_of, condition_values, limit_tip_speed, world_check,
 };
@@ -560,7 +560,7 @@ impl Session {
             return Ok(());
         }
         self.sim
-            .sense()
+            .read()
             .map_err(|e| DemoError::Setup(e.to_string()))?;
         self.last_frame_s = self.t_s;
         let arms = [*self.sim.state(0), *self.sim.state(1)];
@@ -664,15 +664,15 @@ impl Session {
             return Ok(Err(format!("the planned motion was refused: {e}")));
         }
         if kind == PrimitiveKind::Approach {
-            self.sim.load_needle(&Scene::of_plan(&self.plan));
+            self.sim.load_needle(&SceneLayout::of_plan(&self.plan));
         }
         self.segment_event(kind, stitch, PrimitiveEventKind::Start)?;
         if kind == PrimitiveKind::LocalizeTip {
-            self.image = self.sim.image_tip();
+            self.image = Some(self.sim.image_tip());
         }
         let result = self.drive(&traj)?;
         let result = result.and_then(|()| {
-            let world = self.sim.world().map(|w| w.check);
+            let world = Some(self.sim.world().check);
             world_check(
                 Activity::Primitive { kind, stitch },
                 world.as_ref(),
@@ -806,7 +806,7 @@ impl Session {
                 }
             }
             self.sim
-                .step(DT_S)
+                .write(DT_S)
                 .map_err(|e| DemoError::Setup(e.to_string()))?;
             self.t_s += DT_S;
             let due = self.t_s - self.last_frame_s >= 1.0 / RECORD_HZ - 1e-9;
@@ -852,7 +852,7 @@ impl Session {
                 return Ok(Err("the arms did not settle within 3 s".to_owned()));
             }
             self.sim
-                .step(DT_S)
+                .write(DT_S)
                 .map_err(|e| DemoError::Setup(e.to_string()))?;
             self.t_s += DT_S;
             waited += DT_S;

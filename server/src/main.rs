@@ -10,14 +10,15 @@ use clap::{Parser, Subcommand};
 
 mod api;
 mod app;
+mod bridge;
 mod cli;
-mod control;
 mod demo;
 mod foxglove;
 mod recorder;
-mod sim;
 mod store;
 mod supervisor;
+#[cfg(test)]
+mod world_tests;
 
 /// suture: autonomous robotic suturing with learning from demonstration.
 #[derive(Debug, Parser)]

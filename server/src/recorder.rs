@@ -25,6 +25,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::time::Duration;
 
+use suture_control::{ARMS, ArmState, PoseXyzw, Telemetry};
 use suture_kinematics::{HapticCost, Robot, Workspace};
 use suture_recordings::{
     Arm, ArmCost, Frame, Pose, PrimitiveEvent, Recorder, RecorderOptions, RecordingInfo,
@@ -32,9 +33,7 @@ use suture_recordings::{
 };
 use tokio::sync::oneshot;
 
-use crate::control::Telemetry;
 use crate::foxglove::{CellModel, TfFrames};
-use crate::sim::{ARMS, ArmState, PoseXyzw};
 
 /// Recorded frames per second of simulated time.
 pub const RECORD_HZ: f64 = 100.0;

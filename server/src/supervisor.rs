@@ -21,13 +21,13 @@
 //! clock slows the whole motion down uniformly (up to [`MAX_TIME_SCALE`]), and a model that
 //! still fails validation is dropped for the geometric fallback. After the loop reports completion, the success check compares where the arms
 //! settled with the reference's end and then asks the simulated world
-//! ([`crate::sim::WorldCheck`], taken in the tick the arms settled) whether the primitive did
+//! ([`suture_control::WorldCheck`], taken in the tick the arms settled) whether the primitive did
 //! its job before the state machine hears `primitive_succeeded`:
 //! - grasp: the needle is attached to the driver's jaw;
 //! - insert: the tip entered within [`ENTRY_TOLERANCE_M`] of the planned insertion point and
 //!   left within it of the planned exit point, the driver still holding the needle;
 //! - localize_tip: the tip was imaged (visible, i.e. out of the tissue), see
-//!   [`crate::control::Command::ImageTip`];
+//!   [`suture_control::Command::ImageTip`];
 //! - pull_out: the receiver holds the needle by its tip half and the needle is clear of the
 //!   tissue;
 //! - handover: the driver holds the needle, the receiver does not;
@@ -37,7 +37,7 @@
 //! A failed check is a `primitive_failed` with the reason in `last_error`. Each stitch's
 //! measured entry/exit points, their errors and the imaging error are kept in
 //! [`TaskView::stitch_results`]. A fresh needle is placed on the stand before every approach
-//! ([`crate::control::Command::LoadNeedle`]: interrupted sutures, one needle each).
+//! ([`suture_control::Command::LoadNeedle`]: interrupted sutures, one needle each).
 //!
 //! Persistence: every `go` run is a row in the [`Store`] (plan, outcome) and is recorded to
 //! MCAP by the recorder thread (a run started while a demonstration records goes into that
@@ -47,6 +47,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use serde::Serialize;
+use suture_control::{
+    ARMS, BackendError, BlendLaw, Command, ControlHandle, KEY_SCALE_RAD, LoopEvent, RobotBackend,
+    SceneLayout, Telemetry, TipImage, Trajectory, WorldCheck,
+};
 use suture_lfd::{Registry, TrajectoryModel};
 use suture_planner::{
     Activity, Arm, ArmsState, CellClearance, ClearancePolicy, Command as TaskCommand, Event,
@@ -56,11 +60,7 @@ use suture_planner::{
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TaskTransition};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
-use crate::control::{
-    BlendLaw, Command, ControlHandle, KEY_SCALE_RAD, LoopEvent, Telemetry, Trajectory,
-};
 use crate::recorder::RecorderHandle;
-use crate::sim::{ARMS, BackendError, RobotBackend, Scene, TipImage, WorldCheck};
 use crate::store::Store;
 
 /// `k` of the (33) blend weight for learned trajectories (w(0) = tanh(k/2) = 0.05).
@@ -956,7 +956,7 @@ impl Supervisor {
                             Activity::Homing => None,
                         };
                         if kind == Some(PrimitiveKind::Approach) {
-                            self.send(Command::LoadNeedle(Scene::of_plan(&self.plan)));
+                            self.send(Command::LoadNeedle(SceneLayout::of_plan(&self.plan)));
                         }
                         self.send(Command::Execute {
                             id,
@@ -2131,19 +2131,21 @@ mod tests {
     /// (a start-gap refusal) or with the jaw of an earlier frame (a dropped needle).
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn motions_start_where_the_last_one_settled_not_at_stale_telemetry() {
-        use crate::control::{ControlConfig, spawn_bridge};
-        use crate::sim::{SimCell, SimParams};
+        use crate::bridge::spawn_bridge;
+        use suture_control::ControlConfig;
         use suture_planner::Phase;
+        use suture_sim::{SimCell, SimParams};
 
         let dir = tempfile::tempdir().unwrap();
         let mut plan = Plan::default_plan();
         plan.stitches.truncate(1);
-        let sim = SimCell::new(&plan, SimParams::default()).unwrap();
-        let cfg = ControlConfig {
-            sim_speed: 100.0,
-            ..ControlConfig::default()
+        let params = SimParams {
+            speed: 100.0,
+            ..SimParams::default()
         };
-        let (handle, outputs, _control) = crate::control::spawn(Box::new(sim), cfg).unwrap();
+        let sim = SimCell::new(&plan, params).unwrap();
+        let cfg = ControlConfig::default();
+        let (handle, outputs, _control) = suture_control::spawn(Box::new(sim), cfg).unwrap();
         let first = outputs
             .telemetry
             .recv_timeout(std::time::Duration::from_secs(5))

@@ -15,6 +15,7 @@ use axum::http::StatusCode;
 use axum::response::IntoResponse;
 use serde::Deserialize;
 use serde_json::{Value, json};
+use suture_control::ARMS;
 use suture_kinematics::HapticCost;
 use suture_planner::{
     Event, EventKind, MetaState, OptimizeSettings, Plan, PrimitiveKind, ReachSettings, Report,
@@ -22,7 +23,6 @@ use suture_planner::{
 };
 
 use crate::app::AppState;
-use crate::sim::ARMS;
 use crate::supervisor::{Accepted, Refusal};
 pub use error::ApiError;
 pub use openapi::openapi;
@@ -106,7 +106,7 @@ pub async fn diagnostics(State(st): State<AppState>) -> Json<Value> {
         .control
         .shared
         .stats
-        .snapshot(cfg.period.as_secs_f64() * 1e6, cfg.sim_speed);
+        .snapshot(cfg.period.as_secs_f64() * 1e6, st.control.speed);
     let t = *st.telemetry.borrow();
     Json(json!({
         "control_loop": snap,

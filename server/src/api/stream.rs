@@ -3,7 +3,7 @@
 //! `{"type": "hello", "task": ...}`.
 //!
 //! A telemetry message carries per arm the joint state, tip pose, wrenches and `mu`, `H`,
-//! `force_cue` (computed by the telemetry bridge at stream rate, [`crate::control::ArmCues`];
+//! `force_cue` (computed by the telemetry bridge at stream rate, [`suture_control::ArmCues`];
 //! `null` until the first computation), and the simulated `world` ([`world_json`]).
 
 use std::time::Duration;
@@ -12,11 +12,10 @@ use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use serde_json::{Value, json};
+use suture_control::{ARMS, Telemetry, WorldState};
 use tokio::sync::broadcast::error::RecvError;
 
 use crate::app::AppState;
-use crate::control::Telemetry;
-use crate::sim::{ARMS, WorldState};
 
 /// Telemetry rate of the stream.
 pub const STREAM_HZ: u64 = 100;

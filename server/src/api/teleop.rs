@@ -40,6 +40,7 @@ use axum::response::Response;
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 use serde_json::{Value, json};
+use suture_control::{ARMS, Command, MAX_DOF, TELEOP_WATCHDOG_TICKS};
 use suture_kinematics::{
     ActiveSet, AdaptiveIk, HapticCost, Robot, Speed, Transform, VelocityIk, Workspace,
 };
@@ -48,8 +49,6 @@ use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TeleopInput};
 use tokio::time::Instant;
 
 use crate::app::AppState;
-use crate::control::{Command, TELEOP_WATCHDOG_TICKS};
-use crate::sim::{ARMS, MAX_DOF};
 
 /// Watchdog: no input for this long holds the arms.
 pub const WATCHDOG: Duration = Duration::from_millis(TELEOP_WATCHDOG_TICKS);
@@ -282,7 +281,7 @@ async fn run(st: AppState, mut socket: WebSocket) {
             ev = loop_events.recv() => {
                 // The loop refused a target or held an arm on its own: resynchronise.
                 if let Ok(crate::supervisor::ServerEvent::Loop { event }) = ev {
-                    use crate::control::LoopEvent;
+                    use suture_control::LoopEvent;
                     let arm = match event {
                         LoopEvent::TeleopRefused { arm, .. } => Some(arm),
                         LoopEvent::TeleopHeld { arm, .. } => Some(arm),

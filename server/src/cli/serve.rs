@@ -20,13 +20,14 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use suture_control::{Command, ControlConfig, RobotBackend};
 use suture_lfd::{Limits, Registry};
 use suture_planner::{MotionSettings, Plan};
+use suture_sim::{SimCell, SimParams};
 
 use crate::app::{AppState, app};
-use crate::control::{self, Command, ControlConfig};
+use crate::bridge;
 use crate::recorder;
-use crate::sim::{SimCell, SimParams};
 use crate::store::Store;
 use crate::supervisor;
 
@@ -45,6 +46,9 @@ pub struct Args {
     /// Model directory (learned trajectory models).
     #[arg(long, default_value = "models", value_name = "DIR")]
     pub models: PathBuf,
+    /// The robot the control loop drives: `sim`, the simulated cell (the only backend so far).
+    #[arg(long, value_enum, default_value_t = Backend::Sim)]
+    pub backend: Backend,
     /// Simulated time per real time (e.g. 50 runs the cell 50x faster than real time).
     #[arg(long, default_value_t = 1.0, value_name = "X")]
     pub sim_speed: f64,
@@ -74,6 +78,23 @@ pub struct Args {
     /// Allow a non-loopback `--foxglove-addr` (the protocol has no authentication).
     #[arg(long, requires = "foxglove_addr")]
     pub foxglove_public: bool,
+}
+
+/// `--backend`: which [`RobotBackend`] the control loop drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Backend {
+    /// The simulated dual-arm cell and its world (`suture-sim`).
+    #[default]
+    Sim,
+}
+
+impl Backend {
+    /// The flag's value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Backend::Sim => "sim",
+        }
+    }
 }
 
 /// The control thread's default real-time priority at `--sim-speed 1`.
@@ -181,14 +202,18 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         Store::open(&db).with_context(|| format!("opening the database {}", db.display()))?,
     );
     recover_open_recordings(&store, &recordings_dir).context("recovering recordings")?;
-    let sim = SimCell::new(&plan, SimParams::default()).context("building the simulated cell")?;
+    // The simulated cell owns the sim-speed clock; a rebuilt cell (a new plan's layout) keeps it.
+    let params = SimParams {
+        speed: sim_speed,
+        ..SimParams::default()
+    };
+    let sim = SimCell::new(&plan, params.clone()).context("building the simulated cell")?;
     let cfg = ControlConfig {
-        sim_speed,
         rt_priority,
         ..ControlConfig::default()
     };
     let (handle, outputs, control_thread) =
-        control::spawn(Box::new(sim), cfg).context("starting the control thread")?;
+        suture_control::spawn(Box::new(sim), cfg).context("starting the control thread")?;
     // Every commanded target is checked against the cell's clearance.
     handle
         .send(Command::SetClearance(supervisor::clearance_for(&plan)))
@@ -205,7 +230,7 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
     let joint_names: Vec<String> = handle.robot.joint_names().map(str::to_owned).collect();
     let (recorder, recorder_thread) =
         recorder::spawn(frames_rx, joint_names).context("starting the recording thread")?;
-    let bridge_thread = control::spawn_bridge(
+    let bridge_thread = bridge::spawn_bridge(
         outputs,
         tel_tx,
         ev_tx,
@@ -230,9 +255,8 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         tel_rx.clone(),
         ev_rx,
         supervisor::Deps {
-            cell_builder: Some(supervisor::CellBuilder(Arc::new(|plan: &Plan| {
-                SimCell::new(plan, SimParams::default())
-                    .map(|c| Box::new(c) as Box<dyn crate::sim::RobotBackend>)
+            cell_builder: Some(supervisor::CellBuilder(Arc::new(move |plan: &Plan| {
+                SimCell::new(plan, params.clone()).map(|c| Box::new(c) as Box<dyn RobotBackend>)
             }))),
             store: store.clone(),
             recorder: recorder.clone(),
@@ -375,7 +399,8 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         writeln!(out, "suture: UI at http://{addr}/?token={token}")?;
         writeln!(
             out,
-            "suture: API at http://{addr}/api/v1 (sim backend, sim speed {}x, data dir {}, models {}, blend k {}, lfd {})",
+            "suture: API at http://{addr}/api/v1 ({} backend, sim speed {}x, data dir {}, models {}, blend k {}, lfd {})",
+            args.backend.as_str(),
             args.sim_speed,
             args.data_dir.display(),
             args.models.display(),

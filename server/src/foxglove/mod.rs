@@ -36,13 +36,12 @@ use ::foxglove::messages::{FrameTransform, FrameTransforms, Quaternion, SceneUpd
 use ::foxglove::websocket::{ChannelView, Client, ServerListener};
 use ::foxglove::{Channel, ChannelId, Context, Encode, PartialMetadata, RawChannel, Schema};
 use serde_json::json;
+use suture_control::{ARMS, Telemetry};
 use tokio::sync::broadcast::error::TryRecvError;
 
 pub use model::{CellModel, ModelError, TfFrames, WORLD_FRAME};
 
 use crate::app::AppState;
-use crate::control::Telemetry;
-use crate::sim::ARMS;
 
 /// Messages per second of every streamed topic.
 pub const PUBLISH_HZ: u64 = 50;

@@ -18,11 +18,10 @@ use std::fmt::Write as _;
 use std::sync::Arc;
 
 use nalgebra::{Isometry3, Vector3};
+use suture_control::{ARMS, ArmState};
 use suture_kinematics::{Robot, Transform, Workspace};
 use suture_planner::{Arm, Plan};
 use suture_recordings::FrameTransform;
-
-use crate::sim::{ARMS, ArmState};
 
 /// The root link of the cell URDF (the world frame: z up, metres).
 pub const WORLD_FRAME: &str = "world";

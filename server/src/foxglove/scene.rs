@@ -7,10 +7,10 @@ use ::foxglove::messages::{
     SpherePrimitive, TextPrimitive, Timestamp, Vector3, line_primitive,
 };
 use nalgebra::UnitQuaternion;
+use suture_control::WorldState;
 use suture_planner::Plan;
 
 use super::model::WORLD_FRAME;
-use crate::sim::WorldState;
 
 /// Segments of the needle's semicircle.
 const NEEDLE_SEGMENTS: usize = 24;

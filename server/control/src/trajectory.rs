@@ -21,7 +21,7 @@
 use suture_kinematics::Robot;
 use suture_planner::{Arm, Contact, MotionPlan};
 
-use crate::sim::{ARMS, MAX_DOF};
+use crate::backend::{ARMS, MAX_DOF};
 
 /// Why a trajectory was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,43 +1,5 @@
-//! The 1 kHz control loop: a named OS thread that owns the [`RobotBackend`] and executes joint
-//! trajectories.
-//!
-//! Interfaces (all bounded, none shared with a lock that async code can hold):
-//! - commands in: a bounded `std::sync::mpsc::sync_channel` of the closed [`Command`] enum; the
-//!   async side only ever `try_send`s, the loop `try_recv`s at the start of each tick;
-//! - the e-stop: an `AtomicBool` read at the start of every tick, so an e-stop is honoured
-//!   within one tick whatever the command queue holds: the brakes engage, the running
-//!   trajectory is dropped and nothing moves until a reset releases them;
-//! - telemetry out: one fixed-size, `Copy` [`Telemetry`] frame per tick, `try_send` into a
-//!   bounded channel (a full channel drops the frame and counts it); loop events
-//!   ([`LoopEvent`]) likewise on their own channel; finished trajectories go back on a third
-//!   channel so that freeing them happens outside the loop;
-//! - deadline statistics: atomics ([`stats::SharedStats`]), read by `GET /api/v1/diagnostics`.
-//!
-//! Inside a tick the loop does not allocate, lock, log or block: the channels are array-based
-//! and the receivers are polled (the [`spawn_bridge`] thread polls the outputs every 2 ms and
-//! hands them to tokio).
-//!
-//! Time: the loop ticks at 1 kHz of real time; with `sim_speed = X` each tick runs X control
-//! periods of 1 ms of simulated time (fractions accumulate), so the control law always runs at
-//! 1 kHz of simulated time while a plan finishes X times faster.
-//!
-//! Executing a trajectory: each simulated period interpolates the trajectory at the current
-//! time, checks the targets (joint limits, velocity against the previous target), refuses
-//! (holds the arms and reports [`LoopEvent::Failed`]) rather than clamps, and hands them to the
-//! backend. After the last sample the loop waits for the arms to settle within tolerance
-//! ([`LoopEvent::Completed`]) or times out. An arm with a learned trajectory (`q_LfD`) gets the
-//! (32)-(33) blend with the reference each period, with `d` measured from the arm's current
-//! joints ([`suture_lfd::blend`]); the blended target passes the same checks.
-//!
-//! Teleoperation: [`Command::Teleop`] streams checked joint targets (computed by the teleop
-//! session's IK outside the loop) for one arm. The loop checks them again (limits, velocity
-//! against the previous teleop target over the declared period) and forwards them. Watchdog: an
-//! arm that receives no teleop target for [`TELEOP_WATCHDOG_TICKS`] real ticks (200 ms) is held
-//! where it is ([`LoopEvent::TeleopHeld`]).
-
-pub mod realtime;
-pub mod stats;
-pub mod trajectory;
+//! The loop itself: [`build`] (channels and buffers, all of the loop's allocation),
+//! [`Loop::tick`] (one real tick) and [`spawn`] (the named, paced thread); see the crate docs.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -49,12 +11,14 @@ use suture_lfd::blend::{blend, joint_distance};
 
 use suture_planner::{CellClearance, Contact};
 
-use crate::sim::{ARMS, ArmState, MAX_DOF, RobotBackend, Scene, TipImage, WorldCheck, WorldState};
+use crate::backend::{ARMS, ArmState, MAX_DOF, RobotBackend};
+use crate::realtime;
+use crate::scene::{SceneLayout, TipImage, WorldCheck, WorldState};
+use crate::stats::{Histogram, SharedStats};
+use crate::trajectory::{self, Trajectory};
 
 /// Real ticks (1 ms) without a teleop target after which the arm is held: 200 ms.
 pub const TELEOP_WATCHDOG_TICKS: u64 = 200;
-use stats::{Histogram, SharedStats};
-pub use trajectory::{BlendLaw, KEY_SCALE_RAD, Trajectory};
 
 /// Commands to the loop (a closed set).
 #[derive(Debug)]
@@ -90,8 +54,9 @@ pub enum Command {
         /// Arm index.
         arm: usize,
     },
-    /// Place a fresh needle and thread on the stand of this scene (the simulated assistant).
-    LoadNeedle(Scene),
+    /// Place a fresh needle and thread on the stand of this layout (the simulated assistant;
+    /// ignored by a backend without a [`Scene`](crate::Scene)).
+    LoadNeedle(SceneLayout),
     /// Image the needle tip now; answered by [`LoopEvent::TipImaged`].
     ImageTip,
     /// Check every commanded target of both arms against this cell clearance from now on
@@ -306,10 +271,8 @@ impl ArmCues {
 /// Settings of the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlConfig {
-    /// Real tick period.
+    /// Real tick period, and the control period the backend's [`Clock`](crate::Clock) counts.
     pub period: Duration,
-    /// Simulated control periods per tick.
-    pub sim_speed: f64,
     /// Busy-wait this long before each deadline instead of sleeping (us), at normal priority.
     pub spin_us: u64,
     /// `SCHED_FIFO` priority for the control thread (1..=99; 0: normal scheduling). Refused
@@ -332,7 +295,6 @@ impl Default for ControlConfig {
     fn default() -> Self {
         Self {
             period: Duration::from_millis(1),
-            sim_speed: 1.0,
             spin_us: 80,
             rt_priority: 0,
             rt_spin_us: 500,
@@ -365,6 +327,8 @@ pub struct ControlHandle {
     pub robot: Arc<suture_kinematics::Robot>,
     /// Backend name.
     pub backend: &'static str,
+    /// Control periods per real tick of the backend's clock (1: real time).
+    pub speed: f64,
 }
 
 /// The command queue is full or the loop has ended.
@@ -400,7 +364,7 @@ impl ControlHandle {
     }
 }
 
-/// The loop's output channels, consumed by [`spawn_bridge`].
+/// The loop's output channels, consumed by the server's bridge thread (polled, never awaited).
 #[derive(Debug)]
 pub struct Outputs {
     /// One frame per tick.
@@ -411,6 +375,7 @@ pub struct Outputs {
     pub retired: Receiver<Box<Trajectory>>,
 }
 
+#[derive(Debug)]
 struct Exec {
     id: u64,
     trajectory: Box<Trajectory>,
@@ -419,13 +384,16 @@ struct Exec {
     settle_s: f64,
 }
 
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 struct TeleopArm {
     q: [f64; MAX_DOF],
     last_tick: u64,
 }
 
-struct Loop {
+/// The control loop, built by [`build`]: [`spawn`] runs it on its own paced thread; a caller
+/// that owns the clock (a test, a synchronous demonstration) calls [`Loop::tick`] itself.
+#[derive(Debug)]
+pub struct Loop {
     backend: Box<dyn RobotBackend>,
     cfg: ControlConfig,
     shared: Arc<Shared>,
@@ -448,7 +416,6 @@ struct Loop {
     dq: [f64; MAX_DOF],
     sim_time_s: f64,
     seq: u64,
-    accumulator: f64,
     shutdown: bool,
 }
 
@@ -468,7 +435,7 @@ pub fn spawn(
 }
 
 /// The loop and its channels, not yet running (all of its allocation happens here).
-fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, Outputs, Loop) {
+pub fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, Outputs, Loop) {
     let (cmd_tx, cmd_rx) = sync_channel(64);
     let (tel_tx, tel_rx) = sync_channel(512);
     let (ev_tx, ev_rx) = sync_channel(1024);
@@ -480,6 +447,7 @@ fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, 
         config: cfg,
         robot: backend.robot().clone(),
         backend: backend.name(),
+        speed: backend.speed(),
     };
     let lp = Loop {
         backend,
@@ -503,7 +471,6 @@ fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, 
         dq: [0.0; MAX_DOF],
         sim_time_s: 0.0,
         seq: 0,
-        accumulator: 0.0,
         shutdown: false,
     };
     (
@@ -518,6 +485,21 @@ fn build(backend: Box<dyn RobotBackend>, cfg: ControlConfig) -> (ControlHandle, 
 }
 
 impl Loop {
+    /// The backend the loop drives.
+    pub fn backend(&self) -> &dyn RobotBackend {
+        &*self.backend
+    }
+
+    /// The id of the trajectory being executed.
+    pub fn executing(&self) -> Option<u64> {
+        self.exec.as_ref().map(|e| e.id)
+    }
+
+    /// Whether commanded targets are checked against a cell clearance.
+    pub fn checks_clearance(&self) -> bool {
+        self.clearance.is_some()
+    }
+
     fn run(&mut self) {
         // Every allocation of the loop happens here, before the first tick.
         let mut jitter = Histogram::new();
@@ -589,7 +571,10 @@ impl Loop {
         let _ = self.retired.try_send(exec.trajectory);
     }
 
-    fn tick(&mut self) {
+    /// One real tick: the e-stop, the teleop watchdog, queued commands, the backend clock's
+    /// control periods (trajectory following, checks, one write each), one read, one telemetry
+    /// frame. Allocation-free.
+    pub fn tick(&mut self) {
         // 1. The e-stop first, whatever else is queued.
         self.shared.stats.tick_started(self.seq);
         if self.shared.estop.load(Ordering::SeqCst) && !self.braked {
@@ -634,18 +619,20 @@ impl Loop {
                 }
             }
         }
-        // 3. Simulated control periods.
-        self.accumulator += self.cfg.sim_speed;
-        let steps = self.accumulator.floor();
-        self.accumulator -= steps;
+        // 3. The control periods the backend's clock has due, then one read.
+        let steps = self.backend.periods();
         let dt = self.cfg.period.as_secs_f64();
-        let steps = steps as u64;
         for _ in 0..steps {
             self.control_step(dt);
         }
         self.shared.stats.add_sim_steps(steps);
-        if self.backend.sense().is_err() {
-            self.shared.stats.inc_refused();
+        if let Err(e) = self.backend.read() {
+            if e.is_link_fault() && self.exec.is_some() {
+                // Arms that cannot be read are not followed: the trajectory is abandoned.
+                self.fail(FailReason::Backend);
+            } else {
+                self.shared.stats.inc_refused();
+            }
         }
         // 4. Telemetry.
         let (executing, progress) = match &self.exec {
@@ -664,7 +651,7 @@ impl Loop {
             progress,
             held: self.held,
             teleop: [self.teleop[0].is_some(), self.teleop[1].is_some()],
-            world: self.backend.world().copied(),
+            world: self.backend.scene().map(|s| *s.world()),
             cues: [ArmCues::NONE; ARMS],
             blend_w: if self.exec.is_some() {
                 self.blend_w
@@ -745,9 +732,13 @@ impl Loop {
                     self.emit(LoopEvent::BrakesReleased);
                 }
             }
-            Command::LoadNeedle(scene) => self.backend.load_needle(&scene),
+            Command::LoadNeedle(layout) => {
+                if let Some(scene) = self.backend.scene_mut() {
+                    scene.load_needle(&layout);
+                }
+            }
             Command::ImageTip => {
-                let image = self.backend.image_tip();
+                let image = self.backend.scene_mut().map(|s| s.image_tip());
                 self.emit(LoopEvent::TipImaged { image });
             }
             Command::SetClearance(c) => self.clearance = c,
@@ -952,7 +943,7 @@ impl Loop {
             self.fail(why);
         }
         // Cannot fail with checked inputs; a failure holds the arms.
-        if self.backend.step(dt).is_err() {
+        if self.backend.write(dt).is_err() {
             self.fail(FailReason::Backend);
         }
     }
@@ -1027,7 +1018,7 @@ impl Loop {
                 if let Some(e) = self.exec.take() {
                     self.retire(e);
                 }
-                let world = self.backend.world().map(|w| w.check);
+                let world = self.backend.scene().map(|s| s.world().check);
                 self.emit(LoopEvent::Completed {
                     id,
                     sim_time_s: self.sim_time_s,
@@ -1077,579 +1068,4 @@ pub fn arm_cues(
         }
     }
     out
-}
-
-/// Moves the loop's outputs into tokio: the latest telemetry frame into a `watch`, every loop
-/// event into an unbounded channel, retired trajectories to the allocator. A plain thread
-/// (`suture-telemetry`) that polls every 2 ms, so the control loop never meets a waker lock.
-/// With `robot`, it fills in the frames' [`ArmCues`] for the watch at most every 10 ms (the
-/// stream's rate; frames in between carry the last ones). It ends when the loop has ended.
-///
-/// # Errors
-/// The OS refused the thread.
-pub fn spawn_bridge(
-    out: Outputs,
-    telemetry: tokio::sync::watch::Sender<Telemetry>,
-    events: tokio::sync::mpsc::UnboundedSender<LoopEvent>,
-    frames: Option<SyncSender<Telemetry>>,
-    robot: Option<Arc<suture_kinematics::Robot>>,
-) -> std::io::Result<std::thread::JoinHandle<()>> {
-    std::thread::Builder::new()
-        .name("suture-telemetry".to_owned())
-        .spawn(move || {
-            let mut ws = robot.as_ref().map(|r| r.workspace());
-            let mut cues = [ArmCues::NONE; ARMS];
-            let mut last_cues: Option<Instant> = None;
-            loop {
-                let mut latest = None;
-                let mut ended = false;
-                loop {
-                    match out.telemetry.try_recv() {
-                        Ok(f) => {
-                            if let Some(tx) = &frames {
-                                let _ = tx.try_send(f);
-                            }
-                            latest = Some(f);
-                        }
-                        Err(TryRecvError::Empty) => break,
-                        Err(TryRecvError::Disconnected) => {
-                            ended = true;
-                            break;
-                        }
-                    }
-                }
-                if let Some(mut f) = latest {
-                    if let (Some(r), Some(ws)) = (&robot, ws.as_mut())
-                        && last_cues.is_none_or(|t| t.elapsed() >= Duration::from_millis(10))
-                    {
-                        cues = arm_cues(r, ws, &f);
-                        last_cues = Some(Instant::now());
-                    }
-                    f.cues = cues;
-                    telemetry.send_replace(f);
-                }
-                while let Ok(ev) = out.events.try_recv() {
-                    let _ = events.send(ev);
-                }
-                while out.retired.try_recv().is_ok() {}
-                if ended {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(2));
-            }
-        })
-}
-
-#[cfg(test)]
-mod tests_support {
-    use super::*;
-    use crate::sim::{SimCell, SimParams};
-    use suture_planner::Plan;
-
-    pub fn start(speed: f64) -> (ControlHandle, Outputs, std::thread::JoinHandle<()>) {
-        let plan = Plan::default_plan();
-        let sim = SimCell::new(&plan, SimParams::default()).unwrap();
-        let cfg = ControlConfig {
-            sim_speed: speed,
-            ..ControlConfig::default()
-        };
-        spawn(Box::new(sim), cfg).unwrap()
-    }
-
-    pub fn wait_event(out: &Outputs, pred: impl Fn(&LoopEvent) -> bool) -> LoopEvent {
-        let until = Instant::now() + Duration::from_secs(20);
-        while Instant::now() < until {
-            while let Ok(ev) = out.events.try_recv() {
-                if pred(&ev) {
-                    return ev;
-                }
-            }
-            while out.telemetry.try_recv().is_ok() {}
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        panic!("no such event");
-    }
-
-    pub fn latest(out: &Outputs) -> Telemetry {
-        std::thread::sleep(Duration::from_millis(5));
-        let mut last = None;
-        while let Ok(t) = out.telemetry.try_recv() {
-            last = Some(t);
-        }
-        last.unwrap()
-    }
-
-    /// Executes a trajectory to its end; the frame after it completed.
-    pub fn run(h: &ControlHandle, out: &Outputs, id: u64, t: Trajectory) -> Telemetry {
-        t.validate(&h.robot).unwrap();
-        h.send(Command::Execute {
-            id,
-            trajectory: Box::new(t),
-        })
-        .unwrap();
-        let ev = wait_event(out, |e| {
-            matches!(
-                e,
-                LoopEvent::Completed { .. } | LoopEvent::Failed { .. } | LoopEvent::Refused { .. }
-            )
-        });
-        assert!(matches!(ev, LoopEvent::Completed { .. }), "{ev:?}");
-        latest(out)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::tests_support::*;
-    use super::*;
-    use suture_lfd::blend::blend_weight;
-    use suture_planner::{MotionPlanner, MotionSettings, Plan};
-
-    #[test]
-    fn executes_a_planned_primitive_and_settles_at_its_end() {
-        let (h, out, join) = start(20.0);
-        let plan = Plan::default_plan();
-        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
-        let home = mp.home_state();
-        let m = mp
-            .plan(suture_planner::PrimitiveKind::Approach, 0, &home)
-            .unwrap();
-        let traj = Trajectory::from_motion_plan(&m);
-        traj.validate(&h.robot).unwrap();
-        h.send(Command::Execute {
-            id: 7,
-            trajectory: Box::new(traj.clone()),
-        })
-        .unwrap();
-        let ev = wait_event(&out, |e| {
-            matches!(
-                e,
-                LoopEvent::Completed { .. } | LoopEvent::Failed { .. } | LoopEvent::Refused { .. }
-            )
-        });
-        assert!(matches!(ev, LoopEvent::Completed { id: 7, .. }), "{ev:?}");
-        let t = latest(&out);
-        let end = traj.q_at(0, traj.len() - 1);
-        for (i, (a, b)) in t.arms[0].q().iter().zip(end).enumerate() {
-            assert!((a - b).abs() < 6e-3, "joint {i}: {a} vs {b}");
-        }
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-
-    /// [plan-truth] the loop's safety layer: a trajectory that drives the primary through the
-    /// secondary is abandoned at the first target inside the clearance, before it reaches the
-    /// robot; the arm stops short of the collision (checked with the same capsule model,
-    /// independently of the loop, on the arm's measured joints).
-    #[test]
-    fn a_trajectory_into_the_other_arm_is_stopped_at_the_clearance() {
-        let (h, out, join) = start(5.0);
-        let plan = Plan::default_plan();
-        let policy = suture_planner::ClearancePolicy::default();
-        let guard = suture_planner::CellClearance::new(&plan, policy).unwrap();
-        h.send(Command::SetClearance(Some(Box::new(guard))))
-            .unwrap();
-        let robot = h.robot.clone();
-        let home = robot.home().to_vec();
-        let mut into = home.clone();
-        into[0] = 0.0;
-        into[1] = 1.2;
-        into[3] = -0.3;
-        let mut check = suture_planner::CellClearance::new(&plan, policy).unwrap();
-        assert!(
-            check.check(Contact::None, &into, &home).is_err(),
-            "the end collides"
-        );
-        let traj = Trajectory::new(
-            robot.dof(),
-            vec![0.0, 4.0],
-            [
-                [home.clone(), into.clone()].concat(),
-                [home.clone(), home.clone()].concat(),
-            ],
-            [vec![0.0, 0.0], vec![0.0, 0.0]],
-        );
-        traj.validate(&robot).unwrap();
-        h.send(Command::Execute {
-            id: 3,
-            trajectory: Box::new(traj),
-        })
-        .unwrap();
-        let ev = wait_event(&out, |e| {
-            matches!(
-                e,
-                LoopEvent::Completed { .. } | LoopEvent::Failed { .. } | LoopEvent::Refused { .. }
-            )
-        });
-        assert!(
-            matches!(
-                ev,
-                LoopEvent::Failed {
-                    id: 3,
-                    why: FailReason::Clearance { .. }
-                }
-            ),
-            "{ev:?}"
-        );
-        std::thread::sleep(Duration::from_millis(300));
-        let t = latest(&out);
-        let q = t.arms[0].q().to_vec();
-        check
-            .check(Contact::None, &q, t.arms[1].q())
-            .unwrap_or_else(|v| panic!("the arm went into the clearance: {}", check.describe(&v)));
-        let moved = (q[1] - home[1]).abs();
-        assert!(moved > 0.1, "it moved before being stopped ({moved} rad)");
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-
-    #[test]
-    fn estop_mid_trajectory_stops_motion_within_a_tick_and_refuses_new_work() {
-        let (h, out, join) = start(1.0);
-        let robot = h.robot.clone();
-        let home = robot.home().to_vec();
-        let mut end = home.clone();
-        end[0] += 1.0;
-        let traj = Trajectory::new(
-            robot.dof(),
-            vec![0.0, 1.0],
-            [
-                [home.clone(), end].concat(),
-                [home.clone(), home.clone()].concat(),
-            ],
-            [vec![0.0, 0.0], vec![0.0, 0.0]],
-        );
-        traj.validate(&robot).unwrap();
-        h.send(Command::Execute {
-            id: 1,
-            trajectory: Box::new(traj.clone()),
-        })
-        .unwrap();
-        wait_event(&out, |e| matches!(e, LoopEvent::Started { id: 1 }));
-        std::thread::sleep(Duration::from_millis(300));
-        h.estop();
-        let ev = wait_event(&out, |e| matches!(e, LoopEvent::EStopped { .. }));
-        assert!(matches!(
-            ev,
-            LoopEvent::EStopped {
-                interrupted: Some(1),
-                ..
-            }
-        ));
-        let a = latest(&out);
-        assert!(a.braked);
-        assert!(a.arms[0].q[0] > home[0] + 0.01, "it was moving");
-        std::thread::sleep(Duration::from_millis(200));
-        let b = latest(&out);
-        assert_eq!(a.arms[0].q, b.arms[0].q, "no motion after the e-stop");
-        h.send(Command::Execute {
-            id: 2,
-            trajectory: Box::new(traj),
-        })
-        .unwrap();
-        let ev = wait_event(&out, |e| matches!(e, LoopEvent::Refused { .. }));
-        assert_eq!(
-            ev,
-            LoopEvent::Refused {
-                id: 2,
-                why: FailReason::Braked
-            }
-        );
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-
-    #[test]
-    fn a_learned_trajectory_is_blended_with_the_reference_by_32_33() {
-        let (h, out, join) = start(20.0);
-        let robot = h.robot.clone();
-        let home = robot.home().to_vec();
-        let mut end = home.clone();
-        end[0] += 0.2;
-        // q_LfD: the reference offset by 0.3 rad on joint 1 at every sample.
-        let offset = |q: &[f64]| {
-            let mut q = q.to_vec();
-            q[1] += 0.3;
-            q
-        };
-        let mut traj = Trajectory::new(
-            robot.dof(),
-            vec![0.0, 0.5, 1.0],
-            [
-                [home.clone(), home.clone(), end.clone()].concat(),
-                [home.clone(), home.clone(), home.clone()].concat(),
-            ],
-            [vec![0.0; 3], vec![0.0; 3]],
-        );
-        traj.lfd[0] = Some([offset(&home), offset(&home), offset(&end)].concat());
-        traj.blend_k = 0.1;
-        traj.validate(&robot).unwrap();
-        h.send(Command::Execute {
-            id: 3,
-            trajectory: Box::new(traj),
-        })
-        .unwrap();
-        let ev = wait_event(&out, |e| {
-            matches!(
-                e,
-                LoopEvent::Completed { .. } | LoopEvent::Failed { .. } | LoopEvent::Refused { .. }
-            )
-        });
-        assert!(matches!(ev, LoopEvent::Completed { id: 3, .. }), "{ev:?}");
-        let t = latest(&out);
-        // Settled at q = w q_LfD + (1 - w) q_ref with d = ||q - q_ref|| = w 0.3 (a fixed point).
-        let d = t.arms[0].q[1] - end[1];
-        let w = blend_weight(0.1, d);
-        assert!(d > 0.0 && (d - w * 0.3).abs() < 2e-3, "d = {d}, w = {w}");
-        assert!((t.arms[0].q[0] - end[0]).abs() < 6e-3);
-        // The secondary had no model: it follows the reference.
-        assert!((t.arms[1].q[1] - home[1]).abs() < 1e-3);
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-
-    #[test]
-    fn teleop_targets_move_the_arm_and_the_watchdog_holds_it() {
-        let (h, out, join) = start(1.0);
-        let robot = h.robot.clone();
-        let mut q = [0.0; MAX_DOF];
-        q[..robot.dof()].copy_from_slice(robot.home());
-        // 0.3 s of targets at 2 ms, 0.5 rad/s on joint 0.
-        for _ in 0..150 {
-            q[0] += 0.5 * 0.002;
-            h.send(Command::Teleop {
-                arm: 0,
-                q,
-                jaw: 0.0,
-                dt_s: 0.002,
-            })
-            .unwrap();
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        wait_event(&out, |e| matches!(e, LoopEvent::TeleopEngaged { arm: 0 }));
-        let ev = wait_event(&out, |e| matches!(e, LoopEvent::TeleopHeld { .. }));
-        assert_eq!(
-            ev,
-            LoopEvent::TeleopHeld {
-                arm: 0,
-                watchdog: true
-            }
-        );
-        let a = latest(&out);
-        assert!(a.arms[0].q[0] > robot.home()[0] + 0.05, "it moved");
-        std::thread::sleep(Duration::from_millis(300));
-        let b = latest(&out);
-        assert!((a.arms[0].q[0] - b.arms[0].q[0]).abs() < 0.02);
-        std::thread::sleep(Duration::from_millis(200));
-        let c = latest(&out);
-        assert!((b.arms[0].q[0] - c.arms[0].q[0]).abs() < 1e-4, "held");
-        // A jump is refused.
-        q[0] = c.arms[0].q[0] + 0.5;
-        h.send(Command::Teleop {
-            arm: 0,
-            q,
-            jaw: 0.0,
-            dt_s: 0.002,
-        })
-        .unwrap();
-        let ev = wait_event(&out, |e| matches!(e, LoopEvent::TeleopRefused { .. }));
-        assert!(
-            matches!(
-                ev,
-                LoopEvent::TeleopRefused {
-                    arm: 0,
-                    why: FailReason::StartGap { arm: 0 }
-                }
-            ),
-            "{ev:?}"
-        );
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-}
-
-#[cfg(test)]
-mod world_tests {
-    use super::tests_support::*;
-    use super::*;
-    use suture_planner::{MotionPlanner, MotionSettings, Plan, PrimitiveKind};
-
-    #[test]
-    fn grasp_and_insert_through_the_loop_hit_the_planned_points() {
-        let (h, out, join) = start(50.0);
-        let plan = Plan::default_plan();
-        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
-        let mut state = mp.home_state();
-        let mut id = 0;
-        for kind in [
-            PrimitiveKind::Approach,
-            PrimitiveKind::Grasp,
-            PrimitiveKind::Insert,
-        ] {
-            let m = mp.plan(kind, 0, &state).unwrap();
-            state = MotionPlanner::end_state(&m);
-            id += 1;
-            let mut traj = Trajectory::from_motion_plan(&m);
-            if kind == PrimitiveKind::Insert {
-                crate::supervisor::limit_tip_speed(&mut mp, &mut traj).unwrap();
-            }
-            let t = run(&h, &out, id, traj);
-            let w = t.world.unwrap();
-            eprintln!("{kind:?}: {:?}", w.check);
-        }
-        let t = latest(&out);
-        let c = t.world.unwrap().check;
-        let s = plan.stitches[0];
-        let ins = plan.to_world(s.insertion_cm);
-        let exit = plan.to_world(s.exit_cm);
-        let e = nalgebra::Point3::from(c.entry_m.unwrap());
-        let x = nalgebra::Point3::from(c.exit_m.unwrap());
-        eprintln!(
-            "entry {e} vs {ins}: {:.3} mm; exit {x} vs {exit}: {:.3} mm",
-            (e - ins).norm() * 1e3,
-            (x - exit).norm() * 1e3
-        );
-        assert_eq!(c.holder, Some(0));
-        let tol = crate::supervisor::ENTRY_TOLERANCE_M;
-        assert!((e - ins).norm() < tol && (x - exit).norm() < tol);
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-
-    #[test]
-    fn a_grasp_where_the_needle_is_not_grasps_nothing() {
-        // The assistant puts the needle 1 cm off the planned stand: the planned grasp closes
-        // the jaw on air.
-        let (h, out, join) = start(50.0);
-        let plan = Plan::default_plan();
-        let mut scene = crate::sim::Scene::of_plan(&plan);
-        scene.stand.translation.vector.x += 0.01;
-        h.send(Command::LoadNeedle(scene)).unwrap();
-        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
-        let mut state = mp.home_state();
-        for (id, kind) in [PrimitiveKind::Approach, PrimitiveKind::Grasp]
-            .into_iter()
-            .enumerate()
-        {
-            let m = mp.plan(kind, 0, &state).unwrap();
-            state = MotionPlanner::end_state(&m);
-            run(&h, &out, id as u64, Trajectory::from_motion_plan(&m));
-        }
-        let w = latest(&out).world.unwrap();
-        assert_eq!(w.check.holder, None);
-        assert_eq!(w.check.needles_loaded, 2);
-        let stand = scene.stand.translation.vector;
-        assert!(
-            (w.needle.position_m[0] - stand.x).abs() < 1e-12,
-            "the needle stayed"
-        );
-        h.send(Command::Shutdown).unwrap();
-        join.join().unwrap();
-    }
-}
-
-/// A counting global allocator (per thread, so parallel tests do not interfere) for the
-/// no-allocation tests of the loop and the simulated world.
-#[cfg(test)]
-pub(crate) mod counting_alloc {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    struct Counting;
-
-    thread_local! {
-        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-    }
-
-    // SAFETY: forwards to the system allocator; only counts.
-    #[allow(unsafe_code)]
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
-
-    #[global_allocator]
-    static GLOBAL: Counting = Counting;
-
-    /// Allocations of this thread so far.
-    pub fn allocations() -> usize {
-        ALLOCATIONS.with(|c| c.get())
-    }
-}
-
-#[cfg(test)]
-mod alloc_tests {
-    use super::counting_alloc::allocations;
-    use super::*;
-    use crate::sim::{SimCell, SimParams};
-    use suture_planner::{MotionPlanner, MotionSettings, Plan, PrimitiveKind};
-
-    #[test]
-    fn loop_ticks_with_the_world_allocate_nothing() {
-        // Setup (allowed to allocate): a loop at 20x running approach and grasp, so the world
-        // sees the jaw open, close on the needle, attach and carry it.
-        let plan = Plan::default_plan();
-        let sim = SimCell::new(&plan, SimParams::default()).unwrap();
-        let cfg = ControlConfig {
-            sim_speed: 20.0,
-            ..ControlConfig::default()
-        };
-        let (h, out, mut lp) = build(Box::new(sim), cfg);
-        // Every target also passes the cell's clearance check.
-        h.send(Command::SetClearance(Some(Box::new(
-            suture_planner::CellClearance::new(&plan, suture_planner::ClearancePolicy::default())
-                .unwrap(),
-        ))))
-        .unwrap();
-        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
-        let home = mp.home_state();
-        let a = mp.plan(PrimitiveKind::Approach, 0, &home).unwrap();
-        let g = mp
-            .plan(PrimitiveKind::Grasp, 0, &MotionPlanner::end_state(&a))
-            .unwrap();
-        let mut trajectories = vec![
-            Box::new(Trajectory::from_motion_plan(&a)),
-            Box::new(Trajectory::from_motion_plan(&g)),
-        ];
-        let mut allocated = 0;
-        let mut ticks = 0;
-        for (id, t) in trajectories.drain(..).enumerate() {
-            h.send(Command::Execute {
-                id: id as u64,
-                trajectory: t,
-            })
-            .unwrap();
-            h.send(Command::ImageTip).unwrap();
-            let before = allocations();
-            for _ in 0..400 {
-                lp.tick();
-                ticks += 1;
-                if lp.exec.is_none() {
-                    break;
-                }
-            }
-            allocated += allocations() - before;
-            // Drain outside the counted region (the loop's channels are bounded).
-            while out.telemetry.try_recv().is_ok() {}
-            while out.events.try_recv().is_ok() {}
-            while out.retired.try_recv().is_ok() {}
-        }
-        assert_eq!(allocated, 0, "{allocated} allocations in {ticks} ticks");
-        assert!(
-            lp.clearance.is_some(),
-            "the clearance check ran in those ticks"
-        );
-        let w = lp.backend.world().unwrap();
-        assert_eq!(w.check.holder, Some(0), "the grasp attached the needle");
-        assert!(ticks > 20, "{ticks}");
-    }
 }

@@ -1,7 +1,15 @@
-//! The simulated dual-arm cell, the embedded default [`RobotBackend`].
+//! The simulated dual-arm cell: a [`RobotBackend`] with a [`Scene`], the embedded default
+//! robot of `suture serve` and the cell that demonstrations are generated on.
+//!
+//! What it is for: standing in for two real arms behind the seam of [`suture_control`] (one
+//! write per control period, one read per real tick, brakes) and adding what real arms do not
+//! have, the world: a needle that jaws grasp and carry, tissue entry and exit of its tip, the
+//! thread and the knot, noisy imaging of the tip ([`World`]). What it is not: a physics engine
+//! (no contact dynamics between bodies, no gravity on the needle) or a driver of real arms.
 //!
 //! Two arms (`primary`, `secondary`) of one robot model (panda-wrist by default), with the base
-//! poses of the plan's cell layout ([`suture_planner::Cell`]). Per arm and per control period:
+//! poses of the plan's cell layout ([`suture_planner::Cell`]). Per arm and per control period
+//! ([`RobotBackend::write`]):
 //!
 //! 1. the raw joint target passes the first-order target filter (2) ([`JointTargetFilter`]);
 //! 2. joint impedance (3)-(6) ([`JointImpedance`]) turns the filtered target into joint torques,
@@ -11,7 +19,7 @@
 //!    are part of the physics (a joint that reaches one stops there); commanded targets never
 //!    rely on them, the control loop refuses out-of-limit targets before they get here.
 //!
-//! Once per real control tick, [`RobotBackend::sense`] runs forward kinematics and the Jacobian:
+//! Once per real control tick, [`RobotBackend::read`] runs forward kinematics and the Jacobian:
 //! the tip pose (world frame), the tissue contact (a spring below the flat tissue surface, the
 //! only external force of this first version), the joint torques it causes (`J^T F`), the
 //! *estimated* external wrench (from the joint-torque residual with a 5 % inertia model error,
@@ -19,171 +27,52 @@
 //! deterministic noise). The jaw moves towards its target at a bounded rate; the instrument's
 //! four motor angles follow the wrist joints through the coupling (8) ([`InstrumentCoupling`]).
 //!
+//! Time: the cell owns a [`Clock`] of [`SimParams::speed`] control periods per real tick, so a
+//! plan runs `speed` times faster than real time while the control law runs at 1 kHz of
+//! simulated time.
+//!
 //! Brakes: [`RobotBackend::set_brakes`] stops every joint at once and freezes it (the e-stop).
 //!
-//! The world ([`world`]: needle, tissue, thread, imaging) advances every simulated period after
-//! the arms, from the tips' forward kinematics and the jaw openings.
+//! The world ([`World`]: needle, tissue, thread, imaging) advances every simulated period after
+//! the arms, from the tips' forward kinematics and the jaw openings; [`Scene::world`] is its
+//! state, with the success predicates ([`suture_control::WorldCheck`]) the supervisor reads.
 //!
 //! Nothing here allocates after [`SimCell::new`]: every buffer is a fixed-size array.
+//!
+//! ```
+//! use suture_control::{RobotBackend, Scene};
+//! use suture_planner::Plan;
+//! use suture_sim::{SimCell, SimParams};
+//!
+//! let plan = Plan::default_plan();
+//! let mut cell = SimCell::new(&plan, SimParams::default())?;
+//! let mut q = cell.state(0).q().to_vec();
+//! q[0] += 0.1;
+//! cell.set_target(0, &q, 0.5)?;
+//! for _ in 0..1000 {
+//!     cell.write(1e-3)?;
+//! }
+//! cell.read()?;
+//! assert!((cell.state(0).q[0] - q[0]).abs() < 1e-2);
+//! assert_eq!(cell.world().check.needles_loaded, 1);
+//! # Ok::<(), suture_control::BackendError>(())
+//! ```
 
-pub mod world;
+#![deny(missing_docs)]
+
+mod world;
 
 use std::sync::Arc;
 
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use suture_control::{
+    ARMS, ArmState, BackendError, Clock, MAX_DOF, PoseXyzw, RobotBackend, Scene, SceneLayout,
+    TipImage, WorldState,
+};
 use suture_kinematics::{InstrumentCoupling, JointImpedance, JointTargetFilter, Robot, Workspace};
 use suture_planner::{Arm, Plan};
 
-pub use world::{Scene, TipImage, World, WorldCheck, WorldParams, WorldState};
-
-/// The largest number of joints per arm the fixed-size buffers hold.
-pub const MAX_DOF: usize = 10;
-/// Arms in the cell: primary (0), secondary (1).
-pub const ARMS: usize = 2;
-
-/// Errors of a robot backend (hot path: no allocation when built).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
-pub enum BackendError {
-    /// The robot model has more joints than the fixed buffers hold.
-    #[error("the robot has {dof} joints, at most {max} are supported")]
-    TooManyJoints {
-        /// Joints of the model.
-        dof: usize,
-        /// [`MAX_DOF`].
-        max: usize,
-    },
-    /// An arm index other than 0 or 1.
-    #[error("no arm {0}")]
-    NoSuchArm(usize),
-    /// A kinematics error (limits, lengths, non-finite values, bad gains).
-    #[error(transparent)]
-    Kinematics(#[from] suture_kinematics::Error),
-}
-
-/// A rigid pose for the wire: position (m) and unit quaternion `[x, y, z, w]`.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct PoseXyzw {
-    /// Position (m).
-    pub position_m: [f64; 3],
-    /// Orientation as a unit quaternion `[x, y, z, w]`.
-    pub quaternion_xyzw: [f64; 4],
-}
-
-impl PoseXyzw {
-    /// The identity pose.
-    pub const IDENTITY: PoseXyzw = PoseXyzw {
-        position_m: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-    };
-
-    /// From an isometry.
-    pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
-        let t = iso.translation.vector;
-        let q = iso.rotation.coords;
-        Self {
-            position_m: [t.x, t.y, t.z],
-            quaternion_xyzw: [q.x, q.y, q.z, q.w],
-        }
-    }
-}
-
-/// What one arm reports each tick (fixed-size, `Copy`; the first `dof` entries are valid).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ArmState {
-    /// Joints in use.
-    pub dof: usize,
-    /// Joint angles (rad).
-    pub q: [f64; MAX_DOF],
-    /// Joint velocities (rad/s).
-    pub dq: [f64; MAX_DOF],
-    /// Measured joint torques, the impedance output (N m).
-    pub tau: [f64; MAX_DOF],
-    /// The joint target after the filter (2) (rad).
-    pub q_filtered: [f64; MAX_DOF],
-    /// Jaw opening (rad, 0 closed).
-    pub jaw: f64,
-    /// Instrument motor angles M1..M4 of (8) (rad).
-    pub tool_motors: [f64; 4],
-    /// `world_from_flange` (7-DOF arm end-effector).
-    pub flange: PoseXyzw,
-    /// `world_from_tip` (10-DOF end-effector).
-    pub tip: PoseXyzw,
-    /// Estimated external wrench at the tip, `[fx fy fz tx ty tz]`, world axes (N, N m).
-    pub wrench_estimated: [f64; 6],
-    /// Simulated F/T sensor reading, world axes (N, N m).
-    pub wrench_sensor: [f64; 6],
-}
-
-impl ArmState {
-    fn new(dof: usize, q: &[f64]) -> Self {
-        let mut s = Self {
-            dof,
-            q: [0.0; MAX_DOF],
-            dq: [0.0; MAX_DOF],
-            tau: [0.0; MAX_DOF],
-            q_filtered: [0.0; MAX_DOF],
-            jaw: 0.0,
-            tool_motors: [0.0; 4],
-            flange: PoseXyzw::IDENTITY,
-            tip: PoseXyzw::IDENTITY,
-            wrench_estimated: [0.0; 6],
-            wrench_sensor: [0.0; 6],
-        };
-        s.q[..dof].copy_from_slice(q);
-        s.q_filtered[..dof].copy_from_slice(q);
-        s
-    }
-
-    /// The joint angles in use.
-    pub fn q(&self) -> &[f64] {
-        &self.q[..self.dof]
-    }
-}
-
-/// A robot driver as the control loop sees it. The loop owns it (one thread); every method is
-/// called from inside a tick and must not allocate, block or lock.
-pub trait RobotBackend: Send + std::fmt::Debug {
-    /// A short name (`"sim"`).
-    fn name(&self) -> &'static str;
-    /// The robot model of both arms.
-    fn robot(&self) -> &Arc<Robot>;
-    /// The latest state of arm `arm` (0 primary, 1 secondary).
-    fn state(&self, arm: usize) -> &ArmState;
-    /// Sets the raw joint target and jaw target of an arm. The caller has checked them
-    /// (limits, velocity); the backend checks the position limits again.
-    ///
-    /// # Errors
-    /// [`BackendError::Kinematics`] for an out-of-limit or non-finite target (nothing changes).
-    fn set_target(&mut self, arm: usize, q: &[f64], jaw: f64) -> Result<(), BackendError>;
-    /// Holds an arm where it is now (target = measured angles).
-    fn hold(&mut self, arm: usize);
-    /// Engages (true) or releases (false) the brakes of both arms. Engaging stops every joint
-    /// at once; while engaged nothing moves.
-    fn set_brakes(&mut self, on: bool);
-    /// Whether the brakes are engaged.
-    fn brakes(&self) -> bool;
-    /// Advances one control period of `dt_s` seconds (simulated time for the simulator).
-    ///
-    /// # Errors
-    /// Kinematics input errors (a bug: the inputs are checked before).
-    fn step(&mut self, dt_s: f64) -> Result<(), BackendError>;
-    /// Updates the sensed quantities (poses, wrenches). Called once per real tick.
-    ///
-    /// # Errors
-    /// Kinematics input errors.
-    fn sense(&mut self) -> Result<(), BackendError>;
-    /// The simulated world (needle, tissue, thread), if the backend has one.
-    fn world(&self) -> Option<&WorldState> {
-        None
-    }
-    /// Places a fresh needle and thread on the stand of `scene` (no-op without a world).
-    fn load_needle(&mut self, _scene: &Scene) {}
-    /// Images the needle tip (`None` without a world).
-    fn image_tip(&mut self) -> Option<TipImage> {
-        None
-    }
-}
+pub use world::{World, WorldParams};
 
 /// Physical and control parameters of the simulated arms.
 #[derive(Debug, Clone, PartialEq)]
@@ -206,6 +95,8 @@ pub struct SimParams {
     pub sensor_noise_n: f64,
     /// The world's tolerances, thread and imaging noise.
     pub world: WorldParams,
+    /// Simulated control periods per real tick (the cell's [`Clock`]; 1: real time).
+    pub speed: f64,
 }
 
 impl Default for SimParams {
@@ -230,6 +121,7 @@ impl Default for SimParams {
             tissue_stiffness_n_m: 300.0,
             sensor_noise_n: 0.02,
             world: WorldParams::default(),
+            speed: 1.0,
         }
     }
 }
@@ -259,13 +151,14 @@ pub struct SimCell {
     noise: u64,
     dof: usize,
     world: World,
+    clock: Clock,
 }
 
 impl SimCell {
     /// A cell laid out as `plan.cell` says, both arms at the robot's home, jaws closed.
     ///
     /// # Errors
-    /// Unknown robot, too many joints, or bad gains.
+    /// Unknown robot, too many joints, or bad gains ([`BackendError`]).
     pub fn new(plan: &Plan, params: SimParams) -> Result<Self, BackendError> {
         let robot = Arc::new(Robot::builtin(&plan.cell.robot)?);
         let dof = robot.dof();
@@ -295,6 +188,7 @@ impl SimCell {
         };
         let arms = [make(Arm::Primary)?, make(Arm::Secondary)?];
         let world = World::new(plan, params.world, &[0.0; ARMS]);
+        let clock = Clock::new(params.speed);
         let mut cell = Self {
             robot,
             params,
@@ -305,8 +199,9 @@ impl SimCell {
             noise: 0x9E37_79B9_7F4A_7C15,
             dof,
             world,
+            clock,
         };
-        cell.sense()?;
+        cell.read()?;
         Ok(cell)
     }
 
@@ -343,6 +238,14 @@ impl RobotBackend for SimCell {
 
     fn robot(&self) -> &Arc<Robot> {
         &self.robot
+    }
+
+    fn periods(&mut self) -> u64 {
+        self.clock.periods()
+    }
+
+    fn speed(&self) -> f64 {
+        self.clock.speed()
     }
 
     fn state(&self, arm: usize) -> &ArmState {
@@ -394,7 +297,7 @@ impl RobotBackend for SimCell {
         self.brakes
     }
 
-    fn step(&mut self, dt_s: f64) -> Result<(), BackendError> {
+    fn write(&mut self, dt_s: f64) -> Result<(), BackendError> {
         if self.brakes {
             return Ok(());
         }
@@ -436,20 +339,15 @@ impl RobotBackend for SimCell {
         self.update_world()
     }
 
-    fn world(&self) -> Option<&WorldState> {
-        Some(self.world.state())
+    fn scene(&self) -> Option<&dyn Scene> {
+        Some(self)
     }
 
-    fn load_needle(&mut self, scene: &Scene) {
-        self.world.set_scene(scene);
-        self.world.load_needle();
+    fn scene_mut(&mut self) -> Option<&mut dyn Scene> {
+        Some(self)
     }
 
-    fn image_tip(&mut self) -> Option<TipImage> {
-        Some(self.world.image_tip())
-    }
-
-    fn sense(&mut self) -> Result<(), BackendError> {
+    fn read(&mut self) -> Result<(), BackendError> {
         let n = self.dof;
         let wrist = self.robot.wrist_start();
         let mut noise = [0.0; 2 * 6];
@@ -522,6 +420,21 @@ impl RobotBackend for SimCell {
     }
 }
 
+impl Scene for SimCell {
+    fn world(&self) -> &WorldState {
+        self.world.state()
+    }
+
+    fn load_needle(&mut self, layout: &SceneLayout) {
+        self.world.set_scene(layout);
+        self.world.load_needle();
+    }
+
+    fn image_tip(&mut self) -> TipImage {
+        self.world.image_tip()
+    }
+}
+
 fn iso(t: &suture_kinematics::Transform) -> Isometry3<f64> {
     let rot = nalgebra::Rotation3::from_matrix_unchecked(t.rotation);
     Isometry3::from_parts(
@@ -544,9 +457,9 @@ mod tests {
         q[8] -= 0.3;
         sim.set_target(0, &q, 0.5).unwrap();
         for _ in 0..2000 {
-            sim.step(1e-3).unwrap();
+            sim.write(1e-3).unwrap();
         }
-        sim.sense().unwrap();
+        sim.read().unwrap();
         let s = *sim.state(0);
         for i in 0..s.dof {
             assert!(
@@ -580,13 +493,13 @@ mod tests {
         q[1] += 0.3;
         sim.set_target(1, &q, 0.0).unwrap();
         for _ in 0..50 {
-            sim.step(1e-3).unwrap();
+            sim.write(1e-3).unwrap();
         }
         assert!(sim.state(1).dq[1].abs() > 0.01);
         sim.set_brakes(true);
         let frozen = sim.state(1).q;
         for _ in 0..500 {
-            sim.step(1e-3).unwrap();
+            sim.write(1e-3).unwrap();
         }
         assert_eq!(sim.state(1).q, frozen);
     }

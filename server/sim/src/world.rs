@@ -19,7 +19,7 @@
 //! - **Tissue**: the plan's pad (its image rectangle on the surface `z = surface_z`). The tip
 //!   (body angle pi) entering the pad from above records the entry point, leaving it the exit
 //!   point, both interpolated linearly to the surface between two updates.
-//! - **Thread**: a polyline of [`THREAD_POINTS`] nodes, node 0 at the needle's tail, each node
+//! - **Thread**: a polyline of [`THREAD_POINTS`](suture_control::THREAD_POINTS) nodes, node 0 at the needle's tail, each node
 //!   kept within one segment of its predecessor (follow the leader). Once the tip has entered
 //!   the tissue the free end stays at the entry point (the short tail left out of the insertion
 //!   point); a jaw closing within [`WorldParams::thread_grasp_tolerance_m`] of the free end holds
@@ -39,13 +39,12 @@
 use std::f64::consts::{PI, TAU};
 
 use nalgebra::{Isometry3, Point3, Vector3};
-use serde::Serialize;
 use suture_planner::{Calibration, Plan, Tissue};
 
-use super::{ARMS, PoseXyzw};
+use suture_control::{
+    ARMS, PoseXyzw, SceneLayout, THREAD_POINTS, TipImage, WorldCheck, WorldState,
+};
 
-/// Nodes of the thread polyline (node 0 at the needle's tail).
-pub const THREAD_POINTS: usize = 24;
 /// Points along the wire tested for "the needle is in the tissue".
 const WIRE_SAMPLES: usize = 9;
 
@@ -86,88 +85,6 @@ impl Default for WorldParams {
     }
 }
 
-/// What the success checks read (fixed size, `Copy`; arms by index, 0 primary, 1 secondary).
-/// The default is an empty world: nothing held, nothing in the tissue, no needle loaded.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct WorldCheck {
-    /// Which jaws hold the needle.
-    pub held_by: [bool; ARMS],
-    /// The jaw the needle moves with.
-    pub holder: Option<usize>,
-    /// Body angle of each holding jaw's grasp point on the wire (rad; 0 tail, pi tip).
-    pub grasp_angle_rad: [f64; ARMS],
-    /// The tip is inside the tissue.
-    pub tip_in_tissue: bool,
-    /// Some point of the wire is inside the tissue.
-    pub needle_in_tissue: bool,
-    /// Where the tip last entered the tissue (world, m).
-    pub entry_m: Option<[f64; 3]>,
-    /// Where it last left it after that entry (world, m).
-    pub exit_m: Option<[f64; 3]>,
-    /// Loops of the thread's head about the other jaw since the holder last changed.
-    pub thread_loops: f64,
-    /// The jaw holding the thread's free end.
-    pub thread_end_held_by: Option<usize>,
-    /// How far the thread ends moved apart after the free end was grasped (m).
-    pub knot_pull_m: f64,
-    /// Needles placed on the stand so far (the first one counts).
-    pub needles_loaded: u64,
-}
-
-/// The world as telemetry carries it (fixed size, `Copy`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct WorldState {
-    /// `world_from_needle`.
-    pub needle: PoseXyzw,
-    /// Needle radius (m).
-    pub radius_m: f64,
-    /// The needle tip (world, m).
-    pub tip_m: [f64; 3],
-    /// Holder, tissue and knot state.
-    pub check: WorldCheck,
-    /// The thread, node 0 at the needle's tail (world, m).
-    pub thread: [[f64; 3]; THREAD_POINTS],
-    /// The last imaged tip position (world, m), `None` before any image or when not visible.
-    pub imaged_tip_m: Option<[f64; 3]>,
-    /// Images taken so far.
-    pub images: u64,
-}
-
-/// One image of the needle tip.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct TipImage {
-    /// The measured tip (world, m); `None` when the tip is inside the tissue.
-    pub measured_m: Option<[f64; 3]>,
-    /// The true tip (world, m).
-    pub true_m: [f64; 3],
-}
-
-/// What the world takes from a plan: the needle's stand and radius, the pad (fixed size,
-/// `Copy`, so a new plan's scene travels to the control loop without allocation).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Scene {
-    /// `world_from_needle` on the stand.
-    pub stand: Isometry3<f64>,
-    /// Needle radius (m).
-    pub radius_m: f64,
-    /// Image <-> world calibration (the surface height is its origin's z).
-    pub calibration: Calibration,
-    /// The pad.
-    pub tissue: Tissue,
-}
-
-impl Scene {
-    /// The scene of `plan`.
-    pub fn of_plan(plan: &Plan) -> Self {
-        Self {
-            stand: plan.needle.stand.to_isometry(),
-            radius_m: plan.needle.radius_m,
-            calibration: plan.calibration,
-            tissue: plan.tissue,
-        }
-    }
-}
-
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Pin {
     Free,
@@ -200,7 +117,7 @@ impl World {
     /// The plan's needle on its stand, the plan's pad, a fresh thread; `jaw` the current jaw
     /// openings (a jaw already closed does not grasp until it opens and closes again).
     pub fn new(plan: &Plan, params: WorldParams, jaw: &[f64; ARMS]) -> Self {
-        let scene = Scene::of_plan(plan);
+        let scene = SceneLayout::of_plan(plan);
         let stand = scene.stand;
         let rng = if params.imaging_seed == 0 {
             0x9E37_79B9_7F4A_7C15
@@ -238,7 +155,7 @@ impl World {
     }
 
     /// Takes a (new plan's) scene; the needle stays where it is until [`World::load_needle`].
-    pub fn set_scene(&mut self, scene: &Scene) {
+    pub fn set_scene(&mut self, scene: &SceneLayout) {
         self.stand = scene.stand;
         self.radius_m = scene.radius_m;
         self.state.radius_m = scene.radius_m;
