@@ -563,6 +563,9 @@ impl MotionPlanner {
         // Pull apart: the secondary towards the insertion side, the primary towards the exit.
         let s_end = Translation3::from(-bite * 0.02 + Vector3::z() * 0.01) * tail;
         self.follow(b, s, &|t| tail.lerp_slerp(&s_end, t), kind, stitch)?;
+        // How far the tail is pulled tightens the knot: a learned receiver that met every other
+        // key pose stopped short (measured: knots pulled 8.6 and 9.8 mm, 10 mm needed).
+        b.target(s, "tail_pulled", &s_end);
         let p_from = circle(1.0);
         let p_end = Translation3::from(bite * 0.03) * p_from;
         self.follow(b, p, &|t| p_from.lerp_slerp(&p_end, t), kind, stitch)?;
