@@ -64,7 +64,7 @@ mod world;
 
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 use suture_control::{
     ARMS, ArmState, BackendError, Clock, MAX_DOF, PoseXyzw, RobotBackend, Scene, SceneLayout,
     TipImage, WorldState,
@@ -212,7 +212,7 @@ impl SimCell {
         let mut jaw = [0.0; ARMS];
         for (k, a) in self.arms.iter_mut().enumerate() {
             let base_from_tip = self.robot.forward(&a.state.q[..n], &mut a.ws)?;
-            tips[k] = a.world_from_base * iso(base_from_tip);
+            tips[k] = a.world_from_base * suture_planner::to_isometry(base_from_tip);
             jaw[k] = a.state.jaw;
         }
         self.world.update(&tips, &jaw);
@@ -362,14 +362,16 @@ impl RobotBackend for SimCell {
             let q = &a.state.q[..n];
             self.robot.jacobian(q, &mut a.ws)?;
             let base_from_tip = *a.ws.tip();
-            let world_from_tip = a.world_from_base * iso(&base_from_tip);
+            let world_from_tip = a.world_from_base * suture_planner::to_isometry(&base_from_tip);
             a.state.tip = PoseXyzw::from_isometry(&world_from_tip);
             // The flange: frame of the last arm joint (before the instrument), when known.
             let flange = match wrist {
                 Some(w) if w > 0 => a.ws.joint_frames()[w - 1],
                 _ => base_from_tip,
             };
-            a.state.flange = PoseXyzw::from_isometry(&(a.world_from_base * iso(&flange)));
+            a.state.flange = PoseXyzw::from_isometry(
+                &(a.world_from_base * suture_planner::to_isometry(&flange)),
+            );
             // Tissue contact: a spring pushing the tip up out of the surface.
             let z = world_from_tip.translation.vector.z;
             let pen = surface_z_m - z;
@@ -433,14 +435,6 @@ impl Scene for SimCell {
     fn image_tip(&mut self) -> TipImage {
         self.world.image_tip()
     }
-}
-
-fn iso(t: &suture_kinematics::Transform) -> Isometry3<f64> {
-    let rot = nalgebra::Rotation3::from_matrix_unchecked(t.rotation);
-    Isometry3::from_parts(
-        Translation3::from(t.translation),
-        UnitQuaternion::from_rotation_matrix(&rot),
-    )
 }
 
 #[cfg(test)]
