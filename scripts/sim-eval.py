@@ -40,7 +40,7 @@ EXECUTING = re.compile(
 NOT_USED = re.compile(r"refused_models=\[(.*)\] outside_training_range=\[(.*)\]")
 REASONS = [("would miss its", "misses a key pose"),
            ("would take the needle", "grasps the needle off"), ("velocity limits", "blend too fast"),
-           ("would leave the planned path", "leaves the path in the tissue"),
+           ("would leave the planned path", "leaves a fixed path"),
            ("the IK cannot follow", "retarget (IK) fails"),
            ("would end", "ends off the plan"),
            ("would wind the thread", "knot winds too little"),

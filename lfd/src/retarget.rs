@@ -264,6 +264,220 @@ pub fn follow_path(
     Ok(at)
 }
 
+/// The pose `u` of the way from `a` to `b`: position on the segment, orientation on the geodesic.
+fn interpolate(a: &Transform, b: &Transform, u: f64) -> Transform {
+    Transform {
+        rotation: a.rotation * exp_so3(&(log_so3(&(a.rotation.transpose() * b.rotation)) * u)),
+        translation: a.translation + (b.translation - a.translation) * u,
+    }
+}
+
+/// The distance between two tip poses that [`key_moments`] aligns on: position plus
+/// [`ROTATION_LENGTH_M`] per radian between the orientations.
+fn pose_distance(a: &Transform, b: &Transform) -> f64 {
+    (b.translation - a.translation).norm()
+        + ROTATION_LENGTH_M * log_so3(&(b.rotation * a.rotation.transpose())).norm()
+}
+
+/// Samples of each path the alignment of [`key_moments`] compares (longer paths are subsampled
+/// to about this many; the moments are then refined at full resolution).
+pub const ALIGN_SAMPLES: usize = 256;
+
+/// How much [`retime_to_keys`] may speed a stretch of a learned motion up or slow it down
+/// to meet the plan's clock (factor on the model's own pace).
+pub const MAX_RETIME_RATE: f64 = 3.0;
+
+/// The moments (sample indices of `model`) where a learned tip path passes the plan's key
+/// samples `keys` (indices of `plan`, the planned tip path at the same times), found by dynamic
+/// time warping of the two paths ([`pose_distance`]; a band of a quarter of the motion) and
+/// refined to the nearest model pose within one subsample. The warping sees the whole path, so
+/// a key pose the path passes more than once (the knot's loops start and end at the same
+/// point) is found at the right pass, which a nearest-pose search cannot tell apart. Moments
+/// come back in the order of `keys`; one that would not come after the previous key's is
+/// `None`.
+pub fn key_moments(model: &[Transform], plan: &[Transform], keys: &[usize]) -> Vec<Option<usize>> {
+    let n = model.len().min(plan.len());
+    if n == 0 {
+        return vec![None; keys.len()];
+    }
+    let stride = n.div_ceil(ALIGN_SAMPLES).max(1);
+    let idx: Vec<usize> = (0..n)
+        .step_by(stride)
+        .chain(std::iter::once(n - 1))
+        .collect();
+    let mut idx = idx;
+    idx.dedup();
+    let m = idx.len();
+    let band = (m / 4).max(2);
+    // cost[i][j]: the cheapest alignment of plan samples ..=i with model samples ..=j.
+    let mut cost = vec![f64::INFINITY; m * m];
+    for i in 0..m {
+        let lo = i.saturating_sub(band);
+        let hi = (i + band).min(m - 1);
+        for j in lo..=hi {
+            let d = pose_distance(&plan[idx[i]], &model[idx[j]]);
+            let prev = if i == 0 && j == 0 {
+                0.0
+            } else {
+                let a = if i > 0 {
+                    cost[(i - 1) * m + j]
+                } else {
+                    f64::INFINITY
+                };
+                let b = if j > 0 {
+                    cost[i * m + j - 1]
+                } else {
+                    f64::INFINITY
+                };
+                let c = if i > 0 && j > 0 {
+                    cost[(i - 1) * m + j - 1]
+                } else {
+                    f64::INFINITY
+                };
+                a.min(b).min(c)
+            };
+            cost[i * m + j] = d + prev;
+        }
+    }
+    // Back along the cheapest path: for each plan sample, the model samples it is matched with.
+    let mut first = vec![usize::MAX; m];
+    let mut last = vec![0usize; m];
+    let (mut i, mut j) = (m - 1, m - 1);
+    loop {
+        first[i] = first[i].min(j);
+        last[i] = last[i].max(j);
+        if i == 0 && j == 0 {
+            break;
+        }
+        let at = |i: usize, j: usize| cost[i * m + j];
+        let diag = if i > 0 && j > 0 {
+            at(i - 1, j - 1)
+        } else {
+            f64::INFINITY
+        };
+        let up = if i > 0 { at(i - 1, j) } else { f64::INFINITY };
+        let left = if j > 0 { at(i, j - 1) } else { f64::INFINITY };
+        if diag <= up && diag <= left {
+            (i, j) = (i - 1, j - 1);
+        } else if up <= left {
+            i -= 1;
+        } else {
+            j -= 1;
+        }
+    }
+    let mut out = Vec::with_capacity(keys.len());
+    let mut after: Option<usize> = None;
+    for &k in keys {
+        if k >= n {
+            out.push(None);
+            continue;
+        }
+        // The subsample nearest the key, its matched model samples' middle, then the nearest
+        // model pose to the key within a subsample of it (after the previous key's moment).
+        let kk = idx.partition_point(|&x| x < k).min(m - 1);
+        let mid = idx[(first[kk] + last[kk]) / 2];
+        let lo = mid.saturating_sub(stride).max(after.map_or(0, |a| a + 1));
+        let hi = (mid + stride).min(n - 1);
+        let best = (lo..=hi).min_by(|&x, &y| {
+            pose_distance(&model[x], &plan[k]).total_cmp(&pose_distance(&model[y], &plan[k]))
+        });
+        if let Some(b) = best {
+            after = Some(b);
+        }
+        out.push(best);
+    }
+    out
+}
+
+/// Retimes a learned tip path onto the plan's clock at the plan's key samples: where
+/// [`key_moments`] finds the model passing key `k` at normalised time `s_m`, and the plan is
+/// there at `s_p`, the model's pose of `s_m` is moved to `s_p`, the model's timing stretched or
+/// squeezed linearly in between (each stretch at most [`MAX_RETIME_RATE`] times faster or slower
+/// than the model's own pace; a moment that would need more is left out). `s` holds the
+/// normalised times of the samples (non-decreasing, shared by `model` and `plan`). Returns the
+/// `(plan sample, model sample)` pairs it aligned.
+///
+/// Why: both arms of a primitive meet at the plan's key moments (the receiver takes the thread
+/// after the loops, the jaws pass the needle at the handover), and the learned motion is
+/// pinned to the key poses at those moments ([`align_pose_keys`]). A model whose demonstrations
+/// were driven at other paces reaches its keys at other moments than the plan: pinned at the
+/// plan's, its path is bent between the wrong samples (measured: every learned knot on 13
+/// held-out plans wound the thread 1.00 of the plan's 2.00 turns between the plan's moments of
+/// the loops' start and end, and was refused).
+pub fn retime_to_keys(
+    model: &mut [Transform],
+    s: &[f64],
+    plan: &[Transform],
+    keys: &[usize],
+) -> Vec<(usize, usize)> {
+    let n = model.len().min(plan.len()).min(s.len());
+    if n < 2 {
+        return Vec::new();
+    }
+    let mut keys: Vec<usize> = keys
+        .iter()
+        .copied()
+        .filter(|&k| k > 0 && k < n - 1)
+        .collect();
+    keys.sort_unstable();
+    keys.dedup();
+    let found = key_moments(&model[..n], &plan[..n], &keys);
+    // (plan time, model time) through the start and the end, each stretch within the rate.
+    let mut pairs = vec![(0usize, 0usize)];
+    for (&k, m) in keys.iter().zip(&found) {
+        let Some(m) = *m else { continue };
+        let &(pk, pm) = pairs.last().unwrap_or(&(0, 0));
+        let (dp, dm) = (s[k] - s[pk], s[m] - s[pm]);
+        if k > pk && m > pm && dp > 0.0 && dm > 0.0 {
+            let rate = dm / dp;
+            if (1.0 / MAX_RETIME_RATE..=MAX_RETIME_RATE).contains(&rate) {
+                pairs.push((k, m));
+            }
+        }
+    }
+    // The last stretch to the end must be within the rate too; drop moments until it is.
+    while let Some(&(pk, pm)) = pairs.last() {
+        if pairs.len() == 1 {
+            break;
+        }
+        let (dp, dm) = (s[n - 1] - s[pk], s[n - 1] - s[pm]);
+        if dp > 0.0 && dm > 0.0 && (1.0 / MAX_RETIME_RATE..=MAX_RETIME_RATE).contains(&(dm / dp)) {
+            break;
+        }
+        pairs.pop();
+    }
+    pairs.push((n - 1, n - 1));
+    if pairs.len() <= 2 {
+        return Vec::new();
+    }
+    let original: Vec<Transform> = model[..n].to_vec();
+    let mut seg = 0usize;
+    let mut j = 0usize;
+    for i in 0..n {
+        while seg + 2 < pairs.len() && s[pairs[seg + 1].0] <= s[i] {
+            seg += 1;
+        }
+        let ((pa, ma), (pb, mb)) = (pairs[seg], pairs[seg + 1]);
+        let u = if s[pb] > s[pa] {
+            ((s[i] - s[pa]) / (s[pb] - s[pa])).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let phase = s[ma] + (s[mb] - s[ma]) * u;
+        while j + 1 < n - 1 && s[j + 1] <= phase {
+            j += 1;
+        }
+        let span = s[j + 1] - s[j];
+        let w = if span > 0.0 {
+            ((phase - s[j]) / span).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        model[i] = interpolate(&original[j], &original[(j + 1).min(n - 1)], w);
+    }
+    pairs[1..pairs.len() - 1].to_vec()
+}
+
 impl Retarget {
     /// Maps `poses` (base frame, one per time of `t_s`, seconds from 0, non-decreasing) to
     /// joints in `out` (`T x dof`), from `q_start`, with `posture` (`T x dof`, the plan's joints
@@ -413,6 +627,104 @@ impl Retarget {
 mod tests {
     use super::*;
     use nalgebra::Vector3;
+
+    /// A knot-like tip path: 2 cm down onto a circle, two loops of 12 mm about the post (the
+    /// loops start and end at the same pose), then up, at 500 samples.
+    fn knot_path(g: impl Fn(f64) -> f64) -> Vec<Transform> {
+        let r = 0.012;
+        let point = |u: f64| -> Vector3<f64> {
+            if u < 0.25 {
+                Vector3::new(-r, 0.0, 0.02 * (1.0 - u / 0.25))
+            } else if u < 0.75 {
+                let a = std::f64::consts::TAU * 2.0 * (u - 0.25) / 0.5;
+                Vector3::new(-r * a.cos(), r * a.sin(), 0.0)
+            } else {
+                Vector3::new(-r, 0.0, 0.02 * (u - 0.75) / 0.25)
+            }
+        };
+        (0..500)
+            .map(|k| {
+                Transform::from_parts(
+                    nalgebra::Matrix3::identity(),
+                    point(g(f64::from(k) / 499.0)),
+                )
+            })
+            .collect()
+    }
+
+    /// Turns of the path's xy about the z axis between two samples.
+    fn turns(p: &[Transform], from: usize, to: usize) -> f64 {
+        p[from..=to]
+            .windows(2)
+            .map(|w| {
+                let a = w[0].translation.y.atan2(w[0].translation.x);
+                let b = w[1].translation.y.atan2(w[1].translation.x);
+                let mut d = b - a;
+                while d > std::f64::consts::PI {
+                    d -= std::f64::consts::TAU;
+                }
+                while d < -std::f64::consts::PI {
+                    d += std::f64::consts::TAU;
+                }
+                d / std::f64::consts::TAU
+            })
+            .sum()
+    }
+
+    /// A learned path that is the plan's path on another clock (its loops start late and run
+    /// slower, its way up is rushed) is retimed so that it is at the plan's loop start and loop
+    /// end at the plan's moments, and winds the plan's two turns between them: before the
+    /// retiming it is 2 cm off at the loops' start and winds about one turn there. The loops
+    /// start and end at the same pose, so only an alignment of the whole path tells the
+    /// passes apart.
+    #[test]
+    fn a_learned_path_on_another_clock_is_retimed_to_the_plan_at_its_keys() {
+        let plan = knot_path(|u| u);
+        // The model's progress: slow to start, then faster.
+        let mut model = knot_path(|u| u.powf(1.5));
+        let s: Vec<f64> = (0..500).map(|k| f64::from(k) / 499.0).collect();
+        let (start, end) = (125usize, 374usize);
+        // The plan's loop start and end at 0.25 and 0.75 (samples 125 and 374).
+        assert!((plan[start].translation - plan[end].translation).norm() < 5e-4);
+        let before = (model[start].translation - plan[start].translation).norm();
+        let wound_before = turns(&model, start, end).abs();
+        assert!(before > 5e-3, "the warp moves the loop start by {before}");
+        assert!(
+            wound_before < 1.7,
+            "the warp leaves {wound_before} turns in the window"
+        );
+        let pairs = retime_to_keys(&mut model, &s, &plan, &[start, end]);
+        assert_eq!(pairs.len(), 2, "{pairs:?}");
+        for k in [start, end] {
+            let off = (model[k].translation - plan[k].translation).norm();
+            assert!(off < 5e-4, "key {k}: {off} m off after the retiming");
+        }
+        let wound = turns(&model, start, end).abs();
+        assert!(
+            (wound - 2.0).abs() < 0.05,
+            "{wound} turns after the retiming"
+        );
+        // The path's shape is kept: every retimed pose lies on the planned path.
+        for p in &model {
+            let near = plan
+                .iter()
+                .map(|q| (q.translation - p.translation).norm())
+                .fold(f64::INFINITY, f64::min);
+            assert!(near < 1e-3, "a retimed pose {near} m off the path");
+        }
+    }
+
+    /// A path that already keeps the plan's clock is left as it was (within the interpolation).
+    #[test]
+    fn a_path_on_the_plans_clock_is_not_moved() {
+        let plan = knot_path(|u| u);
+        let mut model = plan.clone();
+        let s: Vec<f64> = (0..500).map(|k| f64::from(k) / 499.0).collect();
+        retime_to_keys(&mut model, &s, &plan, &[125, 374]);
+        for (a, b) in model.iter().zip(&plan) {
+            assert!((a.translation - b.translation).norm() < 1e-6);
+        }
+    }
 
     /// A 1 cm circle with a 0.6 rad roll about the tip's approach, 2 s at 20 ms samples, from
     /// home: the joints reach every pose (FK of the answer, an independent check, within 0.05 mm

@@ -530,6 +530,9 @@ impl MotionPlanner {
         // sense); a vertical descent at the loop's radius winds nothing.
         let above = Translation3::from(Vector3::z() * 0.02) * start;
         self.move_to(b, p, &above, 0.0, kind, stitch)?;
+        // Where the loops' path starts (the descent onto them is part of it): a learned knot
+        // follows the planned loops from here, at its own pace.
+        b.target(p, "above_loops", &above);
         self.follow(b, p, &|t| above.lerp_slerp(&start, t), kind, stitch)?;
         b.target(p, "loop_start", &start);
         let loops = st.knot_loops.max(1) as f64;

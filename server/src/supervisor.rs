@@ -1530,17 +1530,48 @@ fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
 
 /// The key poses between which the task fixes the instrument's path, so that a learned motion
 /// follows the plan's path there at its own pace ([`suture_lfd::retarget::follow_path`]) and is
-/// checked against it, not only at its key poses. The insert's needle from where its tip starts
-/// down onto the entry point (a learned descent that met the insertion pose had pierced the
-/// tissue 2.37 mm away on the way, measured) to where it is left; the pull-out's from the tip
-/// grasp to where the needle is out (blends that met both of the insert's key poses left the
-/// tissue 4.5 mm off the exit point, or never entered it, measured). (The knot's loops are not
-/// here: put on the planned loops, learned knots still left them by 1.0 mm near their start,
-/// not understood yet.)
-const FIXED_PATHS: [(PrimitiveKind, &str, &str); 2] = [
-    (PrimitiveKind::Insert, "above_insertion", "insert_end"),
-    (PrimitiveKind::PullOut, "tip_grasp", "pulled_out"),
+/// checked against it within the span's tolerance (m, rad), not only at its key poses. The
+/// insert's needle from where its tip starts down onto the entry point (a learned descent that
+/// met the insertion pose had pierced the tissue 2.37 mm away on the way, measured) to where it
+/// is left; the pull-out's from the tip grasp to where the needle is out (blends that met both
+/// of the insert's key poses left the tissue 4.5 mm off the exit point, or never entered it,
+/// measured): both in the tissue, at [`PATH_TOLERANCE_M`] / [`PATH_TOLERANCE_RAD`]. The knot's
+/// loops from above their start to their end: the thread must wind about the other jaw, and an
+/// average of demonstrations that started the loops at different moments starts them during
+/// the descent (measured: learned knots wound the thread 1.00 of the plan's 2.00 turns, on
+/// every held-out plan); in the air, at the key poses' tolerance.
+const FIXED_PATHS: [(PrimitiveKind, &str, &str, f64, f64); 3] = [
+    (
+        PrimitiveKind::Insert,
+        "above_insertion",
+        "insert_end",
+        PATH_TOLERANCE_M,
+        PATH_TOLERANCE_RAD,
+    ),
+    (
+        PrimitiveKind::PullOut,
+        "tip_grasp",
+        "pulled_out",
+        PATH_TOLERANCE_M,
+        PATH_TOLERANCE_RAD,
+    ),
+    (
+        PrimitiveKind::Knot,
+        "above_loops",
+        "loops_done",
+        KEY_POSE_TOLERANCE_M,
+        KEY_POSE_TOLERANCE_RAD,
+    ),
 ];
+
+/// How far a learned motion may leave the fixed path of a `kind` motion ([`FIXED_PATHS`]; m,
+/// rad).
+fn fixed_path_tolerance(kind: PrimitiveKind) -> (f64, f64) {
+    FIXED_PATHS
+        .iter()
+        .find(|f| f.0 == kind)
+        .map_or((PATH_TOLERANCE_M, PATH_TOLERANCE_RAD), |f| (f.3, f.4))
+}
 
 /// The samples of `arm` on a fixed path during a `kind` motion of `t`: from the moment of the
 /// first key pose [`FIXED_PATHS`] names to the second's. `None` when the motion has no such
@@ -1551,7 +1582,7 @@ fn fixed_path(
     arm: usize,
     keys: &[KeyPose],
 ) -> Option<std::ops::RangeInclusive<usize>> {
-    let (_, from, to) = FIXED_PATHS.iter().find(|(k, _, _)| *k == kind)?;
+    let (_, from, to, _, _) = FIXED_PATHS.iter().find(|f| f.0 == kind)?;
     let key = |what: &str| keys.iter().find(|k| k.arm == arm && k.what == what);
     let (a, b) = (moment(t, arm, &key(from)?.q), moment(t, arm, &key(to)?.q));
     (b > a).then_some(a..=b)
@@ -1721,6 +1752,7 @@ fn check_key_poses(
         // own speed, measured: 1.4 mm / 2.9 deg at 73 % of the motion).
         let planned: Vec<nalgebra::Isometry3<f64>> =
             span.clone().filter_map(|k| tip(t.q_at(arm, k))).collect();
+        let (lin, ang) = fixed_path_tolerance(kind);
         let mut from = 0usize;
         for k in span {
             let Some(q) = path.get(k * d..(k + 1) * d) else {
@@ -1730,14 +1762,14 @@ fn check_key_poses(
             let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
                 continue;
             };
-            if !(off.0 <= PATH_TOLERANCE_M && off.1 <= PATH_TOLERANCE_RAD) {
+            if !(off.0 <= lin && off.1 <= ang) {
                 return Err(format!(
-                    "would leave the planned path in the tissue by {:.1} mm / {:.1} deg at {:.0} % of the motion (tolerance {:.1} mm / {:.0} deg)",
+                    "would leave the planned path by {:.1} mm / {:.1} deg at {:.0} % of the motion (tolerance {:.1} mm / {:.0} deg)",
                     off.0 * 1e3,
                     off.1.to_degrees(),
                     100.0 * t.t_s[k] / t.duration_s().max(1e-9),
-                    PATH_TOLERANCE_M * 1e3,
-                    PATH_TOLERANCE_RAD.to_degrees()
+                    lin * 1e3,
+                    ang.to_degrees()
                 ));
             }
             from = j;
@@ -1919,6 +1951,18 @@ fn retarget_task(
     let end_tip = *robot
         .forward(t.q_at(a, n - 1), &mut ws)
         .map_err(|e| e.to_string())?;
+    // The model reaches the plan's key poses at its own moments (its demonstrations kept other
+    // paces): moved onto the plan's, where the other arm and the pins below expect them.
+    let planned_tips = (0..n)
+        .map(|k| robot.forward(t.q_at(a, k), &mut ws).copied())
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| e.to_string())?;
+    let key_samples: Vec<usize> = keys
+        .iter()
+        .filter(|k| k.arm == a)
+        .map(|k| moment(t, a, &k.q))
+        .collect();
+    suture_lfd::retarget::retime_to_keys(&mut poses, times, &planned_tips, &key_samples);
     // The plan's key poses of this arm at their planned moments, between the arm's tip now
     // and the plan's last pose.
     let base_from_world = plan.cell.base(arm).to_isometry().inverse();
@@ -2295,6 +2339,7 @@ mod tests {
         for (kind, arm, from, to) in [
             (PrimitiveKind::Insert, 0, "above_insertion", "insert_end"),
             (PrimitiveKind::PullOut, 1, "tip_grasp", "pulled_out"),
+            (PrimitiveKind::Knot, 0, "above_loops", "loops_done"),
         ] {
             let (plan, t, keys) = planned(kind);
             let span = fixed_path(&t, kind, arm, &keys).unwrap();
