@@ -9,14 +9,23 @@
 //! or, with `--plans default`, the default plan with its stitch points moved by up to
 //! [`STITCH_JITTER_CM`] and the needle stand by up to [`STAND_JITTER_M`] / [`STAND_JITTER_RAD`].
 //!
-//! The planner's geometric motion of a primitive is what the "surgeon" intends; it reaches the
-//! arms through the teleoperation path, not as joint trajectories: the intended tip pose
-//! (forward kinematics of the plan) is perturbed like a human hand moves it, differentiated
-//! into a tip twist, and fed to the velocity IK `WS /api/v1/teleop` uses in its conventional
-//! mode ([`VelocityIk::conventional`], (16)-(19)). A posture assist keeps the redundant joints
-//! near the planned ones ([`POSTURE_GAIN`] per tick; where the IK refuses a step at a limit,
-//! or the step would be too fast, it walks the arm along the planned joints at <= 90 % of the
-//! velocity limits), so the demonstrations vary where a human varies, not in the null space.
+//! The "surgeon" knows where the plan must be, its key poses (where a jaw closes on the needle,
+//! where the needle enters and leaves the tissue, where the loops start), and takes its own way
+//! between them ([`Way`]): on every stretch between two key poses of an arm at least
+//! [`WAY_MIN_LENGTH_M`] long, with the instruments [`WAY_APART_M`] apart, outside the spans
+//! where the task fixes the path ([`crate::supervisor::FIXED_PATHS`]), the planner's tip path is
+//! lifted by up to [`WAY_LIFT_M`], bowed sideways by up to [`WAY_SIDE_M`] and the instrument
+//! rolled by up to [`WAY_ROLL_RAD`] about its axis, drawn per stretch and faded in and out by
+//! `sin^2` of the progress, so the key poses are met as planned and the way between them is the
+//! operator's (a model learns this operator's approach paths and wrist use, not the planner's).
+//! The intended tip pose reaches the arms through the teleoperation path, not as joint
+//! trajectories: perturbed like a human hand moves it, differentiated into a tip twist, and fed
+//! to the velocity IK `WS /api/v1/teleop` uses in its conventional mode
+//! ([`VelocityIk::conventional`], (16)-(19)). A posture assist in the IK's nullspace keeps the
+//! redundant joints near the planned ones ([`POSTURE_GAIN`] per tick; where the IK refuses a
+//! step at a limit, or the step would be too fast, it walks the arm along the planned joints at
+//! <= 90 % of the velocity limits), so the demonstrations vary where a human varies, not in the
+//! null space.
 //! Every joint target passes the limit and velocity checks before the simulated cell gets it.
 //! Human-like variability:
 //!
@@ -49,7 +58,7 @@ use std::sync::Arc;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use suture_control::{ARMS, MAX_DOF, RobotBackend, Scene, SceneLayout, TipImage, Trajectory};
-use suture_kinematics::{HapticCost, Robot, Transform, VelocityIk, Workspace};
+use suture_kinematics::{ActiveSet, HapticCost, Robot, Transform, VelocityIk, Workspace};
 use suture_lfd::synth::SplitMix;
 use suture_planner::{
     Activity, Arm, ArmsState, MotionPlanner, MotionSettings, Plan, PlanDistribution, PrimitiveKind,
@@ -71,10 +80,24 @@ pub const STITCH_JITTER_CM: f64 = 0.15;
 pub const STAND_JITTER_M: f64 = 0.0015;
 /// Largest turn of the needle stand about the vertical (rad).
 pub const STAND_JITTER_RAD: f64 = 0.05;
-/// Fraction of the distance to the planned joints the posture assist closes per tick.
+/// Fraction of the distance to the planned joints the posture assist closes per tick (in the
+/// IK's nullspace: the tip is not pulled back onto the planned path).
 pub const POSTURE_GAIN: f64 = 0.05;
 /// Longest corrective hold at the end of a primitive (s).
 const CORRECT_S: f64 = 0.5;
+/// Largest lift of the operator's own way between two key poses above the planner's (m).
+pub const WAY_LIFT_M: f64 = 0.015;
+/// Largest sideways bow of the operator's own way (m, horizontal, across the way).
+pub const WAY_SIDE_M: f64 = 0.01;
+/// Largest roll of the instrument about its own axis on the way (rad).
+pub const WAY_ROLL_RAD: f64 = 0.26;
+/// Shortest planned stretch between key poses on which the operator takes its own way (m of
+/// tip path): short moves (onto a grasp, a jaw closing) are made as planned.
+const WAY_MIN_LENGTH_M: f64 = 0.03;
+/// Closest the two instruments' tips come on a stretch the operator takes its own way on (m):
+/// where they work together (the handover, the knot's loops about the other jaw) the way is the
+/// plan's.
+const WAY_APART_M: f64 = 0.05;
 /// Draws per session before giving up.
 const MAX_ATTEMPTS: usize = 8;
 /// Plans drawn from the page's distribution per valid one before giving up (about 3 % of the
@@ -426,6 +449,34 @@ impl Hand {
     }
 }
 
+/// The operator's own way over one stretch of a primitive between two of the plan's key poses
+/// of an arm (see the module docs): the planned tip path bowed up and sideways and the
+/// instrument rolled about its axis, by `sin^2` of the progress through the stretch, so the
+/// key poses at its ends are met as planned and the way between them is the operator's.
+#[derive(Debug, Clone, Copy)]
+struct Way {
+    /// Planned time where the stretch starts (s).
+    from_s: f64,
+    /// Planned time where it ends (s).
+    to_s: f64,
+    /// The largest offset of the tip from the planned path (world frame, m).
+    offset_world: Vector3<f64>,
+    /// The largest roll about the tip's z axis (rad).
+    roll_rad: f64,
+}
+
+impl Way {
+    /// The offset (world, m) and roll (rad) at planned time `t` (zero outside the stretch).
+    fn at(&self, t: f64) -> Option<(Vector3<f64>, f64)> {
+        if !(t > self.from_s && t < self.to_s) {
+            return None;
+        }
+        let v = (t - self.from_s) / (self.to_s - self.from_s);
+        let bump = (std::f64::consts::PI * v).sin().powi(2);
+        Some((self.offset_world * bump, self.roll_rad * bump))
+    }
+}
+
 /// One session's state.
 struct Session {
     sim: SimCell,
@@ -471,57 +522,9 @@ fn session(
         Ok(p) => p,
         Err(why) => return Ok(Err(why)),
     };
-    let settings = MotionSettings::default();
-    let sim =
-        SimCell::new(&plan, SimParams::default()).map_err(|e| DemoError::Setup(e.to_string()))?;
-    let robot = sim.robot().clone();
-    let planner =
-        MotionPlanner::new(&plan, settings).map_err(|e| DemoError::Setup(e.to_string()))?;
-    let mut rec =
-        Recorder::create(path, RecorderOptions::default()).map_err(|e| rec_err(path, e))?;
-    let plan_json = serde_json::to_string(&plan).ok();
-    let mut info = recorder::info(&plan.cell.robot, "conventional", plan_json, "demo");
-    info.extra
-        .insert("generator".to_owned(), "suture demo generate".to_owned());
-    info.extra.insert("seed".to_owned(), seed.to_string());
-    let epoch_ns = 1_800_000_000_000_000_000u64.wrapping_add((seed % 1_000_000) * 1_000_000_000);
-    rec.write_info(&info, epoch_ns)
-        .map_err(|e| rec_err(path, e))?;
-    let world_from_base = Arm::ALL.map(|a| {
-        let iso = plan.cell.base(a).to_isometry();
-        (
-            iso.rotation.to_rotation_matrix().into_inner(),
-            iso.translation.vector,
-        )
-    });
-    let n_stitches = plan.stitches.len();
-    let cell = recorder::CellFrames::new(Arc::new(
-        crate::foxglove::CellModel::of_plan(&plan).map_err(|e| DemoError::Setup(e.to_string()))?,
-    ));
-    let mut s = Session {
-        sim,
-        joint_names: robot.joint_names().map(str::to_owned).collect(),
-        ws: [robot.workspace(), robot.workspace()],
-        robot,
-        planner,
-        settings,
-        rec,
-        path: path.to_owned(),
-        epoch_ns,
-        t_s: 0.0,
-        last_frame_s: f64::NEG_INFINITY,
-        frames: 0,
-        segments: 0,
-        assisted: 0,
-        ik: VelocityIk::conventional(),
-        world_from_base,
-        rng,
-        results: vec![StitchResult::default(); n_stitches],
-        image: None,
-        cell,
-        plan,
-    };
+    let mut s = Session::new(path, seed, plan, rng)?;
     s.record_frame(true)?;
+    let n_stitches = s.plan.stitches.len();
     for stitch in 0..n_stitches {
         for kind in PrimitiveKind::ALL {
             if let Err(why) = s.primitive(kind, stitch)? {
@@ -543,6 +546,62 @@ fn session(
 }
 
 impl Session {
+    /// A session of `plan` recording into `path` (its cell at home, nothing recorded yet).
+    fn new(path: &Path, seed: u64, plan: Plan, rng: SplitMix) -> Result<Self, DemoError> {
+        let settings = MotionSettings::default();
+        let sim = SimCell::new(&plan, SimParams::default())
+            .map_err(|e| DemoError::Setup(e.to_string()))?;
+        let robot = sim.robot().clone();
+        let planner =
+            MotionPlanner::new(&plan, settings).map_err(|e| DemoError::Setup(e.to_string()))?;
+        let mut rec =
+            Recorder::create(path, RecorderOptions::default()).map_err(|e| rec_err(path, e))?;
+        let plan_json = serde_json::to_string(&plan).ok();
+        let mut info = recorder::info(&plan.cell.robot, "conventional", plan_json, "demo");
+        info.extra
+            .insert("generator".to_owned(), "suture demo generate".to_owned());
+        info.extra.insert("seed".to_owned(), seed.to_string());
+        let epoch_ns =
+            1_800_000_000_000_000_000u64.wrapping_add((seed % 1_000_000) * 1_000_000_000);
+        rec.write_info(&info, epoch_ns)
+            .map_err(|e| rec_err(path, e))?;
+        let world_from_base = Arm::ALL.map(|a| {
+            let iso = plan.cell.base(a).to_isometry();
+            (
+                iso.rotation.to_rotation_matrix().into_inner(),
+                iso.translation.vector,
+            )
+        });
+        let n_stitches = plan.stitches.len();
+        let cell = recorder::CellFrames::new(Arc::new(
+            crate::foxglove::CellModel::of_plan(&plan)
+                .map_err(|e| DemoError::Setup(e.to_string()))?,
+        ));
+        Ok(Session {
+            sim,
+            joint_names: robot.joint_names().map(str::to_owned).collect(),
+            ws: [robot.workspace(), robot.workspace()],
+            robot,
+            planner,
+            settings,
+            rec,
+            path: path.to_owned(),
+            epoch_ns,
+            t_s: 0.0,
+            last_frame_s: f64::NEG_INFINITY,
+            frames: 0,
+            segments: 0,
+            assisted: 0,
+            ik: VelocityIk::conventional(),
+            world_from_base,
+            rng,
+            results: vec![StitchResult::default(); n_stitches],
+            image: None,
+            cell,
+            plan,
+        })
+    }
+
     fn now_ns(&self) -> u64 {
         self.epoch_ns + (self.t_s * 1e9) as u64
     }
@@ -670,7 +729,8 @@ impl Session {
         if kind == PrimitiveKind::LocalizeTip {
             self.image = Some(self.sim.image_tip());
         }
-        let result = self.drive(&traj)?;
+        let ways = self.ways(&traj, &motion, kind);
+        let result = self.drive(&traj, &ways)?;
         let result = result.and_then(|()| {
             let world = Some(self.sim.world().check);
             world_check(
@@ -694,8 +754,92 @@ impl Session {
         }
     }
 
+    /// The operator's own ways of each arm over a planned motion ([`Way`]): one per stretch
+    /// between consecutive key poses of the arm (and the motion's ends) that is at least
+    /// [`WAY_MIN_LENGTH_M`] long, keeps the instruments [`WAY_APART_M`] apart and lies outside
+    /// the spans where the task fixes the path ([`crate::supervisor::FIXED_PATHS`]: the needle
+    /// in the tissue, the knot's loops).
+    fn ways(
+        &mut self,
+        traj: &Trajectory,
+        motion: &suture_planner::MotionPlan,
+        kind: PrimitiveKind,
+    ) -> [Vec<Way>; ARMS] {
+        let n = traj.len();
+        let mut out: [Vec<Way>; ARMS] = [Vec::new(), Vec::new()];
+        if n < 2 {
+            return out;
+        }
+        // Both tips in the world at every sample.
+        let mut tips: [Vec<Vector3<f64>>; ARMS] = [Vec::with_capacity(n), Vec::with_capacity(n)];
+        for (a, tips) in tips.iter_mut().enumerate() {
+            let (r, p) = self.world_from_base[a];
+            for k in 0..n {
+                match self.robot.forward(traj.q_at(a, k), &mut self.ws[a]) {
+                    Ok(t) => tips.push(r * t.translation + p),
+                    Err(_) => return [Vec::new(), Vec::new()],
+                }
+            }
+        }
+        for (a, arm) in Arm::ALL.iter().enumerate() {
+            let index_of = |what: &str| {
+                motion
+                    .targets
+                    .iter()
+                    .find(|t| t.arm == *arm && t.what == what)
+                    .map(|t| t.index)
+            };
+            let fixed: Option<(usize, usize)> = crate::supervisor::FIXED_PATHS
+                .iter()
+                .filter(|f| f.0 == kind)
+                .find_map(|f| Some((index_of(f.1)?, index_of(f.2)?)));
+            let mut cuts: Vec<usize> = motion
+                .targets
+                .iter()
+                .filter(|t| t.arm == *arm && t.index < n)
+                .map(|t| t.index)
+                .chain([0, n - 1])
+                .collect();
+            cuts.sort_unstable();
+            cuts.dedup();
+            for w in cuts.windows(2) {
+                let (i0, i1) = (w[0], w[1]);
+                if fixed.is_some_and(|(f0, f1)| i0 < f1 && i1 > f0) {
+                    continue;
+                }
+                let length: f64 = (i0..i1).map(|k| (tips[a][k + 1] - tips[a][k]).norm()).sum();
+                let apart = (i0..=i1)
+                    .map(|k| (tips[a][k] - tips[1 - a][k]).norm())
+                    .fold(f64::INFINITY, f64::min);
+                if length < WAY_MIN_LENGTH_M || apart < WAY_APART_M {
+                    continue;
+                }
+                let chord = tips[a][i1] - tips[a][i0];
+                let side = Vector3::z()
+                    .cross(&chord)
+                    .try_normalize(1e-6)
+                    .unwrap_or_else(Vector3::x);
+                let mut u = || self.rng.uniform();
+                let lift = WAY_LIFT_M * (0.2 + 0.8 * u());
+                let sideways = WAY_SIDE_M * (2.0 * u() - 1.0);
+                let roll_rad = WAY_ROLL_RAD * (2.0 * u() - 1.0);
+                out[a].push(Way {
+                    from_s: traj.t_s[i0],
+                    to_s: traj.t_s[i1],
+                    offset_world: Vector3::z() * lift + side * sideways,
+                    roll_rad,
+                });
+            }
+        }
+        out
+    }
+
     /// Drives the planned motion through the hand and the teleop IK, then settles.
-    fn drive(&mut self, traj: &Trajectory) -> Result<Result<(), String>, DemoError> {
+    fn drive(
+        &mut self,
+        traj: &Trajectory,
+        ways: &[Vec<Way>; ARMS],
+    ) -> Result<Result<(), String>, DemoError> {
         let planned_s = traj.duration_s();
         let n = self.robot.dof();
         let hand = Hand::draw(
@@ -760,6 +904,14 @@ impl Session {
                         Ok(t) => *t,
                         Err(e) => return Ok(Err(e.to_string())),
                     };
+                    // The operator's own way between the key poses, in the arm's base frame.
+                    if let Some((offset, roll)) = ways[a].iter().find_map(|w| w.at(tau)) {
+                        let (r, _) = self.world_from_base[a];
+                        goal.translation += r.transpose() * offset;
+                        goal.rotation *=
+                            *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), roll)
+                                .matrix();
+                    }
                     goal.translation += hand.tremor(a, t_hand, u);
                     let twist = if done {
                         [0.0; 6]
@@ -768,17 +920,23 @@ impl Session {
                     };
                     goal_prev[a] = goal;
                     let mut q = q_cmd[a].clone();
+                    // Posture assist in the IK's nullspace: the redundant joints stay near
+                    // the planned ones without pulling the tip back onto the planned path.
                     let stepped = self
                         .ik
-                        .step(&self.robot, &mut self.ws[a], &mut q, &twist, &goal, DT_S)
+                        .step_posture(
+                            &self.robot,
+                            &mut self.ws[a],
+                            &mut q,
+                            &twist,
+                            &goal,
+                            DT_S,
+                            planned,
+                            POSTURE_GAIN / DT_S,
+                            ActiveSet::all(n),
+                        )
                         .is_ok();
                     if stepped {
-                        // Posture assist: the redundant joints stay near the planned ones
-                        // (the IK's pose correction takes back the small tip shift next
-                        // tick). A convex step between two in-limit vectors stays inside.
-                        for (x, r) in q.iter_mut().zip(planned) {
-                            *x += POSTURE_GAIN * (r - *x);
-                        }
                         for i in 0..n {
                             dq[i] = (q[i] - prev[i]) / DT_S;
                         }
@@ -923,6 +1081,80 @@ pub fn condition_json(plan: &Plan, stitch: usize, kind: Option<PrimitiveKind>) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The operator's own ways over the default plan's first stitch: the approach has one, each
+    /// way lifts the tip by 0.2-1x [`WAY_LIFT_M`] and bows it at most [`WAY_SIDE_M`] sideways,
+    /// and no way lies where the task fixes the path (the insert's descent and arc, the
+    /// pull-out's arc, the knot's loops) or where the two tips (forward kinematics of the plan
+    /// in the world, computed here) come closer than [`WAY_APART_M`].
+    #[test]
+    fn the_operator_takes_its_own_way_between_key_poses_but_not_where_the_path_is_fixed() {
+        let dir = std::env::temp_dir().join(format!("suture-way-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let plan = Plan::default_plan();
+        let mut s = Session::new(&dir.join("s.mcap"), 5, plan.clone(), SplitMix::new(5)).unwrap();
+        let mut planner = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let robot = s.robot.clone();
+        let mut ws = robot.workspace();
+        let mut state = s.arms_state();
+        let mut total = 0;
+        for kind in PrimitiveKind::ALL {
+            let m = planner.plan(kind, 0, &state).unwrap();
+            let traj = Trajectory::from_motion_plan(&m);
+            let ways = s.ways(&traj, &m, kind);
+            let fixed = crate::supervisor::FIXED_PATHS.iter().find(|f| f.0 == kind);
+            for (a, arm_ways) in ways.iter().enumerate() {
+                let base = plan.cell.base(Arm::ALL[a]).to_isometry();
+                let other = plan.cell.base(Arm::ALL[1 - a]).to_isometry();
+                for w in arm_ways {
+                    total += 1;
+                    let lift = w.offset_world.z;
+                    assert!(
+                        (0.2 * WAY_LIFT_M - 1e-12..=WAY_LIFT_M).contains(&lift),
+                        "{lift}"
+                    );
+                    assert!(w.offset_world.xy().norm() <= WAY_SIDE_M + 1e-12);
+                    assert!(w.roll_rad.abs() <= WAY_ROLL_RAD);
+                    for k in
+                        (0..traj.len()).filter(|&k| traj.t_s[k] > w.from_s && traj.t_s[k] < w.to_s)
+                    {
+                        let mut tip = |arm: usize, iso: &nalgebra::Isometry3<f64>| {
+                            iso * suture_planner::to_isometry(
+                                robot.forward(traj.q_at(arm, k), &mut ws).unwrap(),
+                            )
+                        };
+                        let gap = (tip(a, &base).translation.vector
+                            - tip(1 - a, &other).translation.vector)
+                            .norm();
+                        assert!(
+                            gap >= WAY_APART_M,
+                            "{kind:?} arm {a}: tips {gap} m apart on a way"
+                        );
+                        if let Some((_, from, to, _, _)) = fixed {
+                            let at = |what: &str| {
+                                m.targets
+                                    .iter()
+                                    .find(|t| t.arm == Arm::ALL[a] && t.what == what)
+                                    .map(|t| t.index)
+                            };
+                            if let (Some(f0), Some(f1)) = (at(from), at(to)) {
+                                assert!(
+                                    k <= f0 || k >= f1,
+                                    "{kind:?} arm {a}: a way inside {from}..{to}"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+            if kind == PrimitiveKind::Approach {
+                assert!(!ways[0].is_empty(), "the approach is made as planned");
+            }
+            state = MotionPlanner::end_state(&m);
+        }
+        assert!(total >= 2, "{total} ways over a whole stitch");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// The twist between two poses, integrated the way a teleop target is
     /// ([`Transform::integrate_twist`]), lands on the second pose.

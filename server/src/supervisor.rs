@@ -1540,7 +1540,7 @@ fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
 /// average of demonstrations that started the loops at different moments starts them during
 /// the descent (measured: learned knots wound the thread 1.00 of the plan's 2.00 turns, on
 /// every held-out plan); in the air, at the key poses' tolerance.
-const FIXED_PATHS: [(PrimitiveKind, &str, &str, f64, f64); 3] = [
+pub(crate) const FIXED_PATHS: [(PrimitiveKind, &str, &str, f64, f64); 3] = [
     (
         PrimitiveKind::Insert,
         "above_insertion",
