@@ -21,7 +21,11 @@ TORCH_VENV := $(SUTURE_CACHE)/venv-torch
 # the way fails pip's hash check, and a second download usually arrives whole.
 PIP_RETRY := scripts/retry.sh 3 10
 export SUTURE_TORCH_PYTHON := $(TORCH_VENV)/bin/python
-TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch,suture-tests/torch
+TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch,suture-tests/torch,suture-server/ros2
+# Python cyclonedds (its wheel bundles Eclipse Cyclone DDS) for the CRTK and --ros2 interop tests:
+# the fake CRTK arms and the ROS 2 listener in tests/python/ (skipped when unset).
+CYCLONEDDS_VENV := $(SUTURE_CACHE)/venv-cyclonedds
+export SUTURE_CYCLONEDDS_PYTHON := $(CYCLONEDDS_VENV)/bin/python
 # Python mcap/mcap-ros2-support/pyarrow/numpy for the recordings interop tests (skipped when unset).
 RECORDINGS_VENV := $(SUTURE_CACHE)/venv-recordings
 export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
@@ -37,7 +41,7 @@ LEROBOT_PIP := lerobot-dataset==$(LEROBOT_DATASET_VERSION) torchvision==$(TORCHV
 LEROBOT_STAMP := $(LEROBOT_VENV)/.complete-$(LEROBOT_DATASET_VERSION)-torch-$(LIBTORCH_VERSION)-mcap
 export SUTURE_LEROBOT_PYTHON := $(LEROBOT_VENV)/bin/python
 
-.PHONY: run models sim-eval test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv setup-lerobot-venv bench-lerobot
+.PHONY: run models sim-eval test build bench lint fmt setup-rust test-rust setup-libtorch setup-torch-venv setup-recordings-venv setup-lerobot-venv setup-cyclonedds-venv bench-lerobot bench-crtk
 
 ## run: build the release binary and the web UI, train the models if there are none yet
 ## (`models`, cached), then start the server with the simulated dual-arm cell and those models
@@ -61,17 +65,23 @@ sim-eval: models
 	scripts/sim-eval.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/sim-eval
 
 ## test: formatting, clippy -D warnings, and every test suite.
-test: setup-recordings-venv setup-lerobot-venv lint test-rust test-api-schema test-web
+test: setup-recordings-venv setup-lerobot-venv setup-cyclonedds-venv lint test-rust test-api-schema test-web
 	@echo "make test: all suites passed"
 
 ## build: the release `suture` binary with every feature.
 build: setup-rust setup-libtorch
-	$(CARGO) build --release -p suture-server --bin suture --features torch
+	$(CARGO) build --release -p suture-server --bin suture --features torch,ros2
 
 ## bench: criterion benchmarks (numbers print as ns per call).
 bench: setup-rust setup-libtorch setup-torch-venv
 	$(CARGO) bench -p suture-kinematics
 	$(CARGO) bench -p suture-lfd --features torch
+	$(CARGO) bench -p suture-control
+
+## bench-crtk: the control loop with --backend crtk against the Python fake CRTK arms on loopback
+## (server/bench/crtk.sh: loop jitter, servo_jp rate, measured_js -> servo_jp latency).
+bench-crtk: build setup-cyclonedds-venv
+	server/bench/crtk.sh "$${CARGO_TARGET_DIR:-target}/release/suture"
 
 ## lint: rustfmt check and clippy with warnings as errors.
 lint: setup-rust setup-libtorch
@@ -83,7 +93,7 @@ lint: setup-rust setup-libtorch
 fmt:
 	$(CARGO) fmt --all
 
-test-rust: setup-rust setup-libtorch setup-torch-venv setup-lerobot-venv
+test-rust: setup-rust setup-libtorch setup-torch-venv setup-lerobot-venv setup-cyclonedds-venv
 	# Two test threads: the server suites start a 1 kHz cell per test, and more of them than
 	# cores starves the control threads (see the closing note on timing-dependent failures).
 	RUST_TEST_THREADS=2 $(CARGO) test --workspace $(TORCH_FEATURES)
@@ -119,6 +129,13 @@ $(RECORDINGS_VENV)/.complete:
 	rm -rf "$(RECORDINGS_VENV)"
 	$(PYTHON) -m venv "$(RECORDINGS_VENV)"
 	$(PIP_RETRY) nice "$(RECORDINGS_VENV)/bin/python" -m pip install --quiet mcap mcap-ros2-support pyarrow numpy
+	touch "$@"
+
+setup-cyclonedds-venv: $(CYCLONEDDS_VENV)/.complete
+$(CYCLONEDDS_VENV)/.complete:
+	rm -rf "$(CYCLONEDDS_VENV)"
+	$(PYTHON) -m venv "$(CYCLONEDDS_VENV)"
+	$(PIP_RETRY) nice "$(CYCLONEDDS_VENV)/bin/python" -m pip install --quiet cyclonedds==11.0.1
 	touch "$@"
 
 setup-lerobot-venv: $(LEROBOT_STAMP)

@@ -166,6 +166,13 @@ fn same(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// Whether `req` carries the API token (for middleware outside [`app`], such as the CRTK
+/// backend's state commands).
+#[cfg_attr(not(feature = "ros2"), allow(dead_code))]
+pub(crate) fn authorized(st: &AppState, req: &Request) -> bool {
+    presented_token(req).is_some_and(|t| same(t.as_bytes(), st.token.as_bytes()))
+}
+
 fn presented_token(req: &Request) -> Option<&str> {
     if let Some(v) = req.headers().get(header::AUTHORIZATION)
         && let Ok(v) = v.to_str()

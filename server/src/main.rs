@@ -15,6 +15,10 @@ mod cli;
 mod demo;
 mod foxglove;
 mod recorder;
+#[cfg(feature = "ros2")]
+mod ros2_crtk;
+#[cfg(feature = "ros2")]
+mod ros2_graph;
 mod store;
 mod supervisor;
 #[cfg(test)]

@@ -42,6 +42,14 @@ pub enum BackendError {
         /// What was lost (an arm's name, a topic).
         what: &'static str,
     },
+    /// The robot reports a fault, or measures what it must not (a real arm: the driver's FAULT
+    /// state with its reason, joints outside the model's limits, an arm disabled under a
+    /// running motion). `what` is the whole sentence, built once outside the loop.
+    #[error("the robot reports a fault: {what}")]
+    Fault {
+        /// What the robot reported.
+        what: &'static str,
+    },
     /// The robot did not answer in time (no measurement, no state change).
     #[error("{what}: no answer from the robot within {waited_ms} ms")]
     Timeout {
@@ -53,11 +61,27 @@ pub enum BackendError {
 }
 
 impl BackendError {
-    /// Whether the error is the link to the robot ([`BackendError::Disconnected`],
-    /// [`BackendError::Timeout`]) rather than a refused input: the loop cannot follow a
-    /// trajectory on arms it cannot read or write.
+    /// Whether the error is the link to the robot or the robot itself
+    /// ([`BackendError::Disconnected`], [`BackendError::Timeout`], [`BackendError::Fault`])
+    /// rather than a refused input: the loop cannot follow a trajectory on arms it cannot read,
+    /// write or trust.
     pub fn is_link_fault(&self) -> bool {
-        matches!(self, Self::Disconnected { .. } | Self::Timeout { .. })
+        matches!(
+            self,
+            Self::Disconnected { .. } | Self::Timeout { .. } | Self::Fault { .. }
+        )
+    }
+
+    /// What the loop reports when this error abandons a trajectory: the robot's own words for a
+    /// link fault ([`FailReason::Robot`](crate::FailReason::Robot)), else
+    /// [`FailReason::Backend`](crate::FailReason::Backend).
+    pub fn fail_reason(&self) -> crate::FailReason {
+        match *self {
+            Self::Disconnected { what } | Self::Timeout { what, .. } | Self::Fault { what } => {
+                crate::FailReason::Robot { fault: what }
+            }
+            _ => crate::FailReason::Backend,
+        }
     }
 }
 
@@ -290,6 +314,20 @@ mod tests {
                 waited_ms: 50
             }
             .is_link_fault()
+        );
+        let fault = BackendError::Fault {
+            what: "primary arm /PSM1 reported FAULT",
+        };
+        assert!(fault.is_link_fault());
+        assert_eq!(
+            fault.fail_reason(),
+            crate::FailReason::Robot {
+                fault: "primary arm /PSM1 reported FAULT"
+            }
+        );
+        assert_eq!(
+            BackendError::NoSuchArm(2).fail_reason(),
+            crate::FailReason::Backend
         );
     }
 }

@@ -105,6 +105,12 @@ pub enum FailReason {
     Busy,
     /// The backend refused the target.
     Backend,
+    /// The robot faulted, went silent or was lost under the running trajectory (a real arm's
+    /// FAULT with its reason, a measurement watchdog, joints outside the limits).
+    Robot {
+        /// What the robot reported (a whole sentence, for `last_error`).
+        fault: &'static str,
+    },
 }
 
 /// What the loop reports (in order).
@@ -629,7 +635,7 @@ impl Loop {
         if let Err(e) = self.backend.read() {
             if e.is_link_fault() && self.exec.is_some() {
                 // Arms that cannot be read are not followed: the trajectory is abandoned.
-                self.fail(FailReason::Backend);
+                self.fail(e.fail_reason());
             } else {
                 self.shared.stats.inc_refused();
             }

@@ -51,7 +51,7 @@
 //! (32)-(33) blend with the reference each period, with `d` measured from the arm's current
 //! joints ([`suture_lfd::blend`]); the blended target passes the same checks. A backend whose
 //! link fails ([`BackendError::is_link_fault`]) abandons the running trajectory
-//! ([`FailReason::Backend`]).
+//! ([`FailReason::Robot`], with the robot's own words).
 //!
 //! Teleoperation: [`Command::Teleop`] streams checked joint targets (computed by the teleop
 //! session's IK outside the loop) for one arm. The loop checks them again (limits, velocity

@@ -89,6 +89,8 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<Value>, ApiError> 
         "progress": t.progress,
         "arms": arms,
         "world": t.world.as_ref().map(stream::world_json),
+        // Without a world (real arms) a primitive succeeds on the joint-settle check alone.
+        "success_checks": if t.world.is_some() { "world" } else { "joint_settle" },
     })))
 }
 

@@ -718,6 +718,8 @@ fn schemas() -> Value {
                 // The simulated world (needle, holder, tissue entry/exit, thread, imaging); null
                 // for a backend without one. Its fields are described in server/src/api/stream.rs.
                 "world": nullable(json!({"type": "object"})),
+                // `world`: the world's success predicates; `joint_settle`: no world (real arms).
+                "success_checks": enumeration(&["world", "joint_settle"]),
             })),
         ),
         (

@@ -46,9 +46,26 @@ pub struct Args {
     /// Model directory (learned trajectory models).
     #[arg(long, default_value = "models", value_name = "DIR")]
     pub models: PathBuf,
-    /// The robot the control loop drives: `sim`, the simulated cell (the only backend so far).
+    /// The robot the control loop drives: `sim`, the simulated cell; `crtk`, two arms that speak
+    /// CRTK over ROS 2 DDS (`--crtk`; needs the `ros2` feature, which `make build` turns on).
     #[arg(long, value_enum, default_value_t = Backend::Sim)]
     pub backend: Backend,
+    /// `--backend crtk`: the CRTK namespace of each arm.
+    #[arg(long, value_name = "primary=/NS1,secondary=/NS2")]
+    pub crtk: Option<String>,
+    /// The ROS 2 domain of `--backend crtk` and `--ros2` (default: env ROS_DOMAIN_ID, else 0).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(0..=232))]
+    pub ros_domain_id: Option<u16>,
+    /// `--backend crtk`: the rate of `servo_jp` (Hz; the loop's trajectory sampled at it).
+    #[arg(long, default_value_t = 500.0, value_name = "HZ")]
+    pub crtk_rate: f64,
+    /// `--backend crtk`: an arm whose `measured_js` is silent for longer faults the motion (ms).
+    #[arg(long, default_value_t = 50, value_name = "MS")]
+    pub crtk_watchdog_ms: u64,
+    /// Also publish the run on the ROS 2 graph (any backend): each arm's `measured_js` and
+    /// `measured_cp`, the task state and the primitive events under `/suture/...`.
+    #[arg(long)]
+    pub ros2: bool,
     /// Simulated time per real time (e.g. 50 runs the cell 50x faster than real time).
     #[arg(long, default_value_t = 1.0, value_name = "X")]
     pub sim_speed: f64,
@@ -86,6 +103,8 @@ pub enum Backend {
     /// The simulated dual-arm cell and its world (`suture-sim`).
     #[default]
     Sim,
+    /// Two CRTK arms over ROS 2 DDS (`suture-crtk`): no world, joint-settle success checks.
+    Crtk,
 }
 
 impl Backend {
@@ -93,6 +112,7 @@ impl Backend {
     pub fn as_str(self) -> &'static str {
         match self {
             Backend::Sim => "sim",
+            Backend::Crtk => "crtk",
         }
     }
 }
@@ -179,7 +199,20 @@ fn recover_open_recordings(store: &Store, dir: &Path) -> anyhow::Result<()> {
 ///
 /// # Errors
 /// Bad simulation parameters, an unusable data dir or database, or the OS refusing a thread.
+#[cfg(test)]
 pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
+    start_cell_on(opts, None)
+}
+
+/// Starts the cell, its control loop and the supervisor (inside a tokio runtime) on `robot` when given (real arms: no scene, and a plan must keep the running
+/// cell's layout, since such a backend cannot move its bases), else on the simulated cell.
+///
+/// # Errors
+/// Bad simulation parameters, an unusable data dir or database, or the OS refusing a thread.
+pub fn start_cell_on(
+    opts: CellOptions,
+    robot: Option<Box<dyn RobotBackend>>,
+) -> anyhow::Result<Running> {
     let CellOptions {
         plan,
         sim_speed,
@@ -207,13 +240,19 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         speed: sim_speed,
         ..SimParams::default()
     };
-    let sim = SimCell::new(&plan, params.clone()).context("building the simulated cell")?;
+    let real = robot.is_some();
+    let backend = match robot {
+        Some(b) => b,
+        None => {
+            Box::new(SimCell::new(&plan, params.clone()).context("building the simulated cell")?)
+        }
+    };
     let cfg = ControlConfig {
         rt_priority,
         ..ControlConfig::default()
     };
     let (handle, outputs, control_thread) =
-        suture_control::spawn(Box::new(sim), cfg).context("starting the control thread")?;
+        suture_control::spawn(backend, cfg).context("starting the control thread")?;
     // Every commanded target is checked against the cell's clearance.
     handle
         .send(Command::SetClearance(supervisor::clearance_for(&plan)))
@@ -255,9 +294,11 @@ pub fn start_cell(opts: CellOptions) -> anyhow::Result<Running> {
         tel_rx.clone(),
         ev_rx,
         supervisor::Deps {
-            cell_builder: Some(supervisor::CellBuilder(Arc::new(move |plan: &Plan| {
-                SimCell::new(plan, params.clone()).map(|c| Box::new(c) as Box<dyn RobotBackend>)
-            }))),
+            cell_builder: (!real).then(|| {
+                supervisor::CellBuilder(Arc::new(move |plan: &Plan| {
+                    SimCell::new(plan, params.clone()).map(|c| Box::new(c) as Box<dyn RobotBackend>)
+                }))
+            }),
             store: store.clone(),
             recorder: recorder.clone(),
             registry: registry.clone(),
@@ -343,8 +384,11 @@ pub fn resolve_token(flag: Option<String>, data_dir: &Path) -> anyhow::Result<St
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new(
+                    "info,rustdds=warn,ros2_client::distributions=error",
+                )
+            }),
         )
         .with_writer(std::io::stderr)
         .try_init();
@@ -377,23 +421,29 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
     };
     let addr = listener.local_addr().context("reading the bound address")?;
     let web_dir = args.web_dir.is_dir().then(|| args.web_dir.clone());
+    let plan = Plan::default_plan();
+    let mut ros = tokio::task::block_in_place(|| RosSide::start(&args, &plan))?;
     let running = tokio::task::block_in_place(|| {
-        start_cell(CellOptions {
-            plan: Plan::default_plan(),
-            sim_speed: args.sim_speed,
-            token: token.clone(),
-            data_dir: args.data_dir.clone(),
-            models: args.models.clone(),
-            web_dir,
-            rt_priority: args.rt_priority.unwrap_or(if args.sim_speed <= 1.0 {
-                DEFAULT_RT_PRIORITY
-            } else {
-                0
-            }),
-            blend_k: args.blend_k,
-            lfd: args.lfd,
-        })
+        start_cell_on(
+            CellOptions {
+                plan,
+                sim_speed: args.sim_speed,
+                token: token.clone(),
+                data_dir: args.data_dir.clone(),
+                models: args.models.clone(),
+                web_dir,
+                rt_priority: args.rt_priority.unwrap_or(if args.sim_speed <= 1.0 {
+                    DEFAULT_RT_PRIORITY
+                } else {
+                    0
+                }),
+                blend_k: args.blend_k,
+                lfd: args.lfd,
+            },
+            ros.take_backend(),
+        )
     })?;
+    let ros = ros.attach(&running.state)?;
     {
         let mut out = std::io::stdout().lock();
         writeln!(out, "suture: UI at http://{addr}/?token={token}")?;
@@ -424,9 +474,10 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
         None => None,
     };
     tracing::info!(%addr, "serving");
+    let router = ros.layer(app(running.state.clone()));
     axum::serve(
         listener,
-        app(running.state.clone()).into_make_service_with_connect_info::<std::net::SocketAddr>(),
+        router.into_make_service_with_connect_info::<std::net::SocketAddr>(),
     )
     .with_graceful_shutdown(shutdown_signal())
     .await
@@ -438,7 +489,43 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
     tokio::task::spawn_blocking(move || running.shutdown())
         .await
         .context("stopping the control loop")?;
+    ros.shutdown();
     Ok(())
+}
+
+/// The ROS 2 side of `serve` (`--backend crtk`, `--ros2`), or its refusal in a binary built
+/// without the `ros2` feature.
+#[cfg(feature = "ros2")]
+type RosSide = crate::ros2_crtk::RosSide;
+
+#[cfg(not(feature = "ros2"))]
+#[derive(Debug)]
+struct RosSide;
+
+#[cfg(not(feature = "ros2"))]
+impl RosSide {
+    fn start(args: &Args, _plan: &Plan) -> anyhow::Result<Self> {
+        if args.backend == Backend::Crtk || args.ros2 || args.crtk.is_some() {
+            bail!(
+                "--backend crtk, --crtk and --ros2 need the binary's `ros2` feature (`make build` turns it on; cargo build --features suture-server/ros2)"
+            );
+        }
+        Ok(Self)
+    }
+
+    fn take_backend(&mut self) -> Option<Box<dyn RobotBackend>> {
+        None
+    }
+
+    fn attach(self, _state: &AppState) -> anyhow::Result<Self> {
+        Ok(self)
+    }
+
+    fn layer(&self, router: axum::Router) -> axum::Router {
+        router
+    }
+
+    fn shutdown(self) {}
 }
 
 async fn shutdown_signal() {

@@ -73,6 +73,11 @@ impl Server {
             .env_remove("SUTURE_TOKEN")
             .env("RUST_LOG", "warn")
             .stderr(Stdio::inherit());
+        Self::from_command(cmd)
+    }
+
+    /// A server started by `cmd` (a whole `suture serve ...` command line).
+    pub fn from_command(cmd: Command) -> Self {
         let s = suture_tests::spawn_server(cmd).unwrap();
         Self {
             child: s.child,

@@ -256,7 +256,12 @@ export class MonitorPage implements Page {
     clear(this.worldBox);
     const w = t.world;
     if (!w) {
-      this.worldBox.append(h("dt", {}, "world"), h("dd", {}, "– (the backend has no simulated world)"));
+      this.worldBox.append(
+        h("dt", {}, "world"),
+        h("dd", {}, "– (the backend has no simulated world)"),
+        h("dt", {}, "success checks"),
+        h("dd", { "data-testid": "success-checks" }, "joint settle only (no world to check)"),
+      );
       return;
     }
     const mm = (p: number[] | null) => (p ? p.map((v) => fmt(v * 1000, 1)).join(", ") + " mm" : "–");

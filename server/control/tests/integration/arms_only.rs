@@ -154,9 +154,12 @@ fn a_lost_link_abandons_the_running_trajectory() {
         events.extend(out.events.try_iter());
     }
     assert!(
+        // The robot's own words reach the task (`last_error`).
         events.contains(&LoopEvent::Failed {
             id: 2,
-            why: FailReason::Backend
+            why: FailReason::Robot {
+                fault: "measured_js"
+            }
         }),
         "{events:?}"
     );
