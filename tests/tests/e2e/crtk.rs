@@ -379,7 +379,7 @@ async fn the_server_run_is_on_the_ros2_graph() {
     .arg("--ros-domain-id")
     .arg(domain.to_string())
     .arg("--data-dir")
-    .arg(&dir)
+    .arg(&*dir)
     .arg("--models")
     .arg(dir.join("no-models"))
     .env_remove("SUTURE_TOKEN")
@@ -417,9 +417,25 @@ async fn the_server_run_is_on_the_ros2_graph() {
     assert!(kinds.iter().any(|k| k == "loop"), "{summary}");
 }
 
-fn tempfile_dir(name: &str) -> PathBuf {
+/// A fresh scratch directory, removed when dropped.
+struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn tempfile_dir(name: &str) -> Scratch {
     let d = std::env::temp_dir().join(format!("suture-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    Scratch(d)
 }
