@@ -9,8 +9,9 @@ export SUTURE_CACHE
 PYTHON ?= python3
 
 # libtorch for the `torch` feature (SPEC §9): taken from PyPI's torch wheel, trimmed to what tch
-# links, cached at a stable path (torch-sys rebuilds when LIBTORCH changes). Binaries find it
-# through an rpath that build.rs scripts add from LIBTORCH, so no LD_LIBRARY_PATH is needed.
+# links, cached at a stable path (torch-sys rebuilds when LIBTORCH changes). Only the TorchScript
+# plugin (lfd/torch: a shared library that `suture` opens on its first TorchScript model) links
+# it, through an rpath that its build.rs adds from LIBTORCH, so no LD_LIBRARY_PATH is needed.
 LIBTORCH_VERSION := 2.13.0
 LIBTORCH_DIR := $(SUTURE_CACHE)/libtorch-$(LIBTORCH_VERSION)
 LIBTORCH_PIP := torch==$(LIBTORCH_VERSION) nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
@@ -21,7 +22,10 @@ TORCH_VENV := $(SUTURE_CACHE)/venv-torch
 # the way fails pip's hash check, and a second download usually arrives whole.
 PIP_RETRY := scripts/retry.sh 3 10
 export SUTURE_TORCH_PYTHON := $(TORCH_VENV)/bin/python
-TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch,suture-tests/torch
+TORCH_FEATURES := --features suture-server/torch,suture-lfd/torch,suture-tests/torch,suture-torch/torch
+# The `suture` binary and, beside it, the TorchScript plugin it opens (`--lib`: `--bin` alone
+# would filter the plugin's library out).
+SUTURE_BIN_BUILD := -p suture-server --bin suture -p suture-torch --lib --features suture-server/torch,suture-torch/torch
 # Python mcap/mcap-ros2-support/pyarrow/numpy for the recordings interop tests (skipped when unset).
 RECORDINGS_VENV := $(SUTURE_CACHE)/venv-recordings
 export SUTURE_RECORDINGS_PYTHON := $(RECORDINGS_VENV)/bin/python
@@ -64,13 +68,14 @@ sim-eval: models
 test: setup-recordings-venv setup-lerobot-venv lint test-rust test-api-schema test-web
 	@echo "make test: all suites passed"
 
-## build: the release `suture` binary with every feature.
+## build: the release `suture` binary with every feature, and the TorchScript plugin beside it.
 build: setup-rust setup-libtorch
-	$(CARGO) build --release -p suture-server --bin suture --features torch
+	$(CARGO) build --release $(SUTURE_BIN_BUILD)
 
 ## bench: criterion benchmarks (numbers print as ns per call).
 bench: setup-rust setup-libtorch setup-torch-venv
 	$(CARGO) bench -p suture-kinematics
+	$(CARGO) build --release -p suture-torch --features suture-torch/torch
 	$(CARGO) bench -p suture-lfd --features torch
 
 ## lint: rustfmt check and clippy with warnings as errors.
@@ -78,7 +83,7 @@ lint: setup-rust setup-libtorch
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets $(TORCH_FEATURES) -- -D warnings
 	# The crates with a `torch` feature must also be clean without it (plain `cargo build`).
-	$(CARGO) clippy -p suture-lfd -p suture-server --all-targets -- -D warnings
+	$(CARGO) clippy -p suture-lfd -p suture-server -p suture-torch --all-targets -- -D warnings
 
 fmt:
 	$(CARGO) fmt --all
@@ -148,7 +153,7 @@ SCHEMATHESIS_STAMP := $(SCHEMATHESIS_VENV)/.complete-$(SCHEMATHESIS_VERSION)
 ## test-api-schema: schemathesis against `suture serve` (no 5xx, documented statuses, every body
 ## matching its schema); ST_MAX_EXAMPLES and ST_SEED tune it.
 test-api-schema: setup-rust setup-libtorch setup-schemathesis-venv
-	nice $(CARGO) build -p suture-server --bin suture $(TORCH_FEATURES)
+	nice $(CARGO) build $(SUTURE_BIN_BUILD)
 	SUTURE_BIN="$${CARGO_TARGET_DIR:-$(CURDIR)/target}/debug/suture" \
 	SCHEMATHESIS="$(SCHEMATHESIS_VENV)/bin/st" server/tests/schemathesis.sh
 
@@ -183,6 +188,6 @@ web/dist/index.html: $(WEB_STAMP) $(WEB_SRC)
 
 ## test-web: vitest unit tests, then the browser test against the debug server binary.
 test-web: setup-web web-build setup-rust setup-libtorch
-	nice $(CARGO) build -p suture-server --bin suture $(TORCH_FEATURES)
+	nice $(CARGO) build $(SUTURE_BIN_BUILD)
 	cd web && $(NPM) test
 	cd web && SUTURE_BIN="$${CARGO_TARGET_DIR:-$(CURDIR)/target}/debug/suture" CHROMIUM=$(CHROMIUM) node tests/e2e.mjs

@@ -83,10 +83,10 @@ fn torch_benches(c: &mut Criterion, tmp: &tempfile::TempDir, data: &Dataset, con
     };
     suture_lfd::torch::train_cnmp(data, &config, &dir, |_| {}).expect("train");
     let model = suture_lfd::load_model(&dir).expect("load");
-    let threads = tch::get_num_threads();
-    tch::set_num_threads(1);
+    let threads = suture_lfd::torch::num_threads().expect("plugin");
+    suture_lfd::torch::set_num_threads(1).expect("plugin");
     bench_model(c, "torchscript_cnmp_1thread", model.as_ref(), cond);
-    tch::set_num_threads(threads);
+    suture_lfd::torch::set_num_threads(threads).expect("plugin");
     bench_model(
         c,
         &format!("torchscript_cnmp_{threads}threads"),
@@ -101,7 +101,7 @@ fn torch_benches(c: &mut Criterion, tmp: &tempfile::TempDir, data: &Dataset, con
     };
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/train_cnmp.py");
     for n in [1, threads] {
-        tch::set_num_threads(n);
+        suture_lfd::torch::set_num_threads(n).expect("plugin");
         let t = suture_lfd::uniform_times(4000);
         let mut ws = model.workspace();
         let mut q = vec![0.0; 4000 * model.manifest().dof];
@@ -136,5 +136,5 @@ fn torch_benches(c: &mut Criterion, tmp: &tempfile::TempDir, data: &Dataset, con
             String::from_utf8_lossy(&out.stdout).trim()
         );
     }
-    tch::set_num_threads(threads);
+    suture_lfd::torch::set_num_threads(threads).expect("plugin");
 }

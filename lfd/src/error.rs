@@ -45,10 +45,17 @@ pub enum Error {
         /// The `.pt` file.
         path: PathBuf,
     },
-    /// libtorch reported an error (load, forward, save, training).
+    /// The TorchScript plugin (`suture-torch`, which links libtorch) could not be opened.
     #[cfg(feature = "torch")]
-    #[error("libtorch: {0}")]
-    Torch(#[from] tch::TchError),
+    #[error("TorchScript plugin: {0}")]
+    TorchPlugin(#[from] crate::torch::PluginError),
+    /// libtorch reported an error while training (the plugin's message).
+    #[cfg(feature = "torch")]
+    #[error("CNMP training: {message}")]
+    Torch {
+        /// What libtorch or the trainer said.
+        message: String,
+    },
     /// A slice argument has the wrong length.
     #[error("{what}: expected length {expected}, got {actual}")]
     WrongLength {

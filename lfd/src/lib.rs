@@ -9,8 +9,9 @@
 //! - `torchscript` (cargo feature `torch`): a TorchScript module with
 //!   `forward(c: f32[B, C], t: f32[B, T, 1]) -> f32[B, T, D]` or `[B, T, 2D]` (mean then log-std),
 //!   in normalised units; trained in Python (`lfd/python/train_cnmp.py`) or by `suture train
-//!   --method cnmp` (a CNMP in tch). Without the feature, loading one fails with
-//!   [`Error::TorchNotCompiled`].
+//!   --method cnmp` (a CNMP in tch). libtorch is linked only by the `suture-torch` plugin,
+//!   opened on the first TorchScript load ([`torch_abi`]). Without the feature, loading one
+//!   fails with [`Error::TorchNotCompiled`].
 //! - [`ProMp`]: contextual ProMP, native.
 //! - [`Dmp`]: goal-conditioned DMP, native.
 //!
@@ -54,6 +55,7 @@ pub mod task;
 mod testutil;
 #[cfg(feature = "torch")]
 pub mod torch;
+pub mod torch_abi;
 pub mod train;
 
 pub use dataset::{Dataset, Demo, unit_for};

@@ -1,61 +1,331 @@
-//! TorchScript models through tch (feature `torch`) and CNMP training.
+//! TorchScript models and CNMP training (feature `torch`), through the `suture-torch` plugin.
 //!
 //! [`TorchScriptModel`] runs any module meeting the contract
-//! `forward(c: f32[B, C], t: f32[B, T, 1]) -> f32[B, T, D] | f32[B, T, 2D]` on the CPU.
+//! `forward(c: f32[B, C], t: f32[B, T, 1]) -> f32[B, T, D] | f32[B, T, 2D]` on the CPU;
+//! [`train_cnmp`] trains a conditional neural movement primitive (Seker et al., RSS 2019; the
+//! network is described in the plugin's crate docs, `lfd/torch/src/lib.rs`) and exports it as
+//! TorchScript.
 //!
-//! [`train_cnmp`] trains a conditional neural movement primitive (Seker et al., RSS 2019): an
-//! encoder maps observations `(c, t_obs, q_obs, m)` to latents that are averaged, and a decoder
-//! maps `(latent, t)` to a mean and a standard deviation, trained by Gaussian negative
-//! log-likelihood with Adam. Every observation set holds the condition-only observation
-//! `(c, 0, 0, m = 0)`; half of the batches add 1-3 joint observations `(c, t_i, q_i, m = 1)`
-//! from the same demonstration. The exported TorchScript `forward(c, t)` encodes the
-//! condition-only observation, which is what the contract feeds. Time enters as
-//! `[t, sin(k pi t), cos(k pi t)]`, k = 1..4. Training is deterministic for a given `--seed` (one
-//! libtorch thread, our own sampler).
+//! No binary links libtorch: its libraries cost every process that links them about half a
+//! second and 100 MB at start-up, paid by `suture --version` as much as by a server with models.
+//! The first call here opens the plugin, a shared library that links tch, with `dlopen` and
+//! keeps it for the process; everything crosses the versioned C table of [`crate::torch_abi`].
+//! The plugin is found at `$SUTURE_TORCH_PLUGIN` if set, else beside the running executable (or
+//! in `deps/` below it, or one folder up: where `cargo test` builds it and runs its test
+//! binaries); `make build`, `cargo build -p suture-torch --features suture-torch/torch` and a
+//! `cargo test --workspace` with that feature build it there.
+// The plugin is opened and called through raw pointers (the C table's contract in
+// `crate::torch_abi`); this module and the plugin are the only FFI in the workspace.
+#![allow(unsafe_code)]
 
-use std::path::Path;
-
-use tch::nn::{self, Module, OptimizerConfig};
-use tch::{CModule, Device, Kind, Tensor};
+use std::ffi::c_void;
+use std::path::{Path, PathBuf};
+use std::ptr::NonNull;
+use std::sync::OnceLock;
 
 use crate::model::{Workspace, check_args, denormalize, next_model_id};
-use crate::synth::SplitMix;
+use crate::torch_abi::{self as abi, Api, ErrorBuf, Shape, Status};
 use crate::{Backend, Dataset, Error, Manifest, OutputKind, Result, TrajectoryModel};
+
+/// Why the TorchScript plugin could not be opened.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PluginError {
+    /// No plugin file at any of the places looked at.
+    #[error(
+        "no TorchScript plugin at {} (build it with `make build`, or \
+         `cargo build -p suture-torch --features suture-torch/torch`, or set SUTURE_TORCH_PLUGIN)",
+        .searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    )]
+    NotFound {
+        /// The paths tried, in order.
+        searched: Vec<PathBuf>,
+    },
+    /// `dlopen` failed (libtorch missing, wrong architecture...).
+    #[error("{path}: cannot open it: {reason}")]
+    Open {
+        /// The plugin file.
+        path: PathBuf,
+        /// The loader's message.
+        reason: String,
+    },
+    /// The file has no entry point: it was built without its `torch` feature.
+    #[error("{path}: no entry point; it was built without `--features suture-torch/torch`")]
+    NoEntry {
+        /// The plugin file.
+        path: PathBuf,
+    },
+    /// The plugin speaks another version of the C table.
+    #[error("{path}: ABI version {found}, this build needs {expected}; rebuild both together")]
+    Version {
+        /// The plugin file.
+        path: PathBuf,
+        /// Its version.
+        found: u32,
+        /// [`abi::ABI_VERSION`].
+        expected: u32,
+    },
+}
+
+/// The opened plugin: the library (kept loaded for the process) and its static table.
+#[derive(Debug)]
+struct Plugin {
+    _lib: libloading::Library,
+    api: &'static Api,
+}
+
+/// The one plugin per process: `dlopen` is process-wide, so this is the one piece of global
+/// state in the crate, set once on first use and never changed.
+static PLUGIN: OnceLock<std::result::Result<Plugin, PluginError>> = OnceLock::new();
+
+fn plugin() -> Result<&'static Api> {
+    match PLUGIN.get_or_init(open_plugin) {
+        Ok(p) => Ok(p.api),
+        Err(e) => Err(Error::TorchPlugin(e.clone())),
+    }
+}
+
+/// Where the plugin may be: `$SUTURE_TORCH_PLUGIN` alone when set, else beside the executable,
+/// in its `deps/` folder (where `cargo test` builds it) and one folder up (test binaries run
+/// from `deps/`).
+fn candidates() -> Vec<PathBuf> {
+    if let Some(p) = std::env::var_os("SUTURE_TORCH_PLUGIN") {
+        return vec![PathBuf::from(p)];
+    }
+    let file = format!(
+        "{}{}{}",
+        std::env::consts::DLL_PREFIX,
+        abi::PLUGIN_STEM,
+        std::env::consts::DLL_SUFFIX
+    );
+    // No executable path (very unusual): the loader's own search path still applies.
+    let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(Path::to_path_buf))
+    else {
+        return vec![PathBuf::from(file)];
+    };
+    let mut paths = vec![dir.join(&file), dir.join("deps").join(&file)];
+    if let Some(up) = dir.parent() {
+        paths.push(up.join(&file));
+    }
+    paths
+}
+
+/// The newest of the candidates that exist (`cargo build` and `cargo test` each refresh one of
+/// them, so the older may be stale).
+fn newest(paths: &[PathBuf]) -> Option<PathBuf> {
+    paths
+        .iter()
+        .filter_map(|p| {
+            let modified = std::fs::metadata(p).ok()?.modified().ok()?;
+            p.is_file().then(|| (modified, p.clone()))
+        })
+        .max_by_key(|(modified, _)| *modified)
+        .map(|(_, p)| p)
+}
+
+fn open_plugin() -> std::result::Result<Plugin, PluginError> {
+    let searched = candidates();
+    let Some(path) = newest(&searched) else {
+        return Err(PluginError::NotFound { searched });
+    };
+    // SAFETY: opening runs the plugin's initialisers, which are libtorch's and tch's own; the
+    // file is the one this workspace builds (its ABI version is checked before any call).
+    let lib = unsafe { libloading::Library::new(&path) }.map_err(|e| PluginError::Open {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    // SAFETY: the symbol has type `EntryFn` by the ABI's contract.
+    let entry = unsafe { lib.get::<abi::EntryFn>(abi::ENTRY_SYMBOL) }
+        .map_err(|_| PluginError::NoEntry { path: path.clone() })?;
+    // SAFETY: the entry point takes nothing and returns a pointer to a static table.
+    let api = unsafe { entry() };
+    // SAFETY: the table is static in the plugin, which stays loaded as long as `lib` (kept in
+    // `PLUGIN` for the process); `abi_version` is the first field in every version.
+    let Some(api) = (unsafe { api.as_ref() }) else {
+        return Err(PluginError::NoEntry { path });
+    };
+    if api.abi_version != abi::ABI_VERSION {
+        return Err(PluginError::Version {
+            path,
+            found: api.abi_version,
+            expected: abi::ABI_VERSION,
+        });
+    }
+    Ok(Plugin { _lib: lib, api })
+}
+
+/// A caller-owned error message buffer for one plugin call.
+struct Message {
+    buf: Vec<u8>,
+    raw: ErrorBuf,
+}
+
+impl Message {
+    fn new() -> Self {
+        let mut buf = vec![0u8; 4096];
+        let raw = ErrorBuf {
+            ptr: buf.as_mut_ptr(),
+            cap: buf.len(),
+            len: 0,
+        };
+        Message { buf, raw }
+    }
+
+    fn text(&self) -> String {
+        let n = self.raw.len.min(self.buf.len());
+        String::from_utf8_lossy(&self.buf[..n]).into_owned()
+    }
+}
+
+/// libtorch's intra-op thread count.
+///
+/// # Errors
+/// [`Error::TorchPlugin`] when the plugin cannot be opened.
+pub fn num_threads() -> Result<i32> {
+    let api = plugin()?;
+    // SAFETY: no arguments.
+    Ok(unsafe { (api.num_threads)() })
+}
+
+/// Sets libtorch's intra-op thread count (for every model of the process).
+///
+/// # Errors
+/// [`Error::TorchPlugin`] when the plugin cannot be opened.
+pub fn set_num_threads(n: i32) -> Result<()> {
+    let api = plugin()?;
+    // SAFETY: no pointers.
+    unsafe { (api.set_num_threads)(n) };
+    Ok(())
+}
+
+/// A loaded module, owned; freed through the plugin.
+#[derive(Debug)]
+struct Module {
+    api: &'static Api,
+    handle: NonNull<c_void>,
+}
+
+// SAFETY: the handle is a libtorch `CModule`, which is Send and Sync (tch asserts both), and the
+// ABI promises `forward` may run on one handle from several threads.
+unsafe impl Send for Module {}
+// SAFETY: as above.
+unsafe impl Sync for Module {}
+
+impl Drop for Module {
+    fn drop(&mut self) {
+        // SAFETY: the handle came from `load` and is freed only here.
+        unsafe { (self.api.free)(self.handle.as_ptr()) }
+    }
+}
 
 /// A TorchScript model on the CPU.
 #[derive(Debug)]
 pub struct TorchScriptModel {
     manifest: Manifest,
-    module: CModule,
-    path: std::path::PathBuf,
+    module: Module,
+    path: PathBuf,
     id: u64,
 }
 
 impl TorchScriptModel {
-    /// Loads `dir/<manifest.file>` with libtorch.
+    /// Loads `dir/<manifest.file>` with libtorch (opening the plugin on first use).
     ///
     /// # Errors
-    /// [`Error::Model`] when libtorch cannot load it, [`Error::Manifest`] for another backend.
+    /// [`Error::Model`] when libtorch cannot load it, [`Error::Manifest`] for another backend,
+    /// [`Error::TorchPlugin`] when the plugin cannot be opened.
     pub fn load(dir: &Path, manifest: Manifest) -> Result<Self> {
         manifest.validate()?;
         if manifest.backend != Backend::Torchscript {
             return Err(Error::Manifest("backend is not torchscript".into()));
         }
         let path = dir.join(&manifest.file);
-        let mut module = CModule::load_on_device(&path, Device::Cpu).map_err(|e| Error::Model {
+        let api = plugin()?;
+        let text = path.to_str().ok_or_else(|| Error::Model {
             path: path.clone(),
-            reason: format!("libtorch could not load it: {e}"),
+            reason: "the path is not UTF-8".into(),
         })?;
-        module.f_set_eval().map_err(|e| Error::Model {
-            path: path.clone(),
-            reason: format!("libtorch: {e}"),
-        })?;
+        let mut msg = Message::new();
+        let mut handle = std::ptr::null_mut();
+        // SAFETY: `text` has `len` bytes; `handle` and `msg.raw` are writable for the call.
+        let status = unsafe { (api.load)(text.as_ptr(), text.len(), &mut handle, &mut msg.raw) };
+        let handle = match (status, NonNull::new(handle)) {
+            (Status::Ok, Some(h)) => h,
+            _ => {
+                return Err(Error::Model {
+                    path,
+                    reason: msg.text(),
+                });
+            }
+        };
         Ok(TorchScriptModel {
             manifest,
-            module,
+            module: Module { api, handle },
             path,
             id: next_model_id(),
         })
+    }
+
+    fn width(&self) -> usize {
+        match self.manifest.output {
+            OutputKind::Mean => self.manifest.dof,
+            OutputKind::MeanLogstd => 2 * self.manifest.dof,
+        }
+    }
+
+    /// Runs `forward` on `c` (`batch x C`) and `t` (`batch x steps`) into `out`
+    /// (`batch x steps x K`), checking the output's shape.
+    fn run(&self, c: &[f32], t: &[f32], batch: usize, out: &mut [f32]) -> Result<()> {
+        let cn = self.manifest.conditions();
+        let steps = t.len() / batch.max(1);
+        let k = self.width();
+        if c.len() != batch * cn {
+            return Err(Error::WrongLength {
+                what: "condition batch",
+                expected: batch * cn,
+                actual: c.len(),
+            });
+        }
+        if out.len() != batch * steps * k || t.len() != batch * steps {
+            return Err(Error::WrongLength {
+                what: "forward output",
+                expected: batch * steps * k,
+                actual: out.len(),
+            });
+        }
+        let args = abi::ForwardArgs {
+            c: c.as_ptr(),
+            t: t.as_ptr(),
+            batch,
+            conditions: cn,
+            steps,
+            k,
+            out: out.as_mut_ptr(),
+        };
+        let mut shape = Shape::default();
+        let mut msg = Message::new();
+        // SAFETY: the pointers in `args` have the lengths checked above; `shape` and `msg.raw`
+        // are writable; the handle is live while `self` is.
+        let status = unsafe {
+            (self.module.api.forward)(self.module.handle.as_ptr(), &args, &mut shape, &mut msg.raw)
+        };
+        match status {
+            Status::Ok => Ok(()),
+            Status::BadShape => Err(Error::Model {
+                path: self.path.clone(),
+                reason: format!(
+                    "forward returned shape {:?}, the manifest ({:?}, dof {}) needs [{batch}, {steps}, {k}]",
+                    shape.dims(),
+                    self.manifest.output,
+                    self.manifest.dof,
+                ),
+            }),
+            Status::Error => Err(Error::Model {
+                path: self.path.clone(),
+                reason: msg.text(),
+            }),
+        }
     }
 
     /// Runs `forward` on raw normalised inputs: `c` is `B x C`, `t` is `B x T` (row-major);
@@ -64,39 +334,10 @@ impl TorchScriptModel {
     /// # Errors
     /// [`Error::Model`] for a forward failure or an output shape other than `[B, T, D|2D]`.
     pub fn forward_raw(&self, c: &[f32], t: &[f32], batch: usize) -> Result<(Vec<f32>, usize)> {
-        let cn = self.manifest.conditions();
-        let steps = t.len() / batch.max(1);
-        let ct = Tensor::f_from_slice(c)?.f_view([batch as i64, cn as i64])?;
-        let tt = Tensor::f_from_slice(t)?.f_view([batch as i64, steps as i64, 1])?;
-        let out = self.run(&ct, &tt, batch, steps)?;
-        let k = out.size().last().copied().unwrap_or(0) as usize;
-        let mut buf = vec![0f32; batch * steps * k];
-        out.f_copy_data(&mut buf, batch * steps * k)?;
-        Ok((buf, k))
-    }
-
-    fn run(&self, c: &Tensor, t: &Tensor, batch: usize, steps: usize) -> Result<Tensor> {
-        let out = tch::no_grad(|| self.module.forward_ts(&[c, t])).map_err(|e| Error::Model {
-            path: self.path.clone(),
-            reason: format!("forward(c, t) failed: {e}"),
-        })?;
-        let d = self.manifest.dof;
-        let k = match self.manifest.output {
-            OutputKind::Mean => d,
-            OutputKind::MeanLogstd => 2 * d,
-        };
-        let size = out.size();
-        if size != [batch as i64, steps as i64, k as i64] {
-            return Err(Error::Model {
-                path: self.path.clone(),
-                reason: format!(
-                    "forward returned shape {size:?}, the manifest ({:?}, dof {d}) needs [{batch}, {steps}, {k}]",
-                    self.manifest.output
-                ),
-            });
-        }
-        let out = out.f_to_kind(Kind::Float)?.f_contiguous()?;
-        Ok(out)
+        let k = self.width();
+        let mut out = vec![0f32; t.len() * k];
+        self.run(c, t, batch, &mut out)?;
+        Ok((out, k))
     }
 }
 
@@ -124,18 +365,17 @@ impl TrajectoryModel for TorchScriptModel {
         let cn = self.manifest.conditions();
         let d = self.manifest.dof;
         let steps = t.len();
+        let k = self.width();
         self.manifest.normalize_condition(condition, &mut ws.c);
+        // One f32 buffer: the condition, then the times, then the output.
         ws.f32_buf.clear();
         ws.f32_buf.extend(ws.c.iter().map(|&x| x as f32));
-        let ct = Tensor::f_from_slice(&ws.f32_buf)?.f_view([1, cn as i64])?;
-        ws.f32_buf.clear();
         ws.f32_buf.extend(t.iter().map(|&x| x as f32));
-        let tt = Tensor::f_from_slice(&ws.f32_buf)?.f_view([1, steps as i64, 1])?;
-        let out = self.run(&ct, &tt, 1, steps)?;
-        let k = out.size()[2] as usize;
-        ws.f32_buf.resize(steps * k, 0.0);
-        out.f_copy_data(&mut ws.f32_buf, steps * k)?;
-        for (row, o) in q.chunks_exact_mut(d).zip(ws.f32_buf.chunks_exact(k)) {
+        ws.f32_buf.resize(cn + steps + steps * k, 0.0);
+        let (input, out) = ws.f32_buf.split_at_mut(cn + steps);
+        let (c32, t32) = input.split_at(cn);
+        self.run(c32, t32, 1, out)?;
+        for (row, o) in q.chunks_exact_mut(d).zip(out.chunks_exact(k)) {
             for (x, y) in row.iter_mut().zip(o) {
                 *x = f64::from(*y);
             }
@@ -143,7 +383,7 @@ impl TrajectoryModel for TorchScriptModel {
         let std = match std {
             Some(s) => {
                 if k == 2 * d {
-                    for (row, o) in s.chunks_exact_mut(d).zip(ws.f32_buf.chunks_exact(k)) {
+                    for (row, o) in s.chunks_exact_mut(d).zip(out.chunks_exact(k)) {
                         for (x, y) in row.iter_mut().zip(&o[d..]) {
                             *x = f64::from(*y).exp();
                         }
@@ -160,142 +400,14 @@ impl TrajectoryModel for TorchScriptModel {
     }
 }
 
-/// CNMP training options.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CnmpConfig {
-    /// Hidden width of the encoder (and of the latent).
-    pub hidden: i64,
-    /// Hidden width of the decoder (runs once per time step: it sets the generation time).
-    pub decoder_hidden: i64,
-    /// Adam iterations.
-    pub iterations: usize,
-    /// Demonstrations per batch.
-    pub batch: usize,
-    /// Target times per demonstration per batch.
-    pub targets: usize,
-    /// Learning rate (decayed by 10x over training, cosine).
-    pub lr: f64,
-    /// Seed of parameter initialisation and sampling.
-    pub seed: u64,
-    /// Standard deviation of Gaussian noise added to the normalised condition of every training
-    /// sample: a smoothness prior over the condition, so a few dozen demonstrations generalise
-    /// to conditions between them instead of being memorised (0 turns it off).
-    pub condition_noise: f64,
-    /// Decoupled weight decay of AdamW.
-    pub weight_decay: f64,
-}
-
-impl Default for CnmpConfig {
-    fn default() -> Self {
-        CnmpConfig {
-            hidden: 128,
-            decoder_hidden: 64,
-            iterations: 6000,
-            batch: 16,
-            targets: 64,
-            lr: 2e-3,
-            seed: 0,
-            condition_noise: 0.0,
-            weight_decay: 1e-4,
-        }
-    }
-}
-
-const FREQS: i64 = 4;
-
-fn time_features(t: &Tensor) -> Tensor {
-    // t: [..., 1] -> [..., 1 + 2 FREQS]
-    let k = Tensor::arange_start(1, FREQS + 1, (Kind::Float, Device::Cpu)) * std::f64::consts::PI;
-    let a = t * k;
-    Tensor::cat(&[t.shallow_clone(), a.sin(), a.cos()], -1)
-}
-
-#[derive(Debug)]
-struct Cnmp {
-    enc_c: nn::Linear,
-    enc_obs: nn::Linear,
-    enc: nn::Sequential,
-    dec_r: nn::Linear,
-    dec_t: nn::Linear,
-    dec: nn::Sequential,
-    dof: i64,
-}
-
-impl Cnmp {
-    fn new(p: &nn::Path, c: i64, d: i64, h: i64, hd: i64) -> Self {
-        let nobias = nn::LinearConfig {
-            bias: false,
-            ..Default::default()
-        };
-        let tf = 1 + 2 * FREQS;
-        Cnmp {
-            enc_c: nn::linear(p / "enc_c", c, h, Default::default()),
-            enc_obs: nn::linear(p / "enc_obs", tf + d + 1, h, nobias),
-            enc: nn::seq()
-                .add_fn(|x| x.relu())
-                .add(nn::linear(p / "enc1", h, h, Default::default()))
-                .add_fn(|x| x.relu())
-                .add(nn::linear(p / "enc2", h, h, Default::default())),
-            dec_r: nn::linear(p / "dec_r", h, hd, Default::default()),
-            dec_t: nn::linear(p / "dec_t", tf, hd, nobias),
-            dec: nn::seq()
-                .add_fn(|x| x.relu())
-                .add(nn::linear(p / "dec1", hd, hd, Default::default()))
-                .add_fn(|x| x.relu())
-                .add(nn::linear(p / "dec2", hd, hd, Default::default()))
-                .add_fn(|x| x.relu())
-                .add(nn::linear(p / "dec3", hd, 2 * d, Default::default())),
-            dof: d,
-        }
-    }
-
-    /// Latent from the condition-only observation: `c` [B, C] -> [B, H].
-    fn latent_condition(&self, c: &Tensor) -> Tensor {
-        self.enc.forward(&self.enc_c.forward(c))
-    }
-
-    /// Latent from the condition plus joint observations `obs` [B, K, tf + D + 1].
-    fn latent_observed(&self, c: &Tensor, obs: &Tensor) -> Tensor {
-        let hc = self.enc_c.forward(c).unsqueeze(1); // [B, 1, H]
-        let ho = &hc + self.enc_obs.forward(obs); // [B, K, H]
-        let all = Tensor::cat(&[hc, ho], 1);
-        self.enc.forward(&all).mean_dim(1, false, Kind::Float)
-    }
-
-    /// Decoder: latent [B, H], t [B, T, 1] -> [B, T, 2D] (mean, log-std).
-    fn decode(&self, r: &Tensor, t: &Tensor) -> Tensor {
-        let h = self.dec_r.forward(r).unsqueeze(1) + self.dec_t.forward(&time_features(t));
-        let out = self.dec.forward(&h);
-        let mean = out.narrow(-1, 0, self.dof);
-        let raw = out.narrow(-1, self.dof, self.dof);
-        let std = raw.softplus() + 1e-4;
-        Tensor::cat(&[mean, std.log()], -1)
-    }
-
-    /// The contract's forward.
-    fn forward(&self, c: &Tensor, t: &Tensor) -> Tensor {
-        self.decode(&self.latent_condition(c), t)
-    }
-}
-
-/// Progress of CNMP training, reported every few iterations.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Progress {
-    /// Iteration reached.
-    pub iteration: usize,
-    /// Total iterations.
-    pub iterations: usize,
-    /// Mean NLL over the last reporting window.
-    pub loss: f64,
-    /// Mean absolute error of the mean, normalised units, same window.
-    pub mae: f64,
-}
+pub use crate::torch_abi::{CnmpConfig, Progress};
 
 /// Trains a CNMP on `data`, writes `model.pt` (TorchScript) and `model.json` into `dir`, and
 /// returns the manifest. `progress` is called every 100 iterations.
 ///
 /// # Errors
-/// [`Error::Dataset`] for too few demonstrations, [`Error::Torch`], [`Error::Io`].
+/// [`Error::Dataset`] for too few demonstrations, [`Error::Torch`], [`Error::TorchPlugin`],
+/// [`Error::Io`].
 pub fn train_cnmp(
     data: &Dataset,
     config: &CnmpConfig,
@@ -315,33 +427,15 @@ pub fn train_cnmp(
         "model.pt",
         "cnmp",
     );
-    let threads = tch::get_num_threads();
-    tch::set_num_threads(1);
-    let result = train_inner(data, config, dir, &manifest, &mut progress);
-    tch::set_num_threads(threads);
-    result?;
-    manifest.save(&dir.join("model.json"))?;
-    Ok(manifest)
-}
-
-fn train_inner(
-    data: &Dataset,
-    config: &CnmpConfig,
-    dir: &Path,
-    manifest: &Manifest,
-    progress: &mut dyn FnMut(&Progress),
-) -> Result<()> {
-    tch::manual_seed(config.seed as i64);
-    let mut rng = SplitMix::new(config.seed ^ 0x5EED_C0DE);
-    let (c_dim, d) = (data.conditions() as i64, data.dof as i64);
-    let norm = &manifest.normalization;
+    let api = plugin()?;
     // Flatten every frame: t [N], q [N, D] normalised; conditions [E, C] normalised.
+    let norm = &manifest.normalization;
     let mut t_all = Vec::new();
     let mut q_all = Vec::new();
     let mut c_all = Vec::new();
     let mut spans = Vec::new();
     for demo in &data.demos {
-        spans.push((t_all.len(), demo.len()));
+        spans.extend([t_all.len(), demo.len()]);
         t_all.extend(demo.t.iter().map(|&x| x as f32));
         for row in demo.q.chunks_exact(data.dof) {
             q_all.extend(
@@ -357,116 +451,60 @@ fn train_inner(
                 .map(|(x, (m, s))| ((x - m) / s) as f32),
         );
     }
-    let frames = t_all.len() as i64;
-    let t_all = Tensor::f_from_slice(&t_all)?.f_view([frames, 1])?;
-    let q_all = Tensor::f_from_slice(&q_all)?.f_view([frames, d])?;
-    let c_all = Tensor::f_from_slice(&c_all)?.f_view([data.demos.len() as i64, c_dim])?;
-
-    let mut vs = nn::VarStore::new(Device::Cpu);
-    let net = Cnmp::new(&vs.root(), c_dim, d, config.hidden, config.decoder_hidden);
-    let mut opt = nn::AdamW {
-        wd: config.weight_decay,
-        ..Default::default()
+    let dir_text = dir.to_str().ok_or_else(|| Error::Model {
+        path: dir.to_owned(),
+        reason: "the path is not UTF-8".into(),
+    })?;
+    let conditions = data.conditions();
+    if q_all.len() != t_all.len() * data.dof || c_all.len() != data.demos.len() * conditions {
+        return Err(Error::Dataset(
+            "demonstrations disagree with the dataset's sizes".into(),
+        ));
     }
-    .build(&vs, config.lr)?;
-    let (b, nt) = (config.batch, config.targets);
-    let (mut acc_loss, mut acc_mae, mut acc_n) = (0.0, 0.0, 0usize);
-    for it in 0..config.iterations {
-        let frac = it as f64 / config.iterations.max(1) as f64;
-        opt.set_lr(config.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos())));
-        // Sample episodes, target frames and (maybe) observation frames.
-        let n_obs = if rng.uniform() < 0.5 {
-            0
-        } else {
-            1 + (rng.uniform() * 3.0) as usize
-        };
-        let mut eps = Vec::with_capacity(b);
-        let mut tgt = Vec::with_capacity(b * nt);
-        let mut obs = Vec::with_capacity(b * n_obs);
-        for _ in 0..b {
-            let e = ((rng.uniform() * spans.len() as f64) as usize).min(spans.len() - 1);
-            let (start, len) = spans[e];
-            eps.push(e as i64);
-            for _ in 0..nt {
-                tgt.push((start + ((rng.uniform() * len as f64) as usize).min(len - 1)) as i64);
-            }
-            for _ in 0..n_obs {
-                obs.push((start + ((rng.uniform() * len as f64) as usize).min(len - 1)) as i64);
-            }
-        }
-        let mut c = c_all.index_select(0, &Tensor::from_slice(&eps));
-        if config.condition_noise > 0.0 {
-            // Box-Muller from our own sampler keeps training deterministic under the seed.
-            let noise: Vec<f32> = (0..b * c_dim as usize)
-                .map(|_| {
-                    let (u1, u2) = (rng.uniform().max(1e-12), rng.uniform());
-                    ((-2.0 * u1.ln()).sqrt()
-                        * (2.0 * std::f64::consts::PI * u2).cos()
-                        * config.condition_noise) as f32
-                })
-                .collect();
-            c += Tensor::from_slice(&noise).view([b as i64, c_dim]);
-        }
-        let tgt = Tensor::from_slice(&tgt);
-        let t_t = t_all.index_select(0, &tgt).view([b as i64, nt as i64, 1]);
-        let q_t = q_all.index_select(0, &tgt).view([b as i64, nt as i64, d]);
-        let r = if n_obs == 0 {
-            net.latent_condition(&c)
-        } else {
-            let oi = Tensor::from_slice(&obs);
-            let t_o = t_all.index_select(0, &oi).view([b as i64, n_obs as i64, 1]);
-            let q_o = q_all.index_select(0, &oi).view([b as i64, n_obs as i64, d]);
-            let m = Tensor::ones([b as i64, n_obs as i64, 1], (Kind::Float, Device::Cpu));
-            let o = Tensor::cat(&[time_features(&t_o), q_o, m], -1);
-            net.latent_observed(&c, &o)
-        };
-        let out = net.decode(&r, &t_t);
-        let mean = out.narrow(-1, 0, d);
-        let logstd = out.narrow(-1, d, d);
-        let z = (&q_t - &mean) * (-&logstd).exp();
-        let nll = (&z * &z * 0.5 + &logstd).mean(Kind::Float);
-        opt.backward_step_clip_norm(&nll, 10.0);
-        acc_loss += nll.double_value(&[]);
-        acc_mae += (&q_t - &mean).abs().mean(Kind::Float).double_value(&[]);
-        acc_n += 1;
-        if (it + 1) % 100 == 0 || it + 1 == config.iterations {
-            progress(&Progress {
-                iteration: it + 1,
-                iterations: config.iterations,
-                loss: acc_loss / acc_n as f64,
-                mae: acc_mae / acc_n as f64,
-            });
-            (acc_loss, acc_mae, acc_n) = (0.0, 0.0, 0);
-        }
-    }
-    // Tracing records parameters as constants, which must not require grad.
-    vs.freeze();
-    export(&net, c_dim, dir)
-}
-
-fn export(net: &Cnmp, c_dim: i64, dir: &Path) -> Result<()> {
-    let _guard = tch::no_grad_guard();
-    let c0 = Tensor::zeros([2, c_dim], (Kind::Float, Device::Cpu));
-    let t0 = Tensor::linspace(0.0, 1.0, 10, (Kind::Float, Device::Cpu)).view([2, 5, 1]);
-    let mut closure = |inputs: &[Tensor]| vec![net.forward(&inputs[0], &inputs[1])];
-    let module = CModule::create_by_tracing("SutureCnmp", "forward", &[c0, t0], &mut closure)?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let path = dir.join("model.pt");
-    module.save(&path)?;
-    // The traced graph must not have baked in the tracing shapes: check another B and T.
-    let c1 = Tensor::randn([3, c_dim], (Kind::Float, Device::Cpu));
-    let t1 = Tensor::rand([3, 17, 1], (Kind::Float, Device::Cpu));
-    let direct = net.forward(&c1, &t1);
-    let loaded = CModule::load(&path)?;
-    let traced = loaded.forward_ts(&[&c1, &t1])?;
-    let diff = (direct - traced).abs().max().double_value(&[]);
-    if diff.is_nan() || diff > 1e-5 {
-        return Err(Error::Model {
-            path,
-            reason: format!("traced module differs from the network by {diff} on new shapes"),
+    let raw = abi::TrainData {
+        t: t_all.as_ptr(),
+        q: q_all.as_ptr(),
+        c: c_all.as_ptr(),
+        spans: spans.as_ptr(),
+        frames: t_all.len(),
+        dof: data.dof,
+        demos: data.demos.len(),
+        conditions,
+        dir: dir_text.as_ptr(),
+        dir_len: dir_text.len(),
+    };
+    let mut callback: &mut dyn FnMut(&Progress) = &mut progress;
+    let mut msg = Message::new();
+    // SAFETY: every pointer in `raw` has the length its sizes give (checked above) and outlives
+    // the call; `ctx` points to `callback`, alive for the call and only used by `on_progress`.
+    let status = unsafe {
+        (api.train_cnmp)(
+            config,
+            &raw,
+            on_progress,
+            (&mut callback as *mut &mut dyn FnMut(&Progress)).cast(),
+            &mut msg.raw,
+        )
+    };
+    if status != Status::Ok {
+        return Err(Error::Torch {
+            message: msg.text(),
         });
     }
-    Ok(())
+    manifest.save(&dir.join("model.json"))?;
+    Ok(manifest)
+}
+
+/// The progress trampoline: `ctx` is `train_cnmp`'s `&mut &mut dyn FnMut`.
+unsafe extern "C" fn on_progress(ctx: *mut c_void, progress: *const Progress) {
+    // SAFETY: `train_cnmp` passes a live `&mut &mut dyn FnMut(&Progress)` as `ctx` and a valid
+    // progress pointer; the plugin calls this on the calling thread, during the call.
+    unsafe {
+        let f = &mut *ctx.cast::<&mut dyn FnMut(&Progress)>();
+        if let Some(p) = progress.as_ref() {
+            f(p);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -521,28 +559,32 @@ mod tests {
     #[test]
     fn wrong_output_shape_is_a_clear_error() {
         let (tmp, data) = data();
-        // A module returning [B, T, 1] for a 10-DOF manifest.
-        let c0 = Tensor::zeros([1, 4], (Kind::Float, Device::Cpu));
-        let t0 = Tensor::zeros([1, 3, 1], (Kind::Float, Device::Cpu));
-        let mut f = |x: &[Tensor]| vec![&x[1] * 2.0];
-        let m = CModule::create_by_tracing("Bad", "forward", &[c0, t0], &mut f).unwrap();
+        // A CNMP returns [B, T, 2D]; a manifest saying `mean` needs [B, T, D].
         let dir = tmp.path().join("bad");
-        std::fs::create_dir_all(&dir).unwrap();
-        m.save(dir.join("model.pt")).unwrap();
-        crate::train::manifest_for(
-            &data,
-            Backend::Torchscript,
-            OutputKind::Mean,
-            "model.pt",
-            "t",
-        )
-        .save(&dir.join("model.json"))
-        .unwrap();
+        let config = CnmpConfig {
+            iterations: 2,
+            hidden: 8,
+            decoder_hidden: 8,
+            ..Default::default()
+        };
+        let mut manifest = train_cnmp(&data, &config, &dir, |_| {}).unwrap();
+        manifest.output = OutputKind::Mean;
+        manifest.save(&dir.join("model.json")).unwrap();
         let e = crate::load_validated(&dir, None).unwrap_err().to_string();
-        assert!(e.contains("forward returned shape [1, 64, 1]"), "{e}");
+        assert!(e.contains("forward returned shape [1, 64, 20]"), "{e}");
         // Garbage file.
         std::fs::write(dir.join("model.pt"), b"nope").unwrap();
         let e = crate::load_validated(&dir, None).unwrap_err().to_string();
         assert!(e.contains("libtorch could not load it"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_plugin_names_where_it_looked() {
+        let e = PluginError::NotFound {
+            searched: vec![PathBuf::from("/a/libsuture_torch.so")],
+        };
+        let text = Error::TorchPlugin(e).to_string();
+        assert!(text.contains("/a/libsuture_torch.so"), "{text}");
+        assert!(text.contains("make build"), "{text}");
     }
 }

@@ -24,7 +24,7 @@ pub fn suture_bin() -> PathBuf {
         .unwrap();
     assert!(
         bin.is_file(),
-        "{} is missing: run this through `cargo test --workspace --features suture-server/torch,suture-lfd/torch,suture-tests/torch` (make test), or set SUTURE_BIN",
+        "{} is missing: run this through `cargo test --workspace --features suture-server/torch,suture-lfd/torch,suture-tests/torch,suture-torch/torch` (make test), or set SUTURE_BIN",
         bin.display()
     );
     bin

@@ -1,5 +1,6 @@
-//! With the `torch` feature, embed an rpath to libtorch (`$LIBTORCH/lib`) so binaries and tests
-//! run without LD_LIBRARY_PATH (SPEC §9; the Makefile sets LIBTORCH to its cached copy).
+//! With the `torch` feature, embed an rpath to libtorch (`$LIBTORCH/lib`) in the plugin, so it
+//! opens without LD_LIBRARY_PATH (SPEC §9; the Makefile sets LIBTORCH to its cached copy). The
+//! plugin is the only file that links libtorch.
 
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
