@@ -47,7 +47,7 @@ pub enum Error {
     },
     /// The TorchScript plugin (`suture-torch`, which links libtorch) could not be opened.
     #[cfg(feature = "torch")]
-    #[error("TorchScript plugin: {0}")]
+    #[error("TorchScript plugin")]
     TorchPlugin(#[from] crate::torch::PluginError),
     /// libtorch reported an error while training (the plugin's message).
     #[cfg(feature = "torch")]

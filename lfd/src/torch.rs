@@ -583,8 +583,13 @@ mod tests {
         let e = PluginError::NotFound {
             searched: vec![PathBuf::from("/a/libsuture_torch.so")],
         };
-        let text = Error::TorchPlugin(e).to_string();
+        let text = e.to_string();
         assert!(text.contains("/a/libsuture_torch.so"), "{text}");
         assert!(text.contains("make build"), "{text}");
+        // The crate's error names the plugin and carries the reason as its source, once.
+        let err = Error::TorchPlugin(e);
+        assert_eq!(err.to_string(), "TorchScript plugin");
+        let source = std::error::Error::source(&err).map(ToString::to_string);
+        assert_eq!(source.as_deref(), Some(text.as_str()));
     }
 }

@@ -2,7 +2,7 @@
 //! recording holds, stats against direct computation, the v3.0 file roll-over, the v2.1
 //! layout, and a hand-made v2.1 dataset in the older shape (variable-length lists, `names` as
 //! `{"motors": [...]}`) imported. LeRobot's own code checks the same files in
-//! `server/tests/lerobot_cli.rs`.
+//! `tests/tests/e2e/lerobot_cli.rs`.
 
 use std::path::Path;
 use std::sync::Arc;

@@ -123,7 +123,7 @@ fn python_decodes_every_message_we_write() {
 }
 
 /// (c) Parquet, NPZ and LeRobot v2.1 outputs load in pyarrow / numpy with the expected shapes
-/// (LeRobot's own loader checks v3.0 and v2.1 in `server/tests/lerobot_cli.rs`).
+/// (LeRobot's own loader checks v3.0 and v2.1 in `tests/tests/e2e/lerobot_cli.rs`).
 #[test]
 fn outputs_load_in_pyarrow_and_numpy() {
     let Some(python) = python() else { return };

@@ -1,6 +1,6 @@
 //! What the e2e tests share: the binary under test, running it, and a started server.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -8,27 +8,7 @@ use futures_util::StreamExt;
 use serde_json::Value;
 use tokio_tungstenite::tungstenite::Message;
 
-/// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
-/// test. `cargo test --workspace` (make test) builds it in the same invocation; a bare `cargo
-/// test -p suture-tests` does not, and would run whatever binary the last build left there.
-pub fn suture_bin() -> PathBuf {
-    if let Some(p) = std::env::var_os("SUTURE_BIN") {
-        return p.into();
-    }
-    let exe = std::env::current_exe().unwrap();
-    // target/<profile>/deps/e2e-<hash>
-    let bin = exe
-        .parent()
-        .and_then(Path::parent)
-        .map(|d| d.join("suture"))
-        .unwrap();
-    assert!(
-        bin.is_file(),
-        "{} is missing: run this through `cargo test --workspace --features suture-server/torch,suture-lfd/torch,suture-tests/torch,suture-torch/torch` (make test), or set SUTURE_BIN",
-        bin.display()
-    );
-    bin
-}
+pub use suture_tests::suture_bin;
 
 /// Runs `suture ARGS` and asserts it succeeded.
 pub fn run(args: &[&str]) -> Output {
@@ -55,6 +35,7 @@ pub struct Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
+        // Either fails only when the process already exited and was reaped: nothing to do.
         let _ = self.child.kill();
         let _ = self.child.wait();
     }

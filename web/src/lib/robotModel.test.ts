@@ -1,14 +1,14 @@
 // The browser's forward kinematics against the server's, on golden fixtures the Rust tests
-// check against the binary (server/tests/robot_model.rs; README in that folder): for every
+// check against the binary (tests/tests/e2e/robot_model.rs; README in that folder): for every
 // built-in robot, the served cell URDF, parsed and chained here, must put each arm's tip where
 // the plan's base pose times `suture kinematics fk` puts it.
 import { describe, expect, it } from "vitest";
 
-import fkText from "../../../server/tests/data/robot_model/fk.json?raw";
-import pandaText from "../../../server/tests/data/robot_model/panda.model.json?raw";
-import pandaWristText from "../../../server/tests/data/robot_model/panda-wrist.model.json?raw";
-import planText from "../../../server/tests/data/robot_model/plan_default.json?raw";
-import ur3WristText from "../../../server/tests/data/robot_model/ur3-wrist.model.json?raw";
+import fkText from "../../../tests/data/robot_model/fk.json?raw";
+import pandaText from "../../../tests/data/robot_model/panda.model.json?raw";
+import pandaWristText from "../../../tests/data/robot_model/panda-wrist.model.json?raw";
+import planText from "../../../tests/data/robot_model/plan_default.json?raw";
+import ur3WristText from "../../../tests/data/robot_model/ur3-wrist.model.json?raw";
 import { mul, poseToMat, type Mat4 } from "./kinematics";
 import { CellModel, chainTo, parseUrdf, type RobotModelJson } from "./robotModel";
 import type { ArmName, Plan } from "./types";

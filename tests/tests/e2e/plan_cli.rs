@@ -2,8 +2,7 @@
 //! exit codes of `validate` (0 valid, 1 invalid, 2 not a plan).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::suture;
+use suture_tests::suture;
 
 use serde_json::Value;
 

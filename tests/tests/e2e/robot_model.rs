@@ -1,5 +1,5 @@
 //! One robot model for every viewer: `GET /api/v1/robot/model` through the real binary, against
-//! golden fixtures that the web's vitest suite reads too (`server/tests/data/robot_model/`,
+//! golden fixtures that the web's vitest suite reads too (`tests/data/robot_model/`,
 //! README there): the default plan (`suture plan default`), forward kinematics of every built-in
 //! robot (`suture kinematics fk`) and the served model of each. The served URDF's chain to each
 //! arm's tip, loaded by `suture-kinematics` itself, must put the tip where the plan's base pose
@@ -8,8 +8,7 @@
 //! `UPDATE_EXPECT=1 cargo test -p suture-server --test robot_model` rewrites the fixtures.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::{ok, rows, suture};
+use suture_tests::{ok, rows, suture};
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -20,7 +19,7 @@ use suture_kinematics::{BUILTIN_ROBOTS, Robot};
 
 fn data(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/robot_model")
+        .join("data/robot_model")
         .join(name)
 }
 
@@ -100,7 +99,7 @@ fn golden_fk_of_every_builtin_robot() {
         robots.insert(name.to_owned(), json!({"dof": robot.dof(), "cases": cases}));
     }
     let text = serde_json::to_string_pretty(&json!({
-        "generator": "suture kinematics fk --robot R --q Q (server/tests/robot_model.rs)",
+        "generator": "suture kinematics fk --robot R --q Q (tests/tests/e2e/robot_model.rs)",
         "robots": robots,
     }))
     .unwrap();
@@ -123,7 +122,7 @@ impl Drop for Server {
 
 fn serve() -> Server {
     let dir = tempfile::tempdir().unwrap();
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_suture"));
+    let mut cmd = Command::new(suture_tests::suture_bin());
     cmd.args([
         "serve",
         "--addr",

@@ -1,4 +1,4 @@
-"""LeRobot's own code against suture's LeRobot export and import (server/tests/lerobot_cli.rs).
+"""LeRobot's own code against suture's LeRobot export and import (tests/tests/e2e/lerobot_cli.rs).
 
 Runs in the venv `make setup-lerobot-venv` builds (lerobot-dataset 0.4.4, torch 2.13,
 torchvision 0.28, mcap-ros2-support). Every check compares against something suture did not

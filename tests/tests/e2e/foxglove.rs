@@ -7,8 +7,7 @@
 //! a non-loopback `--foxglove-addr` is refused without `--foxglove-public`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::{ok, rows, suture};
+use suture_tests::{ok, rows, suture};
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
@@ -47,7 +46,7 @@ fn serve(extra: &[&str]) -> Server {
     } else {
         &["--foxglove-addr", "127.0.0.1:0"]
     };
-    let mut child = Command::new(env!("CARGO_BIN_EXE_suture"))
+    let mut child = Command::new(suture_tests::suture_bin())
         .args(["serve", "--addr", "127.0.0.1:0", "--rt-priority", "0"])
         .args(fox)
         .arg("--data-dir")
@@ -373,7 +372,7 @@ async fn subscribe_one(ws: &mut Ws, channels: &HashMap<String, Value>, topic: &s
 #[test]
 fn a_non_loopback_foxglove_addr_needs_foxglove_public() {
     let dir = tempfile::tempdir().unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_suture"))
+    let out = Command::new(suture_tests::suture_bin())
         .args(["serve", "--addr", "127.0.0.1:0", "--rt-priority", "0"])
         .args(["--foxglove-addr", "0.0.0.0:0", "--data-dir"])
         .arg(dir.path())
@@ -408,7 +407,7 @@ async fn foxglove_public_serves_beyond_loopback() {
 
 /// Every topic the shipped layout refers to: its message paths' topics and the 3D panel's.
 fn layout_topics() -> Vec<String> {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("layouts/foxglove-run.json");
+    let path = suture_tests::workspace_root().join("server/layouts/foxglove-run.json");
     let layout: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let mut topics = Vec::new();
     for panel in layout["configById"].as_object().unwrap().values() {
@@ -542,7 +541,7 @@ async fn recorded_runs_carry_tf_and_robot_description() {
     let Some(python) = recordings_python() else {
         return;
     };
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/read_tf.py");
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/read_tf.py");
     let out = Command::new(&python)
         .arg(&script)
         .arg(file.path())

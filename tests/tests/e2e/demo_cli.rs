@@ -4,8 +4,7 @@
 //! one episode per segment.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-use common::{ok, suture, tempdir};
+use suture_tests::{ok, suture, tempdir};
 
 use serde_json::Value;
 

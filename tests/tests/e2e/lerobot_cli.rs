@@ -9,8 +9,7 @@
 //! round trips through our own reader and the typed errors.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-use common::{ok, suture, tempdir};
+use suture_tests::{ok, suture, tempdir};
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -39,7 +38,7 @@ fn lerobot_python() -> Option<PathBuf> {
 }
 
 fn py(python: &Path, args: &[&str]) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/lerobot_interop.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/lerobot_interop.py");
     let out = Command::new(python)
         .arg(script)
         .args(args)

@@ -2,8 +2,7 @@
 //! values against published numbers, and clear errors (exit 2, one line, no panic).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::{rows, suture};
+use suture_tests::{rows, suture};
 
 use std::process::Output;
 

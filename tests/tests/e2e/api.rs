@@ -40,7 +40,7 @@ fn start(sim_speed: f64, extra: &[&str], env_token: Option<&str>) -> Server {
 }
 
 fn start_in(dir: &Path, sim_speed: f64, extra: &[&str], env_token: Option<&str>) -> Server {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_suture"));
+    let mut cmd = Command::new(suture_tests::suture_bin());
     cmd.args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
         .arg(dir)
         .arg("--models")
@@ -949,7 +949,7 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
     let out = tempfile::tempdir().unwrap();
     let mcap = out.path().join("demo.mcap");
     std::fs::write(&mcap, &bytes).unwrap();
-    let st = Command::new(env!("CARGO_BIN_EXE_suture"))
+    let st = Command::new(suture_tests::suture_bin())
         .arg("export")
         .arg(&mcap)
         .arg("--out")

@@ -3,8 +3,7 @@
 //! closed-form signal the test writes, not from the reader under test.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::{ok, suture, tempdir};
+use suture_tests::{ok, suture, tempdir};
 
 use std::path::Path;
 

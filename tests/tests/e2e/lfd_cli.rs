@@ -3,8 +3,7 @@
 //! conditions the model never saw, and the robot's joint limits from the kinematics crate.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::{numbers, ok, rows, suture, tempdir};
+use suture_tests::{numbers, ok, rows, suture, tempdir};
 
 use std::path::Path;
 use std::process::Output;

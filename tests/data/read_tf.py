@@ -1,6 +1,6 @@
 """Read a suture recording's /tf and /robot_description with Python mcap + mcap-ros2-support.
 
-The independent reader of server/tests/foxglove.rs (recorded_runs_carry_tf_and_robot_description):
+The independent reader of tests/tests/e2e/foxglove.rs (recorded_runs_carry_tf_and_robot_description):
     python read_tf.py RUN.mcap [EVERY]
 prints one JSON object per line:
     {"kind": "description", "urdf": ..., "count": N, "qos": "..."}  the /robot_description topic
