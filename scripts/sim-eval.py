@@ -30,7 +30,8 @@ PAIRS = [
     ("localize_tip", "primary"), ("pull_out", "secondary"), ("handover", "primary"),
     ("handover", "secondary"), ("knot", "primary"), ("knot", "secondary"),
 ]
-PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"]
+# The one list in Python (tests/tests/e2e/primitive_lists.rs checks it against the Rust one).
+PRIMITIVES = list(dict.fromkeys(p for p, _ in PAIRS))
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
 EXECUTING = re.compile(
     r"executing activity=Primitive \{ kind: (\w+), stitch: (\d+) \} "

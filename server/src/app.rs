@@ -314,7 +314,7 @@ mod tests {
             let a = &last["arms"][arm];
             assert!(a["mu"].as_f64().unwrap() > 0.0, "{a}");
             assert!(a["H"].as_f64().unwrap() >= 0.0, "{a}");
-            assert_eq!(a["force_cue"].as_array().unwrap().len(), 3, "{a}");
+            assert_eq!(a["force_cue_base"].as_array().unwrap().len(), 3, "{a}");
         }
         assert!(
             events

@@ -73,7 +73,7 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<Value>, ApiError> 
                 "wrench_sensor": s.wrench_sensor,
                 "mu": mu,
                 "H": h,
-                "force_cue": cue.force(),
+                "force_cue_base": cue.force(),
                 "ik_mode": teleop::IkMode::load(&st.ik_mode).as_str(),
             }),
         );

@@ -601,7 +601,7 @@ fn schemas() -> Value {
         "wrench_estimated": numbers(Some(6)), "wrench_sensor": numbers(Some(6)),
         "mu": num, "H": num,
         "ik_mode": enumeration(&["conventional", "manipulability-max", "adaptive"]),
-        "force_cue": nullable(numbers(Some(3))),
+        "force_cue_base": nullable(numbers(Some(3))),
     }));
     let snapshot = obj(json!({
         "period_nominal_us": num, "period_mean_us": num,

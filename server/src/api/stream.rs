@@ -3,7 +3,7 @@
 //! `{"type": "hello", "task": ...}`.
 //!
 //! A telemetry message carries per arm the joint state, tip pose, wrenches and `mu`, `H`,
-//! `force_cue` (computed by the telemetry bridge at stream rate, [`suture_control::ArmCues`];
+//! `force_cue_base` (in the arm's base axes, computed by the telemetry bridge at stream rate, [`suture_control::ArmCues`];
 //! `null` until the first computation), and the simulated `world` ([`world_json`]).
 
 use std::time::Duration;
@@ -43,7 +43,7 @@ pub fn telemetry_json(t: &Telemetry) -> Value {
                 "wrench_sensor": s.wrench_sensor,
                 "mu": finite(t.cues[a].mu),
                 "H": finite(t.cues[a].h),
-                "force_cue": t.cues[a].force_cue.iter().all(|v| v.is_finite()).then_some(t.cues[a].force_cue),
+                "force_cue_base": t.cues[a].force_cue.iter().all(|v| v.is_finite()).then_some(t.cues[a].force_cue),
                 "blend_w": finite(t.blend_w[a]),
             }),
         );

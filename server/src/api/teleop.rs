@@ -28,7 +28,7 @@
 //! stays, the reply's `ik_error` and `clearance.held` say why) unless it moves out of it; the
 //! force cue gains a push away from the other arm that grows linearly from 0 at
 //! [`CLEARANCE_CUE_RANGE_M`] outside the clearance to [`CLEARANCE_CUE_N`] at it (added to
-//! `force_cue`). Each `state` carries `clearance: {arms_m, environment_m, margin_m, held,
+//! `force_cue_world`, in world axes like `torque_cue_world`). Each `state` carries `clearance: {arms_m, environment_m, margin_m, held,
 //! cue_n}` (`held`: why the step was held, or null; `cue_n`: the clearance part of the cue).
 
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -653,8 +653,8 @@ impl Session {
             "q": a.q,
             "jaw": a.jaw,
             "target": {"position_m": v3(&tip_world_p), "quaternion_xyzw": quat},
-            "force_cue": force,
-            "torque_cue": torque,
+            "force_cue_world": force,
+            "torque_cue_world": torque,
             "cost": cost,
             "adaptive": adaptive_report,
             "ik_error": ik_error,

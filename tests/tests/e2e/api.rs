@@ -314,7 +314,13 @@ async fn default_plan_go_runs_every_stitch() {
     assert_eq!(w["thread"].as_array().unwrap().len(), 24, "{w}");
     for arm in ["primary", "secondary"] {
         assert!(robot["arms"][arm]["mu"].as_f64().unwrap() > 0.0, "{robot}");
-        assert_eq!(robot["arms"][arm]["force_cue"].as_array().unwrap().len(), 3);
+        assert_eq!(
+            robot["arms"][arm]["force_cue_base"]
+                .as_array()
+                .unwrap()
+                .len(),
+            3
+        );
     }
     let (_, diag) = srv.get("/diagnostics").await;
     eprintln!(
@@ -891,7 +897,7 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
         last["adaptive"]["active_joints"].as_array().unwrap().len(),
         6
     );
-    assert!(last["force_cue"].as_array().unwrap().len() == 3);
+    assert!(last["force_cue_world"].as_array().unwrap().len() == 3);
     assert!(last["cost"]["H"].as_f64().is_some(), "{last}");
     // The watchdog: no input for 200 ms holds the arm.
     let t0 = Instant::now();

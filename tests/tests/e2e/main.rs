@@ -10,6 +10,7 @@ mod lerobot_cli;
 mod lfd_cli;
 mod plan_cli;
 mod plan_truth;
+mod primitive_lists;
 mod recordings_cli;
 mod robot_model;
 mod snapshots;

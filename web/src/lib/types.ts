@@ -94,6 +94,13 @@ export const PHASES: Phase[] = [
   "done",
 ];
 
+/** The task's primitives in task order: the one list in TypeScript (`tests/tests/e2e/
+ * primitive_lists.rs` checks it against the Rust `suture_planner::PrimitiveKind::ALL`). */
+export const PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"] as const;
+
+/** One of [`PRIMITIVES`]. */
+export type PrimitiveKind = (typeof PRIMITIVES)[number];
+
 export type MetaState = "disabled" | "enabled" | "paused" | "fault";
 
 export type Activity =
@@ -152,7 +159,7 @@ export interface ArmFrame {
    * by the server at stream rate; `null` until the first computation. */
   mu?: number | null;
   H?: number | null;
-  force_cue?: number[] | null;
+  force_cue_base?: number[] | null;
   /** The blend weight w (33) of the learned motion the arm runs; null on the plan. */
   blend_w?: number | null;
   /** Optional: link frames a server may stream. */
@@ -202,7 +209,7 @@ export interface RobotView {
   sim_time_s: number;
   seq: number;
   braked: boolean;
-  arms: Record<ArmName, ArmFrame & { mu: number; H: number; force_cue: number[]; ik_mode: string }>;
+  arms: Record<ArmName, ArmFrame & { mu: number; H: number; force_cue_base: number[]; ik_mode: string }>;
   world?: WorldFrame | null;
 }
 

@@ -8,7 +8,7 @@ import { LivePlot } from "../lib/plots";
 import { bus, live, setTask } from "../lib/store";
 import { describeSources } from "../lib/sources";
 import { refreshTask } from "../lib/stream";
-import { ARMS, PHASES, type ArmName, type Plan, type RobotView, type ServerEvent, type TaskView, type Telemetry } from "../lib/types";
+import { ARMS, PHASES, PRIMITIVES, type ArmName, type Plan, type RobotView, type ServerEvent, type TaskView, type Telemetry } from "../lib/types";
 
 const JOINTS = ["j1", "j2", "j3", "j4", "j5", "j6", "j7", "roll", "pitch", "yaw"];
 
@@ -88,7 +88,7 @@ export class MonitorPage implements Page {
       actions.appendChild(b);
     }
     this.primitiveSelect = h("select", { "data-testid": "primitive-select", title: "A single primitive, for debugging" },
-      ...["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"].map((k) => h("option", { value: k }, k)));
+      ...PRIMITIVES.map((k) => h("option", { value: k }, k)));
     const primBtn = h("button", { class: "btn small", onclick: () => void this.primitive() }, "Run primitive");
     this.info = h("dl", { class: "info" });
     this.stitchStrip = h("div", { class: "stitch-strip", "data-testid": "stitch-strip" });
@@ -224,7 +224,7 @@ export class MonitorPage implements Page {
       const polled = this.robot?.arms[a];
       const streamed = live.connected ? live.telemetry?.arms[a] : undefined;
       const arm = { mu: streamed?.mu ?? polled?.mu, H: streamed?.H ?? polled?.H, ik_mode: polled?.ik_mode };
-      const cue = streamed?.force_cue ?? polled?.force_cue;
+      const cue = streamed?.force_cue_base ?? polled?.force_cue_base;
       const w = live.telemetry?.arms[a]?.wrench_estimated ?? polled?.wrench_estimated;
       const vec = cue && cue.length >= 3 ? cue : null;
       const mag = vec ? Math.hypot(vec[0]!, vec[1]!, vec[2]!) : null;

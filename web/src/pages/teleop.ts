@@ -10,17 +10,15 @@
 // Nothing is sent until "Teleoperate" is switched on. Then (server/src/api/teleop.rs) every 5 ms:
 // {"type":"input", arm, linear:[m/s], angular:[rad/s], clutch, wrist, jaw, marker?: {primitive,
 // event, stitch}}; on a mode change {"type":"mode", ik_mode}; when switched off {"type":"release"}.
-// The server holds the arm after 200 ms without input. Its `state` replies carry force_cue [N],
+// The server holds the arm after 200 ms without input. Its `state` replies carry force_cue_world [N],
 // cost {H, mu, ...}, adaptive {used, decided, active_joints}, ik_error; `held` and `error` too.
 
 import { ApiError, describe, get, post, routeExists } from "../lib/api";
 import { clear, fmt, h, type Page, toast } from "../lib/dom";
 import { bus, live } from "../lib/store";
-import type { Plan } from "../lib/types";
+import { PRIMITIVES, type ArmName, type Plan } from "../lib/types";
 import { wsUrl } from "../lib/stream";
-import type { ArmName } from "../lib/types";
 
-const PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"];
 const IK_MODES = [
   { value: "conventional", label: "conventional (16)-(19)" },
   { value: "manipulability-max", label: "manipulability max (28)" },
@@ -32,7 +30,8 @@ type Vec3 = [number, number, number];
 
 interface Feedback {
   type?: string;
-  force_cue?: number[];
+  /** In world axes (the stream's and `/robot`'s cue is in the arm's base axes). */
+  force_cue_world?: number[];
   cost?: { H?: number; mu?: number; joint_limits?: number; singularity?: number; error?: string } | null;
   adaptive?: { used?: string; decided?: string; active_joints?: number[]; goal_manipulability?: number } | null;
   ik_mode?: string;
@@ -532,7 +531,7 @@ export class TeleopPage implements Page {
 
   private renderFeedback(): void {
     const f = this.feedback;
-    const cue = Array.isArray(f.force_cue) ? f.force_cue : null;
+    const cue = Array.isArray(f.force_cue_world) ? f.force_cue_world : null;
     const mag = cue ? Math.hypot(cue[0] ?? 0, cue[1] ?? 0, cue[2] ?? 0) : 0;
     const k = mag > 1e-9 ? (Math.min(1, mag / 5) * 70) / mag : 0;
     this.els.cue.innerHTML = `<svg viewBox="-90 -90 180 180" width="180" height="180" aria-label="force cue, top view">
