@@ -503,6 +503,7 @@ mod tests {
         assert!(reg.status().is_empty());
         let (tx, rx) = std::sync::mpsc::channel();
         let handle = Registry::watch(&reg, Duration::from_millis(20), move |r| {
+            // The receiver lives to the end of the test; a send after it is harmless.
             let _ = tx.send(r.clone());
         })
         .unwrap();

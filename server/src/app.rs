@@ -369,6 +369,8 @@ mod tests {
         );
         tcp.write_all(head.as_bytes()).await.unwrap();
         let chunk = vec![b' '; BODY_LIMIT + 1];
+        // The server may answer 413 and close before the body is all sent: writes after that
+        // fail, and what was read back is checked below.
         let _ = tcp
             .write_all(format!("{:x}\r\n", chunk.len()).as_bytes())
             .await;

@@ -69,14 +69,14 @@ pub fn spawn_server(mut cmd: Command) -> Result<Spawned, SpawnError> {
         .spawn()
         .map_err(SpawnError::Start)?;
     let Some(stdout) = child.stdout.take() else {
-        kill(&mut child);
+        stop(&mut child);
         return Err(SpawnError::NoStdout);
     };
     let mut lines = BufReader::new(stdout).lines();
     let first = match lines.next() {
         Some(Ok(l)) => l,
         other => {
-            kill(&mut child);
+            stop(&mut child);
             return Err(SpawnError::NoFirstLine(format!("{other:?}")));
         }
     };
@@ -84,7 +84,7 @@ pub fn spawn_server(mut cmd: Command) -> Result<Spawned, SpawnError> {
         .name("suture-stdout".to_owned())
         .spawn(move || for _ in lines {})
     {
-        kill(&mut child);
+        stop(&mut child);
         return Err(SpawnError::Drain(e));
     }
     let url = first
@@ -98,15 +98,16 @@ pub fn spawn_server(mut cmd: Command) -> Result<Spawned, SpawnError> {
             token: token.to_owned(),
         }),
         None => {
-            kill(&mut child);
+            stop(&mut child);
             Err(SpawnError::NoUrl(first))
         }
     }
 }
 
-/// Kills and reaps a server that is being given up on. Both can only fail when the process has
-/// already exited and been reaped, which is the state wanted, so their errors are dropped.
-fn kill(child: &mut Child) {
+/// Kills and reaps a process (a server a test is done with or gives up on). Both can only fail
+/// when the process has already exited and been reaped, which is the state wanted, so their
+/// errors are dropped.
+pub fn stop(child: &mut Child) {
     let _ = child.kill();
     let _ = child.wait();
 }
@@ -199,9 +200,15 @@ pub fn rows(v: &serde_json::Value) -> Vec<Vec<f64>> {
 pub fn tempdir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("suture-cli-{tag}-{}", std::process::id()));
     // Absent on a first run: only a leftover of an earlier process with this pid is removed.
-    let _ = std::fs::remove_dir_all(&d);
+    remove_scratch(&d);
     if let Err(e) = std::fs::create_dir_all(&d) {
         panic!("{}: {e}", d.display());
     }
     d
+}
+
+/// Removes a test's scratch folder, best effort: a folder that is already gone, or that the
+/// OS' temp cleaner will take, is no test failure.
+pub fn remove_scratch(dir: &Path) {
+    let _ = std::fs::remove_dir_all(dir);
 }

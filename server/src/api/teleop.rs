@@ -314,6 +314,8 @@ impl Session {
         for (i, a) in self.arms.iter_mut().enumerate() {
             if a.engaged {
                 a.engaged = false;
+                // Refused only when the queue is full or the loop has ended: the loop's own
+                // 200 ms teleop watchdog then holds the arm without this release.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: i });
                 held.push(Arm::ALL[i].as_str());
             }
@@ -431,6 +433,7 @@ impl Session {
         if let Some(r) = self.refusal() {
             if self.arms[k].engaged {
                 self.arms[k].engaged = false;
+                // As in `release_all`: the loop's teleop watchdog holds the arm if this is refused.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: k });
             }
             return r;
@@ -598,6 +601,9 @@ impl Session {
             } else {
                 (other, a.q.clone())
             };
+            // Only the distances of this check are wanted (`last_margin_m`, `last_distances_m`
+            // below); whether it passed is read from the margin, and the step itself was
+            // checked before it was sent.
             let _ = c.check(Contact::Instruments, &p, &s2);
             let margin = c.last_margin_m();
             let [arms_m, env_m] = c.last_distances_m();

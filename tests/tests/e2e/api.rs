@@ -26,8 +26,7 @@ struct Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        suture_tests::stop(&mut self.child);
     }
 }
 

@@ -117,7 +117,7 @@ fn sessions_hold_every_primitive_reproducibly_and_export() {
     for p in suture_planner::PrimitiveKind::ALL.map(suture_planner::PrimitiveKind::as_str) {
         assert!(ex.join(format!("{p}.parquet")).is_file(), "{p}.parquet");
     }
-    let _ = std::fs::remove_dir_all(&d);
+    suture_tests::remove_scratch(&d);
 }
 
 #[test]

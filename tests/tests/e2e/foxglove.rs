@@ -32,8 +32,7 @@ struct Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        suture_tests::stop(&mut self.child);
     }
 }
 
@@ -356,6 +355,7 @@ async fn foxglove_client_gets_tf_whose_chains_match_the_cli_fk() {
     assert_eq!(needle.frame_id, "world");
     assert_eq!(needle.lines[0].points.len(), 25, "the needle's semicircle");
     assert!(entity(&world, "thread").lines[0].points.len() > 2);
+    // The server may have closed first: nothing to do then.
     let _ = ws.close(None).await;
 }
 
@@ -402,6 +402,7 @@ async fn foxglove_public_serves_beyond_loopback() {
     );
     let mut ws = connect(&format!("ws://127.0.0.1:{port}")).await;
     advertised(&mut ws, &["/tf"]).await;
+    // The server may have closed first: nothing to do then.
     let _ = ws.close(None).await;
 }
 
@@ -536,6 +537,7 @@ async fn recorded_runs_carry_tf_and_robot_description() {
             "server/layouts/foxglove-run.json names {topic}, which neither the live server nor a recording has"
         );
     }
+    // The server may have closed first: nothing to do then.
     let _ = ws.close(None).await;
 
     let Some(python) = recordings_python() else {

@@ -229,7 +229,7 @@ fn bad_input_is_one_clear_line_and_exit_2() {
         assert_eq!(err.trim().lines().count(), 1, "{err}");
         assert!(out.stdout.is_empty());
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    suture_tests::remove_scratch(&dir);
 }
 
 #[test]
@@ -263,7 +263,7 @@ fn a_urdf_path_with_tip_works_like_the_builtin() {
     ]));
     assert_eq!(a["frame"], "flange");
     assert_eq!(pose(&a), pose(&b));
-    let _ = std::fs::remove_dir_all(&dir);
+    suture_tests::remove_scratch(&dir);
 }
 
 #[test]

@@ -59,7 +59,7 @@ fn train_all(export: &Path, models: &Path) {
 )]
 async fn demonstrations_train_models_that_run_a_whole_plan() {
     let tmp = std::env::temp_dir().join(format!("suture-e2e-learned-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
+    suture_tests::remove_scratch(&tmp);
     std::fs::create_dir_all(&tmp).unwrap();
     let (demos, export, models) = (tmp.join("demos"), tmp.join("export"), tmp.join("models"));
     let t0 = Instant::now();
@@ -238,5 +238,5 @@ async fn demonstrations_train_models_that_run_a_whole_plan() {
         t0.elapsed().as_secs_f64()
     );
     drop(srv);
-    let _ = std::fs::remove_dir_all(&tmp);
+    suture_tests::remove_scratch(&tmp);
 }

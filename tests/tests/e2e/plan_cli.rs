@@ -72,5 +72,5 @@ fn default_plan_validates_and_edits_are_diagnosed() {
     // Not a plan: exit 2.
     std::fs::write(&path, b"{\"hello\": 1}").unwrap();
     assert_eq!(suture(&["plan", "validate", p]).status.code(), Some(2));
-    let _ = std::fs::remove_dir_all(&dir);
+    suture_tests::remove_scratch(&dir);
 }

@@ -54,7 +54,7 @@ fn read_json(path: &Path) -> Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn random_plans_that_validate_run_to_completion() {
     let tmp = std::env::temp_dir().join(format!("suture-e2e-random-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
+    suture_tests::remove_scratch(&tmp);
     let plans = tmp.join("plans");
     // A handful of draws (seeds no other test uses); `scripts/plan-property.sh` runs 200.
     let out = run(&[
@@ -91,7 +91,7 @@ async fn random_plans_that_validate_run_to_completion() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_cell_follows_a_plan_with_moved_bases_or_a_lower_tissue() {
     let tmp = std::env::temp_dir().join(format!("suture-e2e-cell-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
+    suture_tests::remove_scratch(&tmp);
     let srv = Server::start(&tmp.join("data"), &tmp.join("models"), 50.0);
     let mut plan = srv.get("/plan").await;
     plan["stitches"] = json!(plan["stitches"].as_array().unwrap()[..2]);

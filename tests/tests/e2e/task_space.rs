@@ -16,7 +16,7 @@ const STITCHES: usize = 2;
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn task_space_models_learned_at_one_base_pose_run_at_another() {
     let tmp = std::env::temp_dir().join(format!("suture-e2e-task-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
+    suture_tests::remove_scratch(&tmp);
     std::fs::create_dir_all(&tmp).unwrap();
     let (demos, export, models) = (tmp.join("demos"), tmp.join("export"), tmp.join("models"));
     let stitches = STITCHES.to_string();
@@ -114,5 +114,5 @@ async fn task_space_models_learned_at_one_base_pose_run_at_another() {
         assert!(w > floor, "{e}");
     }
     drop(srv);
-    let _ = std::fs::remove_dir_all(&tmp);
+    suture_tests::remove_scratch(&tmp);
 }

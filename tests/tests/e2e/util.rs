@@ -35,9 +35,7 @@ pub struct Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        // Either fails only when the process already exited and was reaped: nothing to do.
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        suture_tests::stop(&mut self.child);
     }
 }
 
