@@ -321,7 +321,7 @@ mod tests {
             let a = &last["arms"][arm];
             assert!(a["mu"].as_f64().unwrap() > 0.0, "{a}");
             assert!(a["H"].as_f64().unwrap() >= 0.0, "{a}");
-            assert_eq!(a["force_cue"].as_array().unwrap().len(), 3, "{a}");
+            assert_eq!(a["force_cue_base"].as_array().unwrap().len(), 3, "{a}");
         }
         assert!(
             events
@@ -376,6 +376,8 @@ mod tests {
         );
         tcp.write_all(head.as_bytes()).await.unwrap();
         let chunk = vec![b' '; BODY_LIMIT + 1];
+        // The server may answer 413 and close before the body is all sent: writes after that
+        // fail, and what was read back is checked below.
         let _ = tcp
             .write_all(format!("{:x}\r\n", chunk.len()).as_bytes())
             .await;

@@ -28,7 +28,7 @@
 //! stays, the reply's `ik_error` and `clearance.held` say why) unless it moves out of it; the
 //! force cue gains a push away from the other arm that grows linearly from 0 at
 //! [`CLEARANCE_CUE_RANGE_M`] outside the clearance to [`CLEARANCE_CUE_N`] at it (added to
-//! `force_cue`). Each `state` carries `clearance: {arms_m, environment_m, margin_m, held,
+//! `force_cue_world`, in world axes like `torque_cue_world`). Each `state` carries `clearance: {arms_m, environment_m, margin_m, held,
 //! cue_n}` (`held`: why the step was held, or null; `cue_n`: the clearance part of the cue).
 
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -314,6 +314,8 @@ impl Session {
         for (i, a) in self.arms.iter_mut().enumerate() {
             if a.engaged {
                 a.engaged = false;
+                // Refused only when the queue is full or the loop has ended: the loop's own
+                // 200 ms teleop watchdog then holds the arm without this release.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: i });
                 held.push(Arm::ALL[i].as_str());
             }
@@ -431,6 +433,7 @@ impl Session {
         if let Some(r) = self.refusal() {
             if self.arms[k].engaged {
                 self.arms[k].engaged = false;
+                // As in `release_all`: the loop's teleop watchdog holds the arm if this is refused.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: k });
             }
             return r;
@@ -598,6 +601,9 @@ impl Session {
             } else {
                 (other, a.q.clone())
             };
+            // Only the distances of this check are wanted (`last_margin_m`, `last_distances_m`
+            // below); whether it passed is read from the margin, and the step itself was
+            // checked before it was sent.
             let _ = c.check(Contact::Instruments, &p, &s2);
             let margin = c.last_margin_m();
             let [arms_m, env_m] = c.last_distances_m();
@@ -653,8 +659,8 @@ impl Session {
             "q": a.q,
             "jaw": a.jaw,
             "target": {"position_m": v3(&tip_world_p), "quaternion_xyzw": quat},
-            "force_cue": force,
-            "torque_cue": torque,
+            "force_cue_world": force,
+            "torque_cue_world": torque,
             "cost": cost,
             "adaptive": adaptive_report,
             "ik_error": ik_error,

@@ -26,8 +26,7 @@ struct Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        suture_tests::stop(&mut self.child);
     }
 }
 
@@ -40,7 +39,7 @@ fn start(sim_speed: f64, extra: &[&str], env_token: Option<&str>) -> Server {
 }
 
 fn start_in(dir: &Path, sim_speed: f64, extra: &[&str], env_token: Option<&str>) -> Server {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_suture"));
+    let mut cmd = Command::new(suture_tests::suture_bin());
     cmd.args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
         .arg(dir)
         .arg("--models")
@@ -314,7 +313,13 @@ async fn default_plan_go_runs_every_stitch() {
     assert_eq!(w["thread"].as_array().unwrap().len(), 24, "{w}");
     for arm in ["primary", "secondary"] {
         assert!(robot["arms"][arm]["mu"].as_f64().unwrap() > 0.0, "{robot}");
-        assert_eq!(robot["arms"][arm]["force_cue"].as_array().unwrap().len(), 3);
+        assert_eq!(
+            robot["arms"][arm]["force_cue_base"]
+                .as_array()
+                .unwrap()
+                .len(),
+            3
+        );
     }
     let (_, diag) = srv.get("/diagnostics").await;
     eprintln!(
@@ -891,7 +896,7 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
         last["adaptive"]["active_joints"].as_array().unwrap().len(),
         6
     );
-    assert!(last["force_cue"].as_array().unwrap().len() == 3);
+    assert!(last["force_cue_world"].as_array().unwrap().len() == 3);
     assert!(last["cost"]["H"].as_f64().is_some(), "{last}");
     // The watchdog: no input for 200 ms holds the arm.
     let t0 = Instant::now();
@@ -949,7 +954,7 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
     let out = tempfile::tempdir().unwrap();
     let mcap = out.path().join("demo.mcap");
     std::fs::write(&mcap, &bytes).unwrap();
-    let st = Command::new(env!("CARGO_BIN_EXE_suture"))
+    let st = Command::new(suture_tests::suture_bin())
         .arg("export")
         .arg(&mcap)
         .arg("--out")

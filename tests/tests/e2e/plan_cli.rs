@@ -2,8 +2,7 @@
 //! exit codes of `validate` (0 valid, 1 invalid, 2 not a plan).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::suture;
+use suture_tests::suture;
 
 use serde_json::Value;
 
@@ -73,5 +72,5 @@ fn default_plan_validates_and_edits_are_diagnosed() {
     // Not a plan: exit 2.
     std::fs::write(&path, b"{\"hello\": 1}").unwrap();
     assert_eq!(suture(&["plan", "validate", p]).status.code(), Some(2));
-    let _ = std::fs::remove_dir_all(&dir);
+    suture_tests::remove_scratch(&dir);
 }

@@ -2,8 +2,7 @@
 //! values against published numbers, and clear errors (exit 2, one line, no panic).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-mod common;
-use common::{rows, suture};
+use suture_tests::{rows, suture};
 
 use std::process::Output;
 
@@ -230,7 +229,7 @@ fn bad_input_is_one_clear_line_and_exit_2() {
         assert_eq!(err.trim().lines().count(), 1, "{err}");
         assert!(out.stdout.is_empty());
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    suture_tests::remove_scratch(&dir);
 }
 
 #[test]
@@ -264,7 +263,7 @@ fn a_urdf_path_with_tip_works_like_the_builtin() {
     ]));
     assert_eq!(a["frame"], "flange");
     assert_eq!(pose(&a), pose(&b));
-    let _ = std::fs::remove_dir_all(&dir);
+    suture_tests::remove_scratch(&dir);
 }
 
 #[test]
