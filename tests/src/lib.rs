@@ -119,8 +119,10 @@ pub fn workspace_root() -> PathBuf {
 }
 
 /// The `suture` binary of this workspace: `SUTURE_BIN`, or the one cargo built next to this
-/// test. `cargo test --workspace` (make test) builds it in the same invocation; a bare `cargo
-/// test -p suture-tests` does not, and would run whatever binary the last build left there.
+/// test. `cargo test --workspace` (make test) builds it in the same invocation, with the same
+/// features: `server/tests/binary.rs` is there so that cargo builds the server's binary at all;
+/// a bare `cargo test -p suture-tests` does not, and runs whatever binary the last build left
+/// there.
 ///
 /// # Panics
 /// When there is no such file (the test cannot run).
@@ -135,9 +137,8 @@ pub fn suture_bin() -> PathBuf {
     match bin {
         Some(bin) if bin.is_file() => bin,
         other => panic!(
-            "{other:?} is missing: run this through `cargo test --workspace --features \
-             suture-server/torch,suture-lfd/torch,suture-tests/torch,suture-torch/torch` \
-             (make test), or set SUTURE_BIN"
+            "{other:?} is missing: run this through `cargo test --workspace` with the features \
+             of the Makefile's TORCH_FEATURES (make test-rust), or set SUTURE_BIN"
         ),
     }
 }
