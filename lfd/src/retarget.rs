@@ -201,10 +201,7 @@ pub fn follow_path(
     if path.is_empty() {
         return Ok(Vec::new());
     }
-    let step = |a: &Transform, b: &Transform| {
-        (b.translation - a.translation).norm()
-            + ROTATION_LENGTH_M * log_so3(&(b.rotation * a.rotation.transpose())).norm()
-    };
+    let step = pose_distance;
     // Length along the path: the plan's own at each sample, and the model's share of its own.
     let mut plan = Vec::with_capacity(path.len());
     let mut own = Vec::with_capacity(path.len());
@@ -255,10 +252,7 @@ pub fn follow_path(
         } else {
             0.0
         };
-        *p = Transform {
-            rotation: a.rotation * exp_so3(&(log_so3(&(a.rotation.transpose() * b.rotation)) * u)),
-            translation: a.translation + (b.translation - a.translation) * u,
-        };
+        *p = interpolate(a, b, u);
         at.push(j as f64 + u);
     }
     Ok(at)
@@ -272,7 +266,8 @@ fn interpolate(a: &Transform, b: &Transform, u: f64) -> Transform {
     }
 }
 
-/// The distance between two tip poses that [`key_moments`] aligns on: position plus
+/// The distance between two tip poses (a path's length in [`follow_path`], what [`key_moments`]
+/// aligns on): position plus
 /// [`ROTATION_LENGTH_M`] per radian between the orientations.
 fn pose_distance(a: &Transform, b: &Transform) -> f64 {
     (b.translation - a.translation).norm()
