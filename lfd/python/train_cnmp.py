@@ -1,17 +1,26 @@
 #!/usr/bin/env python3
-"""Reference PyTorch trainer for suture trajectory models (format suture-lfd/1).
+"""Reference PyTorch trainer for suture trajectory models (format suture-lfd/2).
 
 Reads the Parquet export of `suture export` (one file per primitive, flat columns
-episode_index, frame_index, timestamp, t_norm, primitive, arm, q_0..q_{n-1}, ..., cond_<name>),
-trains a CNMP (Seker et al., RSS 2019) by Gaussian negative log-likelihood, and writes
-`OUT/<primitive>/<arm>/model.pt` (TorchScript) and `model.json` that meet the contract:
+episode_index, frame_index, timestamp, t_norm, primitive, arm, q_0..q_{n-1}, ..., tip_x..tip_qw,
+cond_<name>), trains a CNMP (Seker et al., RSS 2019) by Gaussian negative log-likelihood, and
+writes `OUT/<primitive>/<arm>/model.pt` (TorchScript) and `model.json` that meet the contract:
 
     forward(c: f32[B, C], t: f32[B, T, 1]) -> f32[B, T, 2D]   (mean, then log-std)
 
 in normalised units ((c - condition_mean) / condition_std, (q - q_mean) / q_std).
 
+Like `suture train`, it trains in task space by default (`--space task`): the D = 9 channels are
+the instrument tip pose in the primitive's task frame (position, then the first two columns of
+the rotation: x y z r_xx r_xy r_xz r_yx r_yy r_yz), the condition is the bite (`bite_m`), and
+the server maps the prediction to joints with the arm's IK at run time. The frame is the
+segment's own (`cond_frame_*`: world_from_frame as x y z qx qy qz qw): `needle` for approach
+and grasp, `stitch` for the rest (`--frame` overrides). `--space joint` learns the joints
+(D = dof) on every `cond_*` field but the frame.
+
 Usage:
     train_cnmp.py train --data EXPORT_DIR --primitive insert --arm primary --out models/
+                        [--space task|joint] [--frame stitch|needle]
                         [--iterations 3000] [--seed 0] [--reference ref.json]
     train_cnmp.py generate --model models/insert/primary --condition 0.45,0,0.45,0.03 --steps 100
     train_cnmp.py bench --model models/insert/primary --steps 4000 [--repeat 50]
@@ -35,6 +44,15 @@ import torch
 from torch import nn
 
 FREQS = 4
+# What a task-space model predicts and is conditioned on (lfd/src/task.rs: TASK_CHANNELS,
+# TASK_CONDITION, FRAME_FIELDS).
+TASK_CHANNELS = ["x", "y", "z", "r_xx", "r_xy", "r_xz", "r_yx", "r_yy", "r_yz"]
+TASK_CONDITION = ["bite_m"]
+FRAME_FIELDS = ["frame_x", "frame_y", "frame_z", "frame_qx", "frame_qy", "frame_qz", "frame_qw"]
+TIP_FIELDS = ["tip_x", "tip_y", "tip_z", "tip_qx", "tip_qy", "tip_qz", "tip_qw"]
+# The primitives whose motion lives in the needle frame (planner/src/frame.rs: TaskFrame::of);
+# every other primitive's is the stitch frame.
+NEEDLE_FRAME = ("approach", "grasp")
 
 
 def unit_for(name):
@@ -62,7 +80,34 @@ def find_file(data, primitive):
     sys.exit(f"error: no Parquet file in {data} holds primitive {primitive!r}")
 
 
-def load(data, primitive, arm):
+def rotation(qx, qy, qz, qw):
+    """Rotation matrices [N, 3, 3] of quaternions (normalised first, as the Rust reader does)."""
+    q = np.stack([qw, qx, qy, qz], axis=-1).astype(np.float64)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(n < 1e-9):
+        sys.exit("error: a non-finite or zero quaternion in the tip or frame columns")
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def task_features(df, sel):
+    """The 9 task channels of rows `sel` (one episode): frame_from_tip, with the episode's frame
+    from its first row's cond_frame_* (world_from_frame) and the tip from tip_* (world)."""
+    f = [float(df[f"cond_{n}"][sel[0]]) for n in FRAME_FIELDS]
+    r_wf = rotation(*[np.array([v]) for v in f[3:]])[0]
+    p_wf = np.array(f[:3])
+    p = np.stack([df[n][sel] for n in TIP_FIELDS[:3]], axis=1).astype(np.float64)
+    r = rotation(*[df[n][sel] for n in TIP_FIELDS[3:]])
+    p_ft = (p - p_wf) @ r_wf  # R^T (p - o), row-wise
+    r_ft = np.einsum("ji,njk->nik", r_wf, r)
+    return np.concatenate([p_ft, r_ft[:, :, 0], r_ft[:, :, 1]], axis=1)
+
+
+def load(data, primitive, arm, space="joint"):
     path = find_file(data, primitive)
     with open(path, "rb") as f:
         sha = hashlib.sha256(f.read()).hexdigest()
@@ -79,9 +124,19 @@ def load(data, primitive, arm):
     dof = 0
     while f"q_{dof}" in df:
         dof += 1
-    # cond_frame_* hold the segment's task frame (where a task-space model's poses live), not a
-    # model input; this trainer is joint-space (suture train --space task for task space).
-    cond_names = [c[5:] for c in cols if c.startswith("cond_") and not c.startswith("cond_frame_")]
+    if space == "task":
+        need = TIP_FIELDS + [f"cond_{n}" for n in FRAME_FIELDS + TASK_CONDITION]
+        missing = [c for c in need if c not in df]
+        if missing:
+            sys.exit(f"error: {path} lacks {missing}: task-space training needs the tip pose, the "
+                     "bite and the segment's task frame (recordings made by this version have "
+                     "them), or pass --space joint")
+        cond_names = list(TASK_CONDITION)
+        dof = len(TASK_CHANNELS)
+    else:
+        # cond_frame_* hold the segment's task frame (where a task-space model's poses live),
+        # not a model input.
+        cond_names = [c[5:] for c in cols if c.startswith("cond_") and not c.startswith("cond_frame_")]
     episodes = []
     ep = df["episode_index"][mask]
     for e in sorted(set(ep.tolist())):
@@ -89,7 +144,12 @@ def load(data, primitive, arm):
         order = np.argsort(df["frame_index"][sel], kind="stable")
         sel = sel[order]
         t = df["t_norm"][sel].astype(np.float64)
-        q = np.stack([df[f"q_{j}"][sel] for j in range(dof)], axis=1).astype(np.float64)
+        if space == "task":
+            q = task_features(df, sel)
+        else:
+            q = np.stack([df[f"q_{j}"][sel] for j in range(dof)], axis=1).astype(np.float64)
+        if not np.all(np.isfinite(q)):
+            sys.exit(f"error: episode {e}: non-finite values")
         c = np.array([df[f"cond_{n}"][sel[0]] for n in cond_names], dtype=np.float64)
         dur = float(df["timestamp"][sel[-1]] - df["timestamp"][sel[0]]) if "timestamp" in df else 0.0
         episodes.append((t, q, c, dur))
@@ -155,7 +215,10 @@ def train(args):
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
-    path, sha, dof, cond_names, episodes = load(args.data, args.primitive, args.arm)
+    path, sha, dof, cond_names, episodes = load(args.data, args.primitive, args.arm, args.space)
+    frame = None
+    if args.space == "task":
+        frame = args.frame or ("needle" if args.primitive in NEEDLE_FRAME else "stitch")
     if len(episodes) < 2:
         sys.exit("error: need at least 2 demonstrations")
     norm = normalization(episodes, dof, len(cond_names))
@@ -213,13 +276,14 @@ def train(args):
     durations = [e[3] for e in episodes]
     duration = float(np.mean(durations)) if np.mean(durations) > 0 else 4.0
     manifest = {
-        "format": "suture-lfd/1",
+        "format": "suture-lfd/2",
         "primitive": args.primitive,
         "arm": args.arm,
         "backend": "torchscript",
         "file": "model.pt",
         "dof": dof,
-        "joint_names": [f"q_{j}" for j in range(dof)],
+        "joint_names": list(TASK_CHANNELS) if frame else [f"q_{j}" for j in range(dof)],
+        "space": args.space,
         "condition": [{"name": n, "unit": unit_for(n)} for n in cond_names],
         "duration_s": duration,
         "output": "mean_logstd",
@@ -236,6 +300,8 @@ def train(args):
             "condition_max": np.stack([e[2] for e in episodes]).max(axis=0).tolist(),
         },
     }
+    if frame:
+        manifest["frame"] = frame
     with open(os.path.join(out_dir, "model.json"), "w") as f:
         json.dump(manifest, f, indent=2)
     if args.reference:
@@ -252,8 +318,11 @@ def train(args):
             q = raw[:, :dof] * qs + qm
             std = np.exp(raw[:, dof:]) * qs
             ref.append({"condition": c, "raw": raw.tolist(), "q": q.tolist(), "std": std.tolist()})
+        # And what the network was trained on for the first episode (its task-space features
+        # or joints), which the Rust side recomputes from the same file independently.
+        first = {"episode": 0, "q": episodes[0][1].tolist(), "condition": episodes[0][2].tolist()}
         with open(args.reference, "w") as f:
-            json.dump({"t": t.tolist(), "cases": ref}, f)
+            json.dump({"t": t.tolist(), "cases": ref, "training_first": first}, f)
     print(json.dumps({"model": out_dir, "episodes": len(episodes), "seconds": time.time() - t0}))
 
 
@@ -312,6 +381,8 @@ def main():
     t.add_argument("--primitive", required=True)
     t.add_argument("--arm", default="primary")
     t.add_argument("--out", default="models")
+    t.add_argument("--space", choices=["task", "joint"], default="task")
+    t.add_argument("--frame", choices=["stitch", "needle"])
     t.add_argument("--iterations", type=int, default=3000)
     t.add_argument("--batch", type=int, default=16)
     t.add_argument("--targets", type=int, default=64)

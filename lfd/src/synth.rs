@@ -128,6 +128,36 @@ pub fn insert_episodes(
 /// # Errors
 /// [`Error::Io`], [`Error::Parquet`], [`Error::Arrow`], [`Error::Kinematics`].
 pub fn write_export(path: &Path, episodes: &[SynthEpisode], duration_s: f64) -> Result<()> {
+    write(path, episodes, duration_s, false)
+}
+
+/// Like [`write_export`], plus what task-space training reads besides the tip pose: the bite
+/// (`cond_bite_m`, insertion to exit distance) and the stitch frame of each episode
+/// (`cond_frame_*`, [`crate::task::FRAME_FIELDS`]: origin at the insertion point at
+/// [`TISSUE_Z_M`], x toward the exit, z up), as the server writes them into a recording.
+///
+/// # Errors
+/// As [`write_export`].
+pub fn write_task_export(path: &Path, episodes: &[SynthEpisode], duration_s: f64) -> Result<()> {
+    write(path, episodes, duration_s, true)
+}
+
+/// Height of the synthetic tissue plane in the base frame (m): where the stitch frame of
+/// [`write_task_export`] lies.
+pub const TISSUE_Z_M: f64 = 0.05;
+
+/// The bite and the stitch frame (`world_from_frame` as `x y z qx qy qz qw`) of an `insert`
+/// condition: see [`write_task_export`].
+pub fn stitch_frame(condition: &[f64]) -> (f64, [f64; 7]) {
+    let (ix, iy, ex, ey) = (condition[0], condition[1], condition[2], condition[3]);
+    let (dx, dy) = (ex - ix, ey - iy);
+    let bite = dx.hypot(dy);
+    // Rotation about z by the direction of the exit: x toward it, z the tissue normal.
+    let half = 0.5 * dy.atan2(dx);
+    (bite, [ix, iy, TISSUE_Z_M, 0.0, 0.0, half.sin(), half.cos()])
+}
+
+fn write(path: &Path, episodes: &[SynthEpisode], duration_s: f64, task: bool) -> Result<()> {
     let robot = Robot::builtin("panda-wrist")?;
     let arm = Robot::builtin("panda")?;
     let mut ws = robot.workspace();
@@ -155,6 +185,12 @@ pub fn write_export(path: &Path, episodes: &[SynthEpisode], duration_s: f64) -> 
     push("jaw".into());
     for c in INSERT_CONDITION {
         push(format!("cond_{c}"));
+    }
+    if task {
+        push("cond_bite_m".into());
+        for f in crate::task::FRAME_FIELDS {
+            push(format!("cond_{f}"));
+        }
     }
     let (mut ep_col, mut frame_col, mut stitch_col) = (Vec::new(), Vec::new(), Vec::new());
     let (mut ts_col, mut tn_col) = (Vec::new(), Vec::new());
@@ -199,6 +235,13 @@ pub fn write_export(path: &Path, episodes: &[SynthEpisode], duration_s: f64) -> 
             put(0.0);
             for &c in &ep.condition {
                 put(c);
+            }
+            if task {
+                let (bite, frame) = stitch_frame(&ep.condition);
+                put(bite);
+                for v in frame {
+                    put(v);
+                }
             }
             ep_col.push(e as i64);
             frame_col.push(i as i64);

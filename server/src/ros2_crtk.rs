@@ -28,6 +28,10 @@ use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use suture_control::RobotBackend;
 use suture_crtk::{CrtkConfig, CrtkHandle};
+
+// `--crtk-limit-tolerance`'s default (cli/serve.rs, which builds without this feature) is the
+// crate's.
+const _: () = assert!(suture_crtk::LIMIT_TOLERANCE_RAD == 0.01);
 use suture_planner::{MetaState, Plan};
 
 use crate::api::ApiError;
@@ -111,10 +115,17 @@ impl RosSide {
             if args.crtk_watchdog_ms == 0 {
                 anyhow::bail!("--crtk-watchdog-ms must be positive");
             }
+            let tolerance = args.crtk_limit_tolerance;
+            if !(tolerance.is_finite() && (0.0..=0.1).contains(&tolerance)) {
+                anyhow::bail!(
+                    "--crtk-limit-tolerance must be between 0 and 0.1 rad, not {tolerance}"
+                );
+            }
             let config = CrtkConfig {
                 domain_id: domain,
                 rate_hz: args.crtk_rate,
                 watchdog: Duration::from_millis(args.crtk_watchdog_ms),
+                limit_tolerance_rad: tolerance,
                 ..CrtkConfig::new(namespaces)
             };
             let robot = Arc::new(
@@ -203,6 +214,7 @@ async fn gate(State(g): State<Gate>, req: Request, next: Next) -> Response {
             "servo_jp": g.crtk.servo_stats(),
             "rate_hz": g.config.rate_hz,
             "watchdog_ms": g.config.watchdog.as_secs_f64() * 1e3,
+            "limit_tolerance_rad": g.config.limit_tolerance_rad,
         }))
         .into_response();
     }

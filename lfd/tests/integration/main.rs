@@ -2,5 +2,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod allocation;
+mod cross_robot;
 #[cfg(feature = "torch")]
 mod torch_interop;

@@ -25,7 +25,7 @@ pub(crate) struct Sentences {
 }
 
 impl Sentences {
-    pub(crate) fn new(role: &str, ns: &str, watchdog: Duration) -> Self {
+    pub(crate) fn new(role: &str, ns: &str, watchdog: Duration, tolerance_rad: f64) -> Self {
         let leak = |s: String| -> &'static str { Box::leak(s.into_boxed_str()) };
         Self {
             silent: leak(format!(
@@ -33,7 +33,8 @@ impl Sentences {
                 watchdog.as_millis()
             )),
             outside_limits: leak(format!(
-                "{role} arm {ns}: measured_js reports joints outside the robot model's limits"
+                "{role} arm {ns}: measured_js reports joints more than {tolerance_rad} rad \
+                 outside the robot model's limits"
             )),
             disabled: leak(format!(
                 "{role} arm {ns} is not ENABLED while a motion runs"
@@ -64,6 +65,8 @@ pub struct CrtkArms {
     driven: bool,
     braked: bool,
     watchdog: Duration,
+    /// How far past a joint limit a measurement may lie before it faults (rad).
+    limit_tolerance_rad: f64,
     sentences: [Sentences; ARMS],
 }
 
@@ -72,7 +75,7 @@ impl CrtkArms {
         robot: Arc<Robot>,
         exchange: Arc<Exchange>,
         world_from_base: [Isometry3<f64>; ARMS],
-        watchdog: Duration,
+        (watchdog, limit_tolerance_rad): (Duration, f64),
         sentences: [Sentences; ARMS],
     ) -> Result<Self, Error> {
         let n = robot.dof();
@@ -98,6 +101,7 @@ impl CrtkArms {
             driven: false,
             braked: false,
             watchdog,
+            limit_tolerance_rad,
             sentences,
         };
         arms.refresh();
@@ -151,7 +155,14 @@ impl CrtkArms {
                 waited_ms: u64::try_from(silent.as_millis()).unwrap_or(u64::MAX),
             });
         }
-        if self.robot.check_limits(&m.q[..m.n]).is_err() {
+        // A measurement, not a command: a real arm tracking a target on its limit may overshoot
+        // it by its tracking error. Targets are checked against the limits themselves.
+        let tol = self.limit_tolerance_rad;
+        let outside = m.q[..m.n]
+            .iter()
+            .zip(self.robot.limits())
+            .any(|(&q, l)| !q.is_finite() || q < l.lower - tol || q > l.upper + tol);
+        if m.n != self.robot.dof() || outside {
             return Err(BackendError::Fault {
                 what: self.sentences[a].outside_limits,
             });
@@ -496,6 +507,8 @@ mod tests {
     }
 
     /// Arms at home, ENABLED and just heard, behind a fresh exchange (no DDS).
+    const TOLERANCE: f64 = 0.01;
+
     fn arms() -> (CrtkArms, Arc<Exchange>) {
         let robot = Arc::new(Robot::builtin("panda-wrist").unwrap());
         let ex = Arc::new(Exchange::new());
@@ -509,12 +522,12 @@ mod tests {
             m.received = 1;
             m.last_at = Some(Instant::now());
         }
-        let s = Sentences::new("primary", "/PSM1", Duration::from_millis(50));
+        let s = Sentences::new("primary", "/PSM1", Duration::from_millis(50), TOLERANCE);
         let arms = CrtkArms::new(
             robot,
             ex.clone(),
             [Isometry3::identity(); ARMS],
-            Duration::from_millis(50),
+            (Duration::from_millis(50), TOLERANCE),
             [s, s],
         )
         .unwrap();
@@ -574,6 +587,21 @@ mod tests {
         assert!(
             matches!(arms.read(), Err(BackendError::Fault { what }) if what.contains("outside"))
         );
+        // Past a limit by less than the tolerance is a tracking error; by more, a fault; NaN
+        // always.
+        let upper = arms.robot.limits()[3].upper;
+        Exchange::lock(&ex.measured[0]).q[3] = upper + 0.5 * TOLERANCE;
+        assert!(arms.read().is_ok());
+        Exchange::lock(&ex.measured[0]).q[3] = upper + 1.5 * TOLERANCE;
+        assert!(
+            matches!(arms.read(), Err(BackendError::Fault { what }) if what.contains("0.01 rad"))
+        );
+        Exchange::lock(&ex.measured[0]).q[3] = f64::NAN;
+        assert!(matches!(arms.read(), Err(BackendError::Fault { .. })));
+        // Targets get no tolerance: a target past the limit by half of it is refused.
+        let mut past = arms.robot.home().to_vec();
+        past[3] = upper + 0.5 * TOLERANCE;
+        assert!(arms.set_target(0, &past, 0.0).is_err());
         let home = arms.robot.home().to_vec();
         Exchange::lock(&ex.measured[0]).q[3] = home[3];
         assert!(arms.read().is_ok());

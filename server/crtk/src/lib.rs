@@ -62,6 +62,10 @@ use suture_planner::{Arm, Plan};
 
 /// Default `measured_js` watchdog: an arm silent for longer faults the running motion.
 pub const WATCHDOG: Duration = Duration::from_millis(50);
+/// Default tolerance on the measured joints' limits (rad): how far past a limit a real arm's
+/// `measured_js` may report a joint (its tracking error while it holds a target on the limit)
+/// before the backend faults. Commanded targets get none.
+pub const LIMIT_TOLERANCE_RAD: f64 = 0.01;
 /// Default `servo_jp` rate (Hz).
 pub const DEFAULT_RATE_HZ: f64 = 500.0;
 
@@ -189,6 +193,8 @@ pub struct CrtkConfig {
     pub rate_hz: f64,
     /// `measured_js` watchdog.
     pub watchdog: Duration,
+    /// How far past a joint limit `measured_js` may lie before it faults (rad, >= 0).
+    pub limit_tolerance_rad: f64,
     /// How long [`connect`] waits for each arm's first `measured_js`.
     pub connect_timeout: Duration,
     /// How long `enable` may take.
@@ -208,6 +214,7 @@ impl CrtkConfig {
             domain_id: 0,
             rate_hz: DEFAULT_RATE_HZ,
             watchdog: WATCHDOG,
+            limit_tolerance_rad: LIMIT_TOLERANCE_RAD,
             connect_timeout: Duration::from_secs(10),
             enable_timeout: Duration::from_secs(5),
             home_timeout: Duration::from_secs(60),
@@ -343,10 +350,26 @@ pub fn connect(
         plan.cell.base(Arm::Secondary).to_isometry(),
     ];
     let sentences = [
-        backend::Sentences::new(roles[0], &config.namespaces[0], config.watchdog),
-        backend::Sentences::new(roles[1], &config.namespaces[1], config.watchdog),
+        backend::Sentences::new(
+            roles[0],
+            &config.namespaces[0],
+            config.watchdog,
+            config.limit_tolerance_rad,
+        ),
+        backend::Sentences::new(
+            roles[1],
+            &config.namespaces[1],
+            config.watchdog,
+            config.limit_tolerance_rad,
+        ),
     ];
-    let arms = CrtkArms::new(robot, exchange, world_from_base, config.watchdog, sentences)?;
+    let arms = CrtkArms::new(
+        robot,
+        exchange,
+        world_from_base,
+        (config.watchdog, config.limit_tolerance_rad),
+        sentences,
+    )?;
     tracing::info!(
         primary = %config.namespaces[0],
         secondary = %config.namespaces[1],

@@ -62,6 +62,11 @@ pub struct Args {
     /// `--backend crtk`: an arm whose `measured_js` is silent for longer faults the motion (ms).
     #[arg(long, default_value_t = 50, value_name = "MS")]
     pub crtk_watchdog_ms: u64,
+    /// `--backend crtk`: how far past a joint limit an arm's `measured_js` may report a joint
+    /// (its tracking error on a limit) before the motion faults (rad; targets get none).
+    /// (`suture_crtk::LIMIT_TOLERANCE_RAD`; ros2_crtk.rs checks they agree.)
+    #[arg(long, default_value_t = 0.01, value_name = "RAD")]
+    pub crtk_limit_tolerance: f64,
     /// Also publish the run on the ROS 2 graph (any backend): each arm's `measured_js` and
     /// `measured_cp`, the task state and the primitive events under `/suture/...`.
     #[arg(long)]
