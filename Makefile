@@ -63,8 +63,9 @@ run: build web-build models
 models: build
 	scripts/train-models.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/training
 
-## sim-eval: the learned models vs ProMPs vs the geometric plan on 20 held-out plans in the sim
-## (per-primitive success, time, tip error; scripts/sim-eval.py), after `models`.
+## sim-eval: the CNMPs of `models` vs ProMPs vs DMPs vs the geometric plan, blended and alone, on
+## 50 held-out plans plus the default in the sim (per-primitive success, time, w, tip error,
+## refusals by reason), then data efficiency on 10/20/40/80 sessions (scripts/sim-eval.sh).
 sim-eval: models
 	scripts/sim-eval.sh "$${CARGO_TARGET_DIR:-target}/release/suture" $(SUTURE_MODELS) $(SUTURE_DATA)/sim-eval
 
