@@ -247,8 +247,15 @@ def main():
             if not models:
                 continue
             out = subprocess.run([args.suture, "eval", "--models", models, "--data", args.held,
-                                  "--json"], capture_output=True, text=True, check=True)
-            for r in json.loads(out.stdout):
+                                  "--json"], capture_output=True, text=True)
+            try:
+                reports = json.loads(out.stdout)
+            except json.JSONDecodeError:
+                sys.exit(f"sim-eval: `suture eval` of {models} failed: {out.stderr.strip()}")
+            for r in reports:
+                if "error" in r:
+                    print(f"sim-eval: {name} {r.get('model')}: {r['error']}", file=sys.stderr)
+                    continue
                 tip[name][r["primitive"]] = tip[name].get(r["primitive"], []) + [r["tip_rmse_mm"]]
                 gen[name][r["primitive"]] = gen[name].get(r["primitive"], []) + [
                     r["generation_4000x_ms"]]

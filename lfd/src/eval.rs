@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use suture_kinematics::Robot;
 
-use crate::{Dataset, Error, Result, TrajectoryModel};
+use crate::{Dataset, Error, Result, Space, TrajectoryModel};
 
 /// Errors of one model on one held-out dataset.
 #[derive(Debug, Clone, PartialEq)]
@@ -19,9 +19,11 @@ pub struct EvalReport {
     pub trainer: String,
     /// Held-out demonstrations evaluated.
     pub episodes: usize,
-    /// Joint RMSE over all frames and joints, radians.
+    /// Joint RMSE over all frames and joints, radians; for a task-space model, over its 9
+    /// channels (metres and the rotation's unit-vector components).
     pub joint_rmse_rad: f64,
-    /// Tool-tip position RMSE over all frames (FK of generated vs demonstrated joints), metres.
+    /// Tool-tip position RMSE over all frames, metres: FK of generated vs demonstrated joints,
+    /// or, for a task-space model, the predicted vs demonstrated tip position in its frame.
     pub tip_rmse_m: Option<f64>,
     /// Mean tip distance at t = 1, metres.
     pub endpoint_tip_m: Option<f64>,
@@ -45,17 +47,32 @@ pub fn robot_for_dof(dof: usize) -> Option<Robot> {
 }
 
 /// Evaluates `model` on every demonstration of `data` (same primitive, arm and condition
-/// fields). Tip errors use FK through `robot` when given and of matching dof.
+/// fields). Tip errors use FK through `robot` when given and of matching dof. A task-space
+/// model is compared with the demonstrations in its own frame ([`Dataset::to_task_space`]:
+/// the recorded tip poses, whatever robot recorded them), its tip error from the predicted
+/// positions.
 ///
 /// # Errors
-/// [`Error::Dataset`] when the condition fields or dof differ from the model's, generation
-/// and kinematics errors.
+/// [`Error::Dataset`] when the condition fields or dof differ from the model's (or, for a
+/// task-space model, the data has no tip poses and frames), generation and kinematics errors.
 pub fn evaluate(
     model: &dyn TrajectoryModel,
     data: &Dataset,
     robot: Option<&Robot>,
 ) -> Result<EvalReport> {
     let m = model.manifest();
+    let in_frame;
+    let task = m.space == Space::Task;
+    let data = match (&m.frame, task && data.space != Space::Task) {
+        (Some(frame), true) => {
+            in_frame = data.to_task_space(frame)?;
+            &in_frame
+        }
+        (None, true) => {
+            return Err(Error::Manifest("a task-space model without a frame".into()));
+        }
+        (_, false) => data,
+    };
     if data.dof != m.dof {
         return Err(Error::Dataset(format!(
             "held-out data has {} joints, the model {}",
@@ -72,7 +89,7 @@ pub fn evaluate(
     if data.demos.is_empty() {
         return Err(Error::Dataset("no held-out demonstrations".into()));
     }
-    let robot = robot.filter(|r| r.dof() == m.dof);
+    let robot = robot.filter(|r| r.dof() == m.dof && !task);
     let mut kin = robot.map(|r| (r, r.workspace(), r.workspace()));
     let dof = m.dof;
     let mut ws = model.workspace();
@@ -91,7 +108,24 @@ pub fn evaluate(
         n += q.len();
         let last = demo.len() - 1;
         end_joint += crate::blend::joint_distance(&q[last * dof..], &demo.q[last * dof..]);
-        if let Some((r, wa, wb)) = kin.as_mut() {
+        if task {
+            for (i, (ra, rb)) in q
+                .chunks_exact(dof)
+                .zip(demo.q.chunks_exact(dof))
+                .enumerate()
+            {
+                let d2: f64 = ra[..3]
+                    .iter()
+                    .zip(&rb[..3])
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum();
+                tip_sq += d2;
+                tip_n += 1;
+                if i == last {
+                    end_tip += d2.sqrt();
+                }
+            }
+        } else if let Some((r, wa, wb)) = kin.as_mut() {
             for (i, (ra, rb)) in q
                 .chunks_exact(dof)
                 .zip(demo.q.chunks_exact(dof))
@@ -128,8 +162,8 @@ pub fn evaluate(
         trainer: m.provenance.trainer.clone(),
         episodes: data.demos.len(),
         joint_rmse_rad: (sq / n.max(1) as f64).sqrt(),
-        tip_rmse_m: kin.is_some().then(|| (tip_sq / tip_n.max(1) as f64).sqrt()),
-        endpoint_tip_m: kin.is_some().then(|| end_tip / e),
+        tip_rmse_m: (task || kin.is_some()).then(|| (tip_sq / tip_n.max(1) as f64).sqrt()),
+        endpoint_tip_m: (task || kin.is_some()).then(|| end_tip / e),
         endpoint_joint_rad: end_joint / e,
         generation_ms: gen_s * 1e3 / e,
         generation_4000_ms: times[2],

@@ -89,3 +89,63 @@ fn a_task_space_model_from_panda_wrist_demonstrations_drives_a_ur3_wrist() {
         );
     }
 }
+
+/// `suture eval` of a task-space model on held-out joint-space demonstrations: compared in the
+/// model's frame, its tip RMSE equals the one computed here independently, from the panda-wrist's
+/// FK of the demonstrated joints and the predicted positions put back in the base frame.
+#[test]
+fn a_task_space_model_is_evaluated_on_held_out_joint_demonstrations_in_its_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (train_dir, held_dir) = (tmp.path().join("train"), tmp.path().join("held"));
+    let eps = synth::insert_episodes(20, 80, 5, 0.002);
+    synth::write_task_export(&train_dir.join("insert.parquet"), &eps, 4.0).unwrap();
+    let held_eps = synth::insert_episodes(4, 80, 77, 0.002);
+    synth::write_task_export(&held_dir.join("insert.parquet"), &held_eps, 4.0).unwrap();
+    let data = Dataset::load(&train_dir, "insert", "primary")
+        .unwrap()
+        .to_task_space("stitch")
+        .unwrap();
+    let dir = tmp.path().join("model");
+    suture_lfd::train::train_native(&data, Method::Promp, &dir).unwrap();
+    let model = suture_lfd::load_validated(&dir, None).unwrap();
+    let held = Dataset::load(&held_dir, "insert", "primary").unwrap();
+    let robot = Robot::builtin("panda-wrist").unwrap();
+    let report = suture_lfd::eval::evaluate(model.as_ref(), &held, Some(&robot)).unwrap();
+
+    let mut ws = robot.workspace();
+    let mut mws = model.workspace();
+    let (mut sq, mut n) = (0.0, 0usize);
+    for ep in &held_eps {
+        let (bite, f) = synth::stitch_frame(&ep.condition);
+        let frame = Transform::from_parts(
+            *nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                f[6], f[3], f[4], f[5],
+            ))
+            .to_rotation_matrix()
+            .matrix(),
+            nalgebra::Vector3::new(f[0], f[1], f[2]),
+        );
+        let mut out = vec![0.0; ep.t.len() * TASK_DOF];
+        model
+            .generate_into(&[bite], &ep.t, &mut mws, &mut out, None)
+            .unwrap();
+        for (row, q) in out.chunks_exact(TASK_DOF).zip(ep.q.chunks_exact(10)) {
+            let predicted =
+                frame.rotation * nalgebra::Vector3::new(row[0], row[1], row[2]) + frame.translation;
+            let demonstrated = robot.forward(q, &mut ws).unwrap().translation;
+            sq += (predicted - demonstrated).norm_squared();
+            n += 1;
+        }
+    }
+    let rmse = (sq / n as f64).sqrt();
+    let reported = report.tip_rmse_m.unwrap();
+    eprintln!(
+        "task-space eval: tip RMSE {:.3} mm (independent {:.3} mm)",
+        reported * 1e3,
+        rmse * 1e3
+    );
+    // (The synthetic inserts are joint motions that do not put the tip on their stitch, so the
+    // error itself is large; what is checked is that the evaluation measures it in the frame.)
+    assert!((reported - rmse).abs() < 1e-9, "{reported} vs {rmse}");
+    assert!(reported > 0.0);
+}
