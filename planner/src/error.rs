@@ -50,6 +50,16 @@ pub enum Error {
     /// kinematics failure (IK not converging, joint limits) where it is not a per-stitch finding.
     #[error(transparent)]
     Kinematics(#[from] suture_kinematics::Error),
+    /// Timing a contact motion ([`crate::MotionPlanner::limit_tip_speed`]) needs the tips'
+    /// forward kinematics, and it failed at a sample.
+    #[error("timing the insert: {source}")]
+    ContactTiming {
+        /// The motion's sample.
+        sample: usize,
+        /// The kinematics failure.
+        #[source]
+        source: Box<Error>,
+    },
     /// A motion plan could not reach one of its waypoints.
     #[error("{primitive} for stitch {stitch}: waypoint {waypoint} of the {arm} arm is unreachable")]
     Unreachable {

@@ -64,7 +64,10 @@ pub use clearance::{
 pub use error::{Error, Result};
 pub use frame::TaskFrame;
 pub use geometry::{StitchGeometry, needle_from_grasp, to_isometry, to_transform};
-pub use motion::{ArmsState, MotionPlan, MotionPlanner, MotionSettings, Target};
+pub use motion::{
+    ArmsState, CONTACT_ANGULAR_SPEED_RAD_S, CONTACT_SPEED_M_S, MotionPlan, MotionPlanner,
+    MotionSettings, Target,
+};
 pub use optimize::{OptimizeSettings, Optimized, StitchCost, optimize};
 pub use plan::{
     Arm, Assignment, Calibration, Cell, DEFAULT_STITCHES, DEFAULT_SURFACE_Z_M, Grasp, Incision,

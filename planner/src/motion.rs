@@ -20,6 +20,15 @@ use crate::plan::{Arm, Plan, Pose};
 use crate::reach::{CellKinematics, PoseName, ReachSettings};
 use crate::task::PrimitiveKind;
 
+/// Insert: the largest tip speed (m/s). The planner times every motion by the joint velocity
+/// limits only, which lets a short Cartesian descent onto the insertion point run at 0.8 m/s
+/// and overshoot into the tissue by millimetres; the insert is re-timed so that neither tip
+/// moves faster than this ([`MotionPlanner::limit_tip_speed`]), a careful speed for entering
+/// tissue.
+pub const CONTACT_SPEED_M_S: f64 = 0.02;
+/// Insert: the largest tip rotation speed (rad/s), see [`CONTACT_SPEED_M_S`].
+pub const CONTACT_ANGULAR_SPEED_RAD_S: f64 = 0.5;
+
 /// Settings of the motion planner.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MotionSettings {
@@ -265,6 +274,47 @@ impl MotionPlanner {
     /// Kinematics input errors.
     pub fn tip(&mut self, arm: Arm, q: &[f64]) -> Result<Isometry3<f64>> {
         self.cell.tip_in_world(arm, q)
+    }
+
+    /// Contact timing: stretches the intervals of `motion` so that neither arm's tip moves
+    /// faster than [`CONTACT_SPEED_M_S`] or turns faster than [`CONTACT_ANGULAR_SPEED_RAD_S`]
+    /// between samples. The path is unchanged, joint velocities only drop; the supervisor and
+    /// demonstrations time every insert with it.
+    ///
+    /// # Errors
+    /// [`Error::ContactTiming`]: forward kinematics failed for a sample (`motion` is then
+    /// re-timed up to that sample only).
+    pub fn limit_tip_speed(&mut self, motion: &mut MotionPlan) -> Result<()> {
+        let mut prev: Option<[Isometry3<f64>; 2]> = None;
+        let mut shift = 0.0;
+        let mut last_t = 0.0;
+        for k in 0..motion.len() {
+            let mut tips = [Isometry3::identity(); 2];
+            for (tip, arm) in tips.iter_mut().zip(Arm::ALL) {
+                *tip = self
+                    .tip(arm, motion.q(arm, k))
+                    .map_err(|e| Error::ContactTiming {
+                        sample: k,
+                        source: Box::new(e),
+                    })?;
+            }
+            let raw = motion.t_s[k];
+            if let Some(p) = prev {
+                let mut dt = raw - last_t;
+                for (tip, p) in tips.iter().zip(&p) {
+                    let lin = (tip.translation.vector - p.translation.vector).norm();
+                    let ang = tip.rotation.angle_to(&p.rotation);
+                    dt = dt
+                        .max(lin / CONTACT_SPEED_M_S)
+                        .max(ang / CONTACT_ANGULAR_SPEED_RAD_S);
+                }
+                shift += dt - (raw - last_t);
+            }
+            last_t = raw;
+            motion.t_s[k] = raw + shift;
+            prev = Some(tips);
+        }
+        Ok(())
     }
 
     fn geometry(&self, stitch: usize) -> Result<StitchGeometry> {
@@ -909,6 +959,57 @@ mod tests {
                 q.iter().zip(&h).all(|(a, b)| (a - b).abs() < 1e-12),
                 "{q:?}"
             );
+        }
+    }
+
+    /// Contact timing: the default plan's first insert, re-timed, moves neither tip faster than
+    /// [`CONTACT_SPEED_M_S`] / [`CONTACT_ANGULAR_SPEED_RAD_S`] between samples (the tips by
+    /// forward kinematics, the speeds by finite differences), keeps its joints and its order,
+    /// and only ever stretches the plan's intervals.
+    #[test]
+    fn a_timed_insert_keeps_its_path_and_the_contact_speed() {
+        let plan = Plan::default_plan();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        let mut insert = None;
+        for kind in [
+            PrimitiveKind::Approach,
+            PrimitiveKind::Grasp,
+            PrimitiveKind::Insert,
+        ] {
+            let m = mp.plan(kind, 0, &state).unwrap();
+            state = MotionPlanner::end_state(&m);
+            insert = Some(m);
+        }
+        let planned = insert.unwrap();
+        let mut timed = planned.clone();
+        mp.limit_tip_speed(&mut timed).unwrap();
+        assert_eq!(timed.primary_q, planned.primary_q);
+        assert_eq!(timed.secondary_q, planned.secondary_q);
+        assert!(
+            timed.duration_s() > planned.duration_s(),
+            "the descent is slowed"
+        );
+        for k in 1..timed.len() {
+            let dt = timed.t_s[k] - timed.t_s[k - 1];
+            assert!(
+                dt >= planned.t_s[k] - planned.t_s[k - 1] - 1e-12,
+                "sample {k}"
+            );
+            for arm in Arm::ALL {
+                let a = mp.tip(arm, timed.q(arm, k - 1)).unwrap();
+                let b = mp.tip(arm, timed.q(arm, k)).unwrap();
+                let lin = (b.translation.vector - a.translation.vector).norm();
+                let ang = b.rotation.angle_to(&a.rotation);
+                assert!(
+                    lin <= CONTACT_SPEED_M_S * dt + 1e-12,
+                    "{arm} at {k}: {lin} m"
+                );
+                assert!(
+                    ang <= CONTACT_ANGULAR_SPEED_RAD_S * dt + 1e-12,
+                    "{arm} at {k}"
+                );
+            }
         }
     }
 

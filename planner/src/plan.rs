@@ -36,6 +36,15 @@ impl Arm {
             Arm::Secondary => "secondary",
         }
     }
+
+    /// The arm's index in the cell and in every per-arm array (0 primary, 1 secondary: the
+    /// position in [`Arm::ALL`]).
+    pub fn index(self) -> usize {
+        match self {
+            Arm::Primary => 0,
+            Arm::Secondary => 1,
+        }
+    }
 }
 
 impl std::fmt::Display for Arm {

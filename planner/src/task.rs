@@ -33,6 +33,7 @@
 //! | `abort` | something running, `enabled` or `paused` | `enabled`, motion stopped, not applied |
 //! | `load` | `disabled` or `enabled`, nothing running | a new plan of `total_stitches`, from its start |
 
+use crate::plan::Arm;
 use serde::{Deserialize, Serialize};
 
 /// One motion primitive of a stitch.
@@ -86,6 +87,20 @@ impl PrimitiveKind {
             PrimitiveKind::PullOut => "pull_out",
             PrimitiveKind::Handover => "handover",
             PrimitiveKind::Knot => "knot",
+        }
+    }
+
+    /// The arms a primitive's segment belongs to (for recordings and models): the primary
+    /// alone until the tip is localised, the secondary alone for the pull-out, both for the
+    /// handover and the knot.
+    pub fn arms(self) -> &'static [Arm] {
+        match self {
+            PrimitiveKind::Approach
+            | PrimitiveKind::Grasp
+            | PrimitiveKind::Insert
+            | PrimitiveKind::LocalizeTip => &[Arm::Primary],
+            PrimitiveKind::PullOut => &[Arm::Secondary],
+            PrimitiveKind::Handover | PrimitiveKind::Knot => &[Arm::Primary, Arm::Secondary],
         }
     }
 
