@@ -36,6 +36,8 @@
 //! The world ([`World`]: needle, tissue, thread, imaging) advances every simulated period after
 //! the arms, from the tips' forward kinematics and the jaw openings; [`Scene::world`] is its
 //! state, with the success predicates ([`suture_control::WorldCheck`]) the supervisor reads.
+//! What they must say after each primitive, the success criteria, is [`world_check`] (and,
+//! for any backend, [`settled_check`]): one place for the supervisor and demonstrations.
 //!
 //! Nothing here allocates after [`SimCell::new`]: every buffer is a fixed-size array.
 //!
@@ -60,6 +62,7 @@
 
 #![deny(missing_docs)]
 
+mod success;
 mod world;
 
 use std::sync::Arc;
@@ -72,6 +75,10 @@ use suture_control::{
 use suture_kinematics::{InstrumentCoupling, JointImpedance, JointTargetFilter, Robot, Workspace};
 use suture_planner::{Arm, Plan};
 
+pub use success::{
+    CheckFailed, ENTRY_TOLERANCE_M, KNOT_PULL_M, SUCCESS_TOLERANCE_RAD, StitchMeasurements,
+    WorldMiss, settled_check, world_check,
+};
 pub use world::{World, WorldParams};
 
 /// Physical and control parameters of the simulated arms.
