@@ -1,4 +1,5 @@
-//! The application: [`AppState`] and [`app`], the router with its middleware.
+//! The application: [`app`], the router with its middleware, over the handlers' shared
+//! [`AppState`].
 //!
 //! Everything under `/api/v1` but `GET /api/v1/health` needs `Authorization: Bearer <token>`
 //! (or `?token=<token>`, for the browser's WebSocket, which cannot set headers). Middleware,
@@ -10,10 +11,7 @@
 //! path that is not a file (client-side routes); without it `/` is a small placeholder page.
 
 use std::net::SocketAddr;
-use std::path::Path;
-use std::sync::Arc;
-use std::sync::atomic::AtomicU8;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use axum::Router;
 use axum::extract::{ConnectInfo, OriginalUri, Request, State};
@@ -21,7 +19,6 @@ use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
-use suture_control::{ControlHandle, Telemetry};
 use tower::ServiceBuilder;
 use tower_http::cors::CorsLayer;
 use tower_http::limit::RequestBodyLimitLayer;
@@ -30,44 +27,13 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::api::{self, ApiError};
-use crate::recorder::RecorderHandle;
-use crate::store::Store;
-use crate::supervisor::SupervisorHandle;
+use crate::state::AppState;
 
 /// Largest request body (bytes).
 pub const BODY_LIMIT: usize = 1 << 20;
 
 /// Longest a REST request may take (s) before it is answered 408.
 pub const REQUEST_TIMEOUT_S: u64 = 30;
-
-/// Everything the handlers share (cheap to clone; the parts are handles).
-#[derive(Debug, Clone)]
-pub struct AppState {
-    /// The control loop.
-    pub control: ControlHandle,
-    /// The task supervisor.
-    pub supervisor: SupervisorHandle,
-    /// The latest telemetry frame.
-    pub telemetry: tokio::sync::watch::Receiver<Telemetry>,
-    /// The API token.
-    pub token: Arc<str>,
-    /// When the server started.
-    pub started: Instant,
-    /// The IK mode of teleoperation ([`crate::api::teleop::IkMode`] as `u8`).
-    pub ik_mode: Arc<AtomicU8>,
-    /// The database.
-    pub store: Arc<Store>,
-    /// The recording thread.
-    pub recorder: RecorderHandle,
-    /// Learned models.
-    pub registry: Arc<suture_lfd::Registry>,
-    /// The data directory.
-    pub data_dir: Arc<Path>,
-    /// The active demonstration's recording id.
-    pub demo: Arc<tokio::sync::Mutex<Option<i64>>>,
-    /// The web UI folder, when it exists.
-    pub web_dir: Option<Arc<Path>>,
-}
 
 /// The router with all routes, middleware and the state.
 pub fn app(state: AppState) -> Router {
@@ -245,8 +211,8 @@ mod tests {
             models: dir.join("models"),
             web_dir: None,
             rt_priority: 0,
-            blend_k: crate::supervisor::BLEND_K,
-            lfd: crate::supervisor::LfdMode::Blend,
+            blend_k: crate::learned::BLEND_K,
+            lfd: crate::learned::LfdMode::Blend,
         })
         .unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -407,8 +373,8 @@ mod tests {
             models: dir.path().join("models"),
             web_dir: Some(web),
             rt_priority: 0,
-            blend_k: crate::supervisor::BLEND_K,
-            lfd: crate::supervisor::LfdMode::Blend,
+            blend_k: crate::learned::BLEND_K,
+            lfd: crate::learned::LfdMode::Blend,
         })
         .unwrap();
         let get = |uri: &str| {

@@ -13,7 +13,7 @@
 //! where the needle enters and leaves the tissue, where the loops start), and takes its own way
 //! between them ([`Way`]): on every stretch between two key poses of an arm at least
 //! [`WAY_MIN_LENGTH_M`] long, with the instruments [`WAY_APART_M`] apart, outside the spans
-//! where the task fixes the path ([`crate::supervisor::FIXED_PATHS`]), the planner's tip path is
+//! where the task fixes the path ([`crate::learned::FIXED_PATHS`]), the planner's tip path is
 //! lifted by up to [`WAY_LIFT_M`], bowed sideways by up to [`WAY_SIDE_M`] and the instrument
 //! rolled by up to [`WAY_ROLL_RAD`] about its axis, drawn per stretch and faded in and out by
 //! `sin^2` of the progress, so the key poses are met as planned and the way between them is the
@@ -37,7 +37,7 @@
 //! - small corrective pauses: up to two holds of 0.1-0.4 s inside the motion.
 //!
 //! Each primitive ends like a supervised run: the arms settle, then the world is asked the
-//! same success questions as in [`crate::supervisor::world_check`] (needle in the right jaw,
+//! same success questions as in [`suture_sim::world_check`] (needle in the right jaw,
 //! entry and exit within 2 mm of the plan, tip imaged, knot looped and pulled). A session
 //! whose primitive fails is discarded (its file removed) and drawn again, as a lab keeps only
 //! successful demonstrations; the summary counts the discarded ones.
@@ -46,13 +46,12 @@
 //! joint states, poses, wrenches, the teleop input and force cue (24), and primitive segment
 //! events per arm whose conditions are the stitch's insertion and exit points and its index,
 //! which is what the server gives a model at run time
-//! ([`crate::supervisor::condition_values`]; it moves the model's start onto the arm's joints,
-//! [`crate::supervisor::align_ends`]). Everything is seeded: the same `--seed` gives the same
+//! ([`crate::learned::condition_values`]; it moves the model's start onto the arm's joints,
+//! [`crate::learned::align_ends`]). Everything is seeded: the same `--seed` gives the same
 //! messages (the bytes differ: chunks are flushed on a wall-clock interval). A session is
 //! written to `<file>.part` and renamed when it is complete, so a crash or a failed draw never
 //! leaves a partial recording under the final name.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -65,12 +64,10 @@ use suture_planner::{
     ReachSettings,
 };
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, Recorder, RecorderOptions};
-use suture_sim::{SimCell, SimParams};
+use suture_sim::{SimCell, SimParams, StitchMeasurements, world_check};
 
+use crate::learned::{FIXED_PATHS, condition_json};
 use crate::recorder::{self, RECORD_HZ};
-use crate::supervisor::{
-    StitchResult, arm_index, arms_of, condition_values, limit_tip_speed, world_check,
-};
 
 /// Control period of the simulated cell (s).
 pub const DT_S: f64 = 0.001;
@@ -147,6 +144,68 @@ pub enum DemoError {
     /// The default plan or its cell could not be built (a bug).
     #[error("setting up the cell: {0}")]
     Setup(String),
+}
+
+/// Why a draw was discarded (not an error: the session is drawn again; the text goes into the
+/// summary's `discarded_because`).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Discarded {
+    /// No plan of the page's distribution validated.
+    #[error("no valid plan in {draws} draws from the plan page's distribution")]
+    NoPagePlan {
+        /// Plans drawn.
+        draws: usize,
+    },
+    /// No perturbed default plan validated.
+    #[error("no valid perturbed plan in {draws} draws")]
+    NoPerturbedPlan {
+        /// Plans drawn.
+        draws: usize,
+    },
+    /// A primitive failed.
+    #[error("stitch {stitch} {primitive}: {why}")]
+    Primitive {
+        /// The stitch.
+        stitch: usize,
+        /// The primitive.
+        primitive: PrimitiveKind,
+        /// Why.
+        why: Failed,
+    },
+}
+
+/// Why one primitive of a demonstration failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Failed {
+    /// The planner found no motion.
+    #[error("planning: {0}")]
+    Planning(#[source] suture_planner::Error),
+    /// The insert's contact could not be timed.
+    #[error(transparent)]
+    ContactTiming(suture_planner::Error),
+    /// The planned motion fails the loop's checks.
+    #[error("the planned motion was refused: {0}")]
+    Refused(#[source] suture_control::TrajectoryError),
+    /// Forward kinematics of the plan failed.
+    #[error(transparent)]
+    Kinematics(suture_kinematics::Error),
+    /// A joint target outside the joint limits.
+    #[error("joint limit: {0}")]
+    JointLimit(#[source] suture_kinematics::Error),
+    /// A joint target faster than the velocity limits.
+    #[error("velocity limit: {0}")]
+    VelocityLimit(#[source] suture_kinematics::Error),
+    /// The cell refused a target.
+    #[error(transparent)]
+    Backend(suture_control::BackendError),
+    /// The arms did not come to rest.
+    #[error("the arms did not settle within 3 s")]
+    NotSettled,
+    /// The world says the primitive did not do its job.
+    #[error(transparent)]
+    Check(#[from] suture_sim::CheckFailed),
 }
 
 /// Options of [`generate`].
@@ -263,7 +322,8 @@ pub fn write_plans(
     for i in 0..count {
         // The plan session i of this seed draws first.
         let mut rng = SplitMix::new(draw_seed(seed, i * MAX_ATTEMPTS));
-        let plan = drawn_plan(&mut rng, stitches, space).map_err(DemoError::Setup)?;
+        let plan =
+            drawn_plan(&mut rng, stitches, space).map_err(|e| DemoError::Setup(e.to_string()))?;
         let path = out.join(format!("plan-{seed}-{i:04}.json"));
         let json = serde_json::to_string_pretty(&plan)
             .map_err(|e| DemoError::Setup(format!("serialising a plan: {e}")))?;
@@ -311,8 +371,10 @@ fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError>
             }
             Err(why) => {
                 tracing::info!(session = i, attempt, %why, "demonstration discarded");
+                // The draw is discarded; a leftover `.part` file is never read (only complete
+                // sessions are renamed) and is replaced by the next draw.
                 let _ = std::fs::remove_file(&part);
-                reasons.push(why);
+                reasons.push(why.to_string());
             }
         }
     }
@@ -328,7 +390,7 @@ fn drawn_plan(
     rng: &mut SplitMix,
     stitches: Option<usize>,
     space: PlanSpace,
-) -> Result<Plan, String> {
+) -> Result<Plan, Discarded> {
     match space {
         PlanSpace::Default => perturbed_plan(rng, stitches),
         PlanSpace::Page => page_plan(rng, stitches),
@@ -336,7 +398,7 @@ fn drawn_plan(
 }
 
 /// A plan from the plan page's distribution that validates (with its first `stitches`).
-fn page_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, String> {
+fn page_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, Discarded> {
     let dist = PlanDistribution::default();
     for _ in 0..PAGE_DRAWS {
         // 53 random bits are plenty for a plan's seed.
@@ -350,15 +412,14 @@ fn page_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, String
             return Ok(plan);
         }
     }
-    Err(format!(
-        "no valid plan in {PAGE_DRAWS} draws from the plan page's distribution"
-    ))
+    Err(Discarded::NoPagePlan { draws: PAGE_DRAWS })
 }
 
 /// A perturbed default plan that validates (stitch points and needle stand moved).
-fn perturbed_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, String> {
+fn perturbed_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, Discarded> {
+    const DRAWS: usize = 20;
     let base = Plan::default_plan();
-    for _ in 0..20 {
+    for _ in 0..DRAWS {
         let mut plan = base.clone();
         if let Some(n) = stitches {
             plan.stitches.truncate(n.max(1));
@@ -377,7 +438,7 @@ fn perturbed_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, S
             _ => continue,
         }
     }
-    Err("no valid perturbed plan in 20 draws".to_owned())
+    Err(Discarded::NoPerturbedPlan { draws: DRAWS })
 }
 
 /// How a human's hand moves through one primitive (see the module docs).
@@ -497,7 +558,7 @@ struct Session {
     ik: VelocityIk,
     world_from_base: [(Matrix3<f64>, Vector3<f64>); ARMS],
     rng: SplitMix,
-    results: Vec<StitchResult>,
+    results: Vec<StitchMeasurements>,
     image: Option<TipImage>,
     /// `/tf` and `/suture/cost` of the session's cell.
     cell: recorder::CellFrames,
@@ -516,7 +577,7 @@ fn session(
     seed: u64,
     stitches: Option<usize>,
     space: PlanSpace,
-) -> Result<Result<SessionReport, String>, DemoError> {
+) -> Result<Result<SessionReport, Discarded>, DemoError> {
     let mut rng = SplitMix::new(seed);
     let plan = match drawn_plan(&mut rng, stitches, space) {
         Ok(p) => p,
@@ -528,7 +589,11 @@ fn session(
     for stitch in 0..n_stitches {
         for kind in PrimitiveKind::ALL {
             if let Err(why) = s.primitive(kind, stitch)? {
-                return Ok(Err(format!("stitch {stitch} {}: {why}", kind.as_str())));
+                return Ok(Err(Discarded::Primitive {
+                    stitch,
+                    primitive: kind,
+                    why,
+                }));
             }
         }
     }
@@ -574,7 +639,7 @@ impl Session {
         });
         let n_stitches = plan.stitches.len();
         let cell = recorder::CellFrames::new(Arc::new(
-            crate::foxglove::CellModel::of_plan(&plan)
+            crate::cell_model::CellModel::of_plan(&plan)
                 .map_err(|e| DemoError::Setup(e.to_string()))?,
         ));
         Ok(Session {
@@ -595,7 +660,7 @@ impl Session {
             ik: VelocityIk::conventional(),
             world_from_base,
             rng,
-            results: vec![StitchResult::default(); n_stitches],
+            results: vec![StitchMeasurements::default(); n_stitches],
             image: None,
             cell,
             plan,
@@ -656,7 +721,7 @@ impl Session {
             Err(_) => [0.0; 6],
         };
         let t_ns = self.now_ns();
-        let arm_id = rec_arm(arm);
+        let arm_id = recorder::recording_arm(arm);
         self.rec
             .write_teleop_input(&suture_recordings::TeleopInput {
                 arm: arm_id,
@@ -682,14 +747,14 @@ impl Session {
         stitch: usize,
         ev: PrimitiveEventKind,
     ) -> Result<(), DemoError> {
-        for arm in arms_of(kind) {
-            let a = arm_index(*arm);
+        for arm in kind.arms() {
+            let a = arm.index();
             let condition = condition_json(&self.plan, stitch, Some(kind));
             self.rec
                 .write_primitive_event(&PrimitiveEvent {
                     t_ns: self.now_ns(),
                     primitive: kind.as_str().to_owned(),
-                    arm: rec_arm(a),
+                    arm: recorder::recording_arm(a),
                     kind: ev,
                     stitch_index: stitch as i32,
                     condition_json: condition,
@@ -707,20 +772,20 @@ impl Session {
         &mut self,
         kind: PrimitiveKind,
         stitch: usize,
-    ) -> Result<Result<(), String>, DemoError> {
+    ) -> Result<Result<(), Failed>, DemoError> {
         let start = self.arms_state();
-        let motion = match self.planner.plan(kind, stitch, &start) {
+        let mut motion = match self.planner.plan(kind, stitch, &start) {
             Ok(m) => m,
-            Err(e) => return Ok(Err(format!("planning: {e}"))),
+            Err(e) => return Ok(Err(Failed::Planning(e))),
         };
-        let mut traj = Trajectory::from_motion_plan(&motion);
         if kind == PrimitiveKind::Insert
-            && let Err(e) = limit_tip_speed(&mut self.planner, &mut traj)
+            && let Err(e) = self.planner.limit_tip_speed(&mut motion)
         {
-            return Ok(Err(e));
+            return Ok(Err(Failed::ContactTiming(e)));
         }
+        let traj = Trajectory::from_motion_plan(&motion);
         if let Err(e) = traj.validate(&self.robot) {
-            return Ok(Err(format!("the planned motion was refused: {e}")));
+            return Ok(Err(Failed::Refused(e)));
         }
         if kind == PrimitiveKind::Approach {
             self.sim.load_needle(&SceneLayout::of_plan(&self.plan));
@@ -741,6 +806,7 @@ impl Session {
                 self.image.as_ref(),
                 &mut self.results,
             )
+            .map_err(Failed::from)
         });
         match result {
             Ok(()) => {
@@ -757,7 +823,7 @@ impl Session {
     /// The operator's own ways of each arm over a planned motion ([`Way`]): one per stretch
     /// between consecutive key poses of the arm (and the motion's ends) that is at least
     /// [`WAY_MIN_LENGTH_M`] long, keeps the instruments [`WAY_APART_M`] apart and lies outside
-    /// the spans where the task fixes the path ([`crate::supervisor::FIXED_PATHS`]: the needle
+    /// the spans where the task fixes the path ([`crate::learned::FIXED_PATHS`]: the needle
     /// in the tissue, the knot's loops).
     fn ways(
         &mut self,
@@ -789,7 +855,7 @@ impl Session {
                     .find(|t| t.arm == *arm && t.what == what)
                     .map(|t| t.index)
             };
-            let fixed: Option<(usize, usize)> = crate::supervisor::FIXED_PATHS
+            let fixed: Option<(usize, usize)> = FIXED_PATHS
                 .iter()
                 .filter(|f| f.0 == kind)
                 .find_map(|f| Some((index_of(f.1)?, index_of(f.2)?)));
@@ -839,7 +905,7 @@ impl Session {
         &mut self,
         traj: &Trajectory,
         ways: &[Vec<Way>; ARMS],
-    ) -> Result<Result<(), String>, DemoError> {
+    ) -> Result<Result<(), Failed>, DemoError> {
         let planned_s = traj.duration_s();
         let n = self.robot.dof();
         let hand = Hand::draw(
@@ -866,7 +932,7 @@ impl Session {
         for a in 0..ARMS {
             goal_prev[a] = match self.robot.forward(&q_ref[a][..n], &mut self.ws[a]) {
                 Ok(t) => *t,
-                Err(e) => return Ok(Err(e.to_string())),
+                Err(e) => return Ok(Err(Failed::Kinematics(e))),
             };
         }
         let mut t_hand = 0.0;
@@ -902,7 +968,7 @@ impl Session {
                 } else {
                     let mut goal = match self.robot.forward(planned, &mut self.ws[a]) {
                         Ok(t) => *t,
-                        Err(e) => return Ok(Err(e.to_string())),
+                        Err(e) => return Ok(Err(Failed::Kinematics(e))),
                     };
                     // The operator's own way between the key poses, in the arm's base frame.
                     if let Some((offset, roll)) = ways[a].iter().find_map(|w| w.at(tau)) {
@@ -951,16 +1017,16 @@ impl Session {
                     }
                 }
                 if let Err(e) = self.robot.check_limits(&q_cmd[a]) {
-                    return Ok(Err(format!("joint limit: {e}")));
+                    return Ok(Err(Failed::JointLimit(e)));
                 }
                 for i in 0..n {
                     dq[i] = (q_cmd[a][i] - prev[i]) / DT_S;
                 }
                 if let Err(e) = self.robot.check_velocity(&dq) {
-                    return Ok(Err(format!("velocity limit: {e}")));
+                    return Ok(Err(Failed::VelocityLimit(e)));
                 }
                 if let Err(e) = self.sim.set_target(a, &q_cmd[a], jaw[a]) {
-                    return Ok(Err(e.to_string()));
+                    return Ok(Err(Failed::Backend(e)));
                 }
             }
             self.sim
@@ -1007,7 +1073,7 @@ impl Session {
                 return Ok(Ok(()));
             }
             if waited > 3.0 {
-                return Ok(Err("the arms did not settle within 3 s".to_owned()));
+                return Ok(Err(Failed::NotSettled));
             }
             self.sim
                 .write(DT_S)
@@ -1046,14 +1112,6 @@ fn peak_speed(traj: &Trajectory, robot: &Robot) -> f64 {
     peak
 }
 
-fn rec_arm(a: usize) -> suture_recordings::Arm {
-    if a == 0 {
-        suture_recordings::Arm::Primary
-    } else {
-        suture_recordings::Arm::Secondary
-    }
-}
-
 /// The twist `[v w]` (base axes) that moves `from` to `to` in `dt` (`to = exp([w] dt) from`).
 fn twist_between(from: &Transform, to: &Transform, dt: f64) -> [f64; 6] {
     let v = (to.translation - from.translation) / dt;
@@ -1061,21 +1119,6 @@ fn twist_between(from: &Transform, to: &Transform, dt: f64) -> [f64; 6] {
     let r = UnitQuaternion::from_matrix(&(to.rotation * from.rotation.transpose()));
     let w = r.scaled_axis() / dt;
     [v.x, v.y, v.z, w.x, w.y, w.z]
-}
-
-/// A segment's condition JSON: [`condition_values`] of the stitch (the names the server fills
-/// in for a model at run time) and, for a primitive, its task frame in the world
-/// ([`crate::supervisor::frame_values`], what task-space training data is expressed in).
-pub fn condition_json(plan: &Plan, stitch: usize, kind: Option<PrimitiveKind>) -> String {
-    let frame = kind.map_or_else(Vec::new, |k| {
-        crate::supervisor::frame_values(plan, stitch, k)
-    });
-    let map: BTreeMap<String, serde_json::Value> = condition_values(plan, stitch)
-        .into_iter()
-        .chain(frame)
-        .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
-        .collect();
-    serde_json::to_string(&map).unwrap_or_else(|_| "{}".to_owned())
 }
 
 #[cfg(test)]
@@ -1102,7 +1145,7 @@ mod tests {
             let m = planner.plan(kind, 0, &state).unwrap();
             let traj = Trajectory::from_motion_plan(&m);
             let ways = s.ways(&traj, &m, kind);
-            let fixed = crate::supervisor::FIXED_PATHS.iter().find(|f| f.0 == kind);
+            let fixed = FIXED_PATHS.iter().find(|f| f.0 == kind);
             for (a, arm_ways) in ways.iter().enumerate() {
                 let base = plan.cell.base(Arm::ALL[a]).to_isometry();
                 let other = plan.cell.base(Arm::ALL[1 - a]).to_isometry();
@@ -1153,6 +1196,7 @@ mod tests {
             state = MotionPlanner::end_state(&m);
         }
         assert!(total >= 2, "{total} ways over a whole stitch");
+        // Cleaning up the test's temp dir; a leftover is harmless.
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -11,14 +11,16 @@ use clap::{Parser, Subcommand};
 mod api;
 mod app;
 mod bridge;
+mod cell_model;
 mod cli;
 mod demo;
 mod foxglove;
+mod learned;
 mod recorder;
 #[cfg(feature = "ros2")]
-mod ros2_crtk;
-#[cfg(feature = "ros2")]
 mod ros2_graph;
+mod runs;
+mod state;
 mod store;
 mod supervisor;
 #[cfg(test)]

@@ -9,7 +9,7 @@
 //! started plus the simulated time of the latest frame, so a run sped up 100x is recorded in
 //! simulated time and events line up with frames.
 //!
-//! Every frame also writes `/tf` (both arms, every link, [`crate::foxglove::TfFrames`]) for the
+//! Every frame also writes `/tf` (both arms, every link, [`crate::cell_model::TfFrames`]) for the
 //! cell of the recording's plan and `/suture/cost` (mu, H, force cue, [`CellFrames`]), and the
 //! recording starts with the cell's URDF on `/robot_description` ([`info`]), so a viewer shows
 //! the arms moving with no other file.
@@ -33,7 +33,7 @@ use suture_recordings::{
 };
 use tokio::sync::oneshot;
 
-use crate::foxglove::{CellModel, TfFrames};
+use crate::cell_model::{CellModel, TfFrames};
 
 /// Recorded frames per second of simulated time.
 pub const RECORD_HZ: f64 = 100.0;
@@ -178,6 +178,7 @@ impl RecorderHandle {
     /// Queues the end of recording `id` without waiting.
     pub fn end(&self, id: i64) -> oneshot::Receiver<Result<RecordingStats, RecorderError>> {
         let (reply, rx) = oneshot::channel();
+        // As in `begin`: a send error drops `reply`, and the receiver reports the thread gone.
         let _ = self.tx.send(Msg::Stop { id, reply });
         rx
     }
@@ -185,21 +186,26 @@ impl RecorderHandle {
     /// Records a primitive segment event (dropped when nothing is recording). Its `t_ns` is
     /// replaced by the recording clock.
     pub fn primitive(&self, ev: PrimitiveEvent) {
+        // The thread is gone only at shutdown, when nothing records: the event is dropped as
+        // when nothing records.
         let _ = self.tx.send(Msg::Primitive(ev));
     }
 
     /// Records a task transition (dropped when nothing is recording).
     pub fn task(&self, tr: TaskTransition) {
+        // As in `primitive`.
         let _ = self.tx.send(Msg::Task(tr));
     }
 
     /// Records operator input and the force cue sent back (dropped when nothing is recording).
     pub fn teleop(&self, input: TeleopInput, force_cue: [f64; 6]) {
+        // As in `primitive`.
         let _ = self.tx.send(Msg::Teleop { input, force_cue });
     }
 
     /// Ends the thread (an active recording is finished first).
     pub fn shutdown(&self) {
+        // A thread that is gone has already shut down.
         let _ = self.tx.send(Msg::Shutdown);
     }
 }
@@ -348,6 +354,7 @@ impl Worker {
                 reply,
             } => {
                 if let Some(a) = &self.active {
+                    // The asker stopped waiting: nobody to tell (the same for the replies below).
                     let _ = reply.send(Err(RecorderError::Busy(a.id)));
                     return;
                 }
@@ -535,6 +542,16 @@ fn finish(a: Active) -> Result<RecordingStats, RecorderError> {
         segments: a.segments,
         bytes,
     })
+}
+
+/// The recordings' arm of the cell's arm `index` (0 primary, 1 secondary, as
+/// [`suture_planner::Arm::index`]).
+pub fn recording_arm(index: usize) -> suture_recordings::Arm {
+    if index == 0 {
+        suture_recordings::Arm::Primary
+    } else {
+        suture_recordings::Arm::Secondary
+    }
 }
 
 /// Recording metadata for this server. With a plan, the robot description is the cell URDF

@@ -26,7 +26,7 @@ use suture_crtk::ros2_client::{
 };
 use suture_planner::Arm;
 
-use crate::app::AppState;
+use crate::state::AppState;
 
 /// Telemetry rate on the graph (Hz).
 pub const RATE_HZ: u64 = 100;

@@ -1,7 +1,8 @@
-//! The control loop, the simulated world and the supervisor's contact timing together: the
+//! The control loop, the simulated world and the planner's contact timing together: the
 //! planned approach, grasp and insert of the default plan, the insert re-timed by
-//! [`limit_tip_speed`], put the tip into the tissue within [`ENTRY_TOLERANCE_M`] of the planned
-//! points (the loop's own tests, without the supervisor, are in `suture-control`).
+//! [`MotionPlanner::limit_tip_speed`], put the tip into the tissue within
+//! [`ENTRY_TOLERANCE_M`] of the planned points (the loop's own tests, without the supervisor,
+//! are in `suture-control`).
 
 use std::time::{Duration, Instant};
 
@@ -11,7 +12,7 @@ use suture_control::{
 use suture_planner::{MotionPlanner, MotionSettings, Plan, PrimitiveKind};
 use suture_sim::{SimCell, SimParams};
 
-use crate::supervisor::{ENTRY_TOLERANCE_M, limit_tip_speed};
+use suture_sim::ENTRY_TOLERANCE_M;
 
 fn start(speed: f64) -> (ControlHandle, Outputs, std::thread::JoinHandle<()>) {
     let params = SimParams {
@@ -62,13 +63,13 @@ fn grasp_and_insert_through_the_loop_hit_the_planned_points() {
         PrimitiveKind::Grasp,
         PrimitiveKind::Insert,
     ] {
-        let m = mp.plan(kind, 0, &state).unwrap();
+        let mut m = mp.plan(kind, 0, &state).unwrap();
         state = MotionPlanner::end_state(&m);
         id += 1;
-        let mut traj = Trajectory::from_motion_plan(&m);
         if kind == PrimitiveKind::Insert {
-            limit_tip_speed(&mut mp, &mut traj).unwrap();
+            mp.limit_tip_speed(&mut m).unwrap();
         }
+        let traj = Trajectory::from_motion_plan(&m);
         let t = run(&h, &out, id, traj);
         let w = t.world.unwrap();
         eprintln!("{kind:?}: {:?}", w.check);

@@ -22,7 +22,7 @@ use suture_planner::{
     optimize, validate,
 };
 
-use crate::app::AppState;
+use crate::state::AppState;
 use crate::supervisor::{Accepted, Refusal};
 pub use error::ApiError;
 pub use openapi::openapi;

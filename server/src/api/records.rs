@@ -11,7 +11,7 @@ use serde_json::{Value, json};
 use suture_recordings::export::{ExportOptions, Format, Resample, export};
 
 use super::ApiError;
-use crate::app::AppState;
+use crate::state::AppState;
 use crate::store::{RecordingRow, Store};
 
 /// Runs a store call on a blocking worker.

@@ -1,5 +1,5 @@
 //! `GET /api/v1/robot/model[?robot=NAME]`: the cell's robot model, one URDF for both arms
-//! ([`crate::foxglove::CellModel`]), which the browser's 3D view and its forward kinematics load.
+//! ([`crate::cell_model::CellModel`]), which the browser's 3D view and its forward kinematics load.
 //!
 //! The cell is the current plan's: its robot (`cell.robot`, or the built-in `robot` asked for)
 //! at its two base poses. The body is `{robot, format: "urdf", root_link: "world", urdf, arms:
@@ -13,8 +13,8 @@ use suture_kinematics::BUILTIN_ROBOTS;
 use suture_planner::Arm;
 
 use super::ApiError;
-use crate::app::AppState;
-use crate::foxglove::{CellModel, ModelError};
+use crate::cell_model::{CellModel, ModelError};
+use crate::state::AppState;
 
 /// `GET /api/v1/robot/model`.
 pub async fn robot_model(

@@ -15,7 +15,7 @@ use serde_json::{Value, json};
 use suture_control::{ARMS, Telemetry, WorldState};
 use tokio::sync::broadcast::error::RecvError;
 
-use crate::app::AppState;
+use crate::state::AppState;
 
 /// Telemetry rate of the stream.
 pub const STREAM_HZ: u64 = 100;

@@ -48,7 +48,7 @@ use suture_planner::{Arm, CellClearance, ClearancePolicy, Contact, MetaState};
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TeleopInput};
 use tokio::time::Instant;
 
-use crate::app::AppState;
+use crate::state::AppState;
 
 /// Watchdog: no input for this long holds the arms.
 pub const WATCHDOG: Duration = Duration::from_millis(TELEOP_WATCHDOG_TICKS);
@@ -634,11 +634,7 @@ impl Session {
         ];
         self.st.recorder.teleop(
             TeleopInput {
-                arm: if k == 0 {
-                    suture_recordings::Arm::Primary
-                } else {
-                    suture_recordings::Arm::Secondary
-                },
+                arm: crate::recorder::recording_arm(k),
                 t_ns: 0,
                 target: suture_recordings::Pose {
                     position: v3(&tip_world_p),
@@ -693,18 +689,14 @@ impl Session {
                 let kind = suture_planner::PrimitiveKind::ALL
                     .into_iter()
                     .find(|k| k.as_str() == m.primitive);
-                crate::demo::condition_json(&plan, s as usize, kind)
+                crate::learned::condition_json(&plan, s as usize, kind)
             }
             _ => "{}".to_owned(),
         };
         self.st.recorder.primitive(PrimitiveEvent {
             t_ns: 0,
             primitive: m.primitive.clone(),
-            arm: if arm == 0 {
-                suture_recordings::Arm::Primary
-            } else {
-                suture_recordings::Arm::Secondary
-            },
+            arm: crate::recorder::recording_arm(arm),
             kind,
             stitch_index: m.stitch.unwrap_or(-1),
             condition_json: condition,

@@ -8,4 +8,7 @@ pub mod kinematics;
 pub mod lfd;
 pub mod plan;
 pub mod recordings;
+/// `suture serve --backend crtk`: its wiring, part of `serve` (feature `ros2`).
+#[cfg(feature = "ros2")]
+pub mod ros2_crtk;
 pub mod serve;

@@ -25,9 +25,10 @@ use suture_lfd::{Limits, Registry};
 use suture_planner::{MotionSettings, Plan};
 use suture_sim::{SimCell, SimParams};
 
-use crate::app::{AppState, app};
+use crate::app::app;
 use crate::bridge;
 use crate::recorder;
+use crate::state::AppState;
 use crate::store::Store;
 use crate::supervisor;
 
@@ -80,14 +81,14 @@ pub struct Args {
     /// `k` of the blend weight (33), `w = tanh(k e^d / 2)`, for learned motions: 0.1 (w = 0.05
     /// on the reference: the plan leads, the model shapes) as the thesis; a large k (e.g. 20,
     /// w = 1) runs the learned trajectories alone, to measure the models themselves.
-    #[arg(long, default_value_t = crate::supervisor::BLEND_K, value_name = "K")]
+    #[arg(long, default_value_t = crate::learned::BLEND_K, value_name = "K")]
     pub blend_k: f64,
     /// How learned models run: `blend` (the (32)-(33) blend, the model leading between the
     /// motion's key configurations and the plan correcting near them), `alone` (w = 1: the
     /// learned trajectory only, still checked before it moves) or `off` (the models are ignored,
     /// every motion is the plan's).
-    #[arg(long, value_enum, default_value_t = crate::supervisor::LfdMode::Blend)]
-    pub lfd: crate::supervisor::LfdMode,
+    #[arg(long, value_enum, default_value_t = crate::learned::LfdMode::Blend)]
+    pub lfd: crate::learned::LfdMode,
     /// Also serve live runs to Foxglove (WebSocket, `foxglove.sdk.v1`) on HOST:PORT (port 0
     /// picks a free one). Off by default; a non-loopback host needs `--foxglove-public`.
     #[arg(long, value_name = "HOST:PORT")]
@@ -140,7 +141,7 @@ pub struct CellOptions {
     /// `k` of the (33) blend weight for learned motions (finite, >= 0).
     pub blend_k: f64,
     /// How learned models run.
-    pub lfd: crate::supervisor::LfdMode,
+    pub lfd: crate::learned::LfdMode,
 }
 
 /// A started cell: the state for [`app`] and the threads behind it.
@@ -255,7 +256,7 @@ pub fn start_cell_on(
         suture_control::spawn(backend, cfg).context("starting the control thread")?;
     // Every commanded target is checked against the cell's clearance.
     handle
-        .send(Command::SetClearance(supervisor::clearance_for(&plan)))
+        .send(Command::SetClearance(crate::learned::clearance_for(&plan)))
         .map_err(|e| anyhow::anyhow!("{e}"))
         .context("setting the cell's clearance")?;
     // The first frame: read once, before anything moves.
@@ -496,7 +497,7 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
 /// The ROS 2 side of `serve` (`--backend crtk`, `--ros2`), or its refusal in a binary built
 /// without the `ros2` feature.
 #[cfg(feature = "ros2")]
-type RosSide = crate::ros2_crtk::RosSide;
+type RosSide = crate::cli::ros2_crtk::RosSide;
 
 #[cfg(not(feature = "ros2"))]
 #[derive(Debug)]

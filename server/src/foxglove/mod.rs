@@ -24,7 +24,6 @@
 //! non-loopback address is refused unless `public` is set (`--foxglove-public`), and then a
 //! warning is logged.
 
-pub mod model;
 mod scene;
 
 use std::collections::HashMap;
@@ -39,9 +38,9 @@ use serde_json::json;
 use suture_control::{ARMS, Telemetry};
 use tokio::sync::broadcast::error::TryRecvError;
 
-pub use model::{CellModel, ModelError, TfFrames, WORLD_FRAME};
+use crate::cell_model::{CellModel, ModelError, TfFrames, WORLD_FRAME};
 
-use crate::app::AppState;
+use crate::state::AppState;
 
 /// Messages per second of every streamed topic.
 pub const PUBLISH_HZ: u64 = 50;

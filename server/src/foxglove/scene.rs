@@ -10,7 +10,7 @@ use nalgebra::UnitQuaternion;
 use suture_control::WorldState;
 use suture_planner::Plan;
 
-use super::model::WORLD_FRAME;
+use crate::cell_model::WORLD_FRAME;
 
 /// Segments of the needle's semicircle.
 const NEEDLE_SEGMENTS: usize = 24;

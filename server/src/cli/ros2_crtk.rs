@@ -31,9 +31,9 @@ use suture_crtk::{CrtkConfig, CrtkHandle};
 use suture_planner::{MetaState, Plan};
 
 use crate::api::ApiError;
-use crate::app::AppState;
 use crate::cli::serve::{Args, Backend};
 use crate::ros2_graph::Graph;
+use crate::state::AppState;
 
 /// `--backend crtk` and `--ros2` of one server.
 pub struct RosSide {

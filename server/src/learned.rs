@@ -1,0 +1,1392 @@
+//! LfD preparation: what turns a learned model's output into a motion the loop may run, or
+//! says why it may not (the supervisor runs the plan then).
+//!
+//! [`prepare`] takes the planner's validated reference of a primitive and, for each arm the
+//! registry has a model for: builds the model's condition ([`condition_for`]: the stitch's
+//! [`condition_values`], the arm's start joints), refuses a condition outside the model's
+//! training range, generates the model on the reference's (densified, [`LEARNED_SAMPLE_S`])
+//! times, turns a task-space model's poses into joints ([`retarget_task`]: the task frame of
+//! this stitch, pinned to the arm, the plan's key poses and its end, on the plan's path where
+//! the task fixes it, [`FIXED_PATHS`], then the velocity IK), moves a joint-space model's ends
+//! onto the arm and the plan ([`align_ends`]), slows the whole motion down uniformly (at most
+//! [`MAX_TIME_SCALE`]) when the learned path or its blend is too fast, and checks the blend the
+//! loop will command, rolled out ([`run_checks`]: limits and velocity, the speed share, the key
+//! poses, the fixed paths, the knot's winding, the end, the cell's clearance). A model that
+//! fails is reported in [`Prepared::refused_models`] with a [`Refused`] reason, and its arm runs
+//! on the plan.
+//!
+//! Everything here is a plain function of its arguments: no IO, no async, no clock; the
+//! supervisor calls [`prepare`] on a blocking worker. The recordings' segment conditions
+//! ([`condition_json`]) use the same names, so demonstrations and runs are training data for
+//! the models this module runs.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use suture_control::{ARMS, BlendLaw, KEY_SCALE_RAD, Trajectory, TrajectoryError};
+use suture_lfd::{Registry, TrajectoryModel};
+use suture_planner::{
+    Activity, Arm, ArmsState, CellClearance, ClearancePolicy, Plan, PrimitiveKind,
+};
+use suture_sim::{ENTRY_TOLERANCE_M, SUCCESS_TOLERANCE_RAD};
+
+/// `k` of the (33) blend weight for learned trajectories (w(0) = tanh(k/2) = 0.05).
+pub const BLEND_K: f64 = 0.1;
+
+/// Where an arm's motion came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// The planner's geometric motion only.
+    Geometric,
+    /// A learned model blended with the geometric reference.
+    Model,
+}
+
+/// How learned models run (`suture serve --lfd blend|alone|off`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LfdMode {
+    /// The (32)-(33) blend with [`BlendLaw::Keys`]: the model leads between the motion's key
+    /// configurations, the plan corrects near them.
+    #[default]
+    Blend,
+    /// w = 1: the learned trajectory alone (checked like any motion before it moves).
+    Alone,
+    /// Models are ignored: every motion is the plan's.
+    Off,
+}
+
+impl LfdMode {
+    /// The name on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LfdMode::Blend => "blend",
+            LfdMode::Alone => "alone",
+            LfdMode::Off => "off",
+        }
+    }
+}
+
+/// The motion [`prepare`] hands to the loop, and what it says about the models.
+pub struct Prepared {
+    /// The reference, with each accepted arm's learned motion.
+    pub trajectory: Box<Trajectory>,
+    /// Per arm: the plan's or a model's.
+    pub sources: [Source; ARMS],
+    /// Models refused, with the reason (`primitive/arm: why`).
+    pub refused_models: Vec<String>,
+    /// How much slower than planned the motion runs.
+    pub time_scale: f64,
+    /// Per arm, the rolled-out blend's mean `w` (`None`: on the plan).
+    pub mean_w: [Option<f64>; ARMS],
+    /// Models whose condition lies outside their training range, with the field.
+    pub outside_training_range: Vec<String>,
+}
+
+/// Why a learned motion does not run (after `primitive/arm: ` in
+/// [`Prepared::refused_models`]; `scripts/sim-eval.py` counts these texts, keep them).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Refused {
+    /// The learned trajectory fails the loop's checks (finite, limits, velocity).
+    #[error(transparent)]
+    Invalid(#[from] TrajectoryError),
+    /// The trajectory has no learned motion to blend (a bug: it was just put in).
+    #[error("no learned trajectory")]
+    NoLearnedTrajectory,
+    /// The rolled-out blend is too fast.
+    #[error(
+        "the blend would move at {:.0} % of the velocity limits (at most {:.0} %)",
+        .share * 100.0,
+        BLEND_SPEED_SHARE * 100.0
+    )]
+    TooFast {
+        /// Its peak share of the velocity limits.
+        share: f64,
+    },
+    /// The blend would take the needle off a grasp pose (where the needle stays).
+    #[error(
+        "would take the needle {:.1} mm / {:.1} deg off its {what} pose (tolerance {:.1} mm / {:.0} deg: the needle stays where the jaw takes it)",
+        .off_m * 1e3,
+        .off_rad.to_degrees(),
+        PATH_TOLERANCE_M * 1e3,
+        PATH_TOLERANCE_RAD.to_degrees()
+    )]
+    OffTheGrasp {
+        /// Which key pose.
+        what: &'static str,
+        /// How far (m).
+        off_m: f64,
+        /// How far (rad).
+        off_rad: f64,
+    },
+    /// The blend would miss a key pose.
+    #[error(
+        "would miss its {what} pose by {:.1} mm / {:.1} deg (tolerance {:.1} mm / {:.0} deg)",
+        .off_m * 1e3,
+        .off_rad.to_degrees(),
+        KEY_POSE_TOLERANCE_M * 1e3,
+        KEY_POSE_TOLERANCE_RAD.to_degrees()
+    )]
+    MissesKeyPose {
+        /// Which key pose.
+        what: &'static str,
+        /// How far (m).
+        off_m: f64,
+        /// How far (rad).
+        off_rad: f64,
+    },
+    /// The blend would leave a path the task fixes ([`FIXED_PATHS`]).
+    #[error(
+        "would leave the planned path by {:.1} mm / {:.1} deg at {:.0} % of the motion (tolerance {:.1} mm / {:.0} deg)",
+        .off_m * 1e3,
+        .off_rad.to_degrees(),
+        .at_percent,
+        .tolerance_m * 1e3,
+        .tolerance_rad.to_degrees()
+    )]
+    LeavesPath {
+        /// How far (m).
+        off_m: f64,
+        /// How far (rad).
+        off_rad: f64,
+        /// Where, in % of the motion's duration.
+        at_percent: f64,
+        /// The path's tolerance (m).
+        tolerance_m: f64,
+        /// The path's tolerance (rad).
+        tolerance_rad: f64,
+    },
+    /// A knot that would wind the thread fewer turns than the plan's.
+    #[error(
+        "would wind the thread {got:.2} turns about the post, the plan {want:.2} (at most {tolerance} fewer)",
+        tolerance = WINDING_TOLERANCE_TURNS
+    )]
+    TooFewTurns {
+        /// The blend's turns.
+        got: f64,
+        /// The plan's.
+        want: f64,
+    },
+    /// The motion has no samples.
+    #[error("an empty motion")]
+    EmptyMotion,
+    /// The blend would end too far from the plan's end.
+    #[error(
+        "would end {gap_rad:.3} rad from the plan's end (at most {:.3})",
+        0.5 * SUCCESS_TOLERANCE_RAD
+    )]
+    EndsOffPlan {
+        /// Joint distance from the plan's end (rad).
+        gap_rad: f64,
+    },
+    /// A sample of the other arm's motion is missing (a bug: both have the reference's length).
+    #[error("sample {sample} missing from the motion")]
+    MissingSample {
+        /// The sample.
+        sample: usize,
+    },
+    /// The blend would break the cell's clearance.
+    #[error("would break the clearance at {at_percent:.0} % of the motion: {bodies}")]
+    BreaksClearance {
+        /// Where, in % of the motion's duration.
+        at_percent: f64,
+        /// Which bodies, and by how much ([`CellClearance::describe`]).
+        bodies: String,
+    },
+    /// The model names a task frame this build does not know.
+    #[error("unknown task frame {frame:?}")]
+    UnknownFrame {
+        /// The manifest's frame.
+        frame: Option<String>,
+    },
+    /// The stitch has no such frame.
+    #[error("stitch {stitch} has no {frame} frame")]
+    NoFrame {
+        /// The stitch.
+        stitch: usize,
+        /// The frame.
+        frame: &'static str,
+    },
+    /// The model gave another number of poses than samples asked for.
+    #[error("{poses} poses for {samples} samples")]
+    PoseCount {
+        /// Poses given.
+        poses: usize,
+        /// Samples asked for.
+        samples: usize,
+    },
+    /// Retargeting the model's poses failed.
+    #[error(transparent)]
+    Retarget(#[from] suture_lfd::Error),
+    /// Forward kinematics of the plan or the arm failed.
+    #[error(transparent)]
+    Kinematics(#[from] suture_kinematics::Error),
+    /// The velocity IK cannot follow the learned tip path.
+    #[error("the IK cannot follow the learned tip path: {0}")]
+    IkCannotFollow(#[source] suture_lfd::Error),
+}
+
+/// The control loop's clearance check for `plan`'s cell (`None`, logged, when it cannot be
+/// built: validation refuses such a plan before it gets here).
+pub fn clearance_for(plan: &Plan) -> Option<Box<CellClearance>> {
+    match CellClearance::new(plan, ClearancePolicy::default()) {
+        Ok(c) => Some(Box::new(c)),
+        Err(e) => {
+            tracing::error!(target: "suture::supervisor", error = %e, "no clearance model for the cell");
+            None
+        }
+    }
+}
+
+/// The task parameters of a stitch by name (metres, world frame): `bite_m` (insertion to exit),
+/// `insertion_x|y|z`, `exit_x|y|z`, `stitch`.
+pub fn condition_values(plan: &Plan, stitch: usize) -> Vec<(&'static str, f64)> {
+    let Some(s) = plan.stitches.get(stitch) else {
+        return Vec::new();
+    };
+    let i = plan.to_world(s.insertion_cm);
+    let e = plan.to_world(s.exit_cm);
+    vec![
+        ("bite_m", (e - i).norm()),
+        ("insertion_x", i.x),
+        ("insertion_y", i.y),
+        ("insertion_z", i.z),
+        ("exit_x", e.x),
+        ("exit_y", e.y),
+        ("exit_z", e.z),
+        ("stitch", stitch as f64),
+    ]
+}
+
+/// The task frame of a primitive in the world frame the recorded tip poses are in
+/// (`world_from_frame`), by the names of the condition JSON's `frame_*` fields
+/// ([`suture_lfd::task::FRAME_FIELDS`]): what a task-space model's training data is expressed
+/// against. Empty for a stitch that has no frame.
+pub fn frame_values(plan: &Plan, stitch: usize, kind: PrimitiveKind) -> Vec<(&'static str, f64)> {
+    let Some(f) = suture_planner::TaskFrame::of(kind).world_from_frame(plan, stitch) else {
+        return Vec::new();
+    };
+    let (t, q) = (f.translation.vector, f.rotation.coords);
+    suture_lfd::task::FRAME_FIELDS
+        .into_iter()
+        .zip([t.x, t.y, t.z, q.x, q.y, q.z, q.w])
+        .collect()
+}
+
+/// The model's condition vector for a stitch: fields known by name, start joints as
+/// `q_start_<i>` (or `q0_<i>`), anything else at the model's training mean.
+fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[f64]) -> Vec<f64> {
+    let known = condition_values(plan, stitch);
+    let m = model.manifest();
+    m.condition
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            if let Some((_, v)) = known.iter().find(|(k, _)| *k == f.name) {
+                return *v;
+            }
+            let joint = f
+                .name
+                .strip_prefix("q_start_")
+                .or_else(|| f.name.strip_prefix("q0_"))
+                .and_then(|j| j.parse::<usize>().ok());
+            if let Some(j) = joint
+                && let Some(v) = q0.get(j)
+            {
+                return *v;
+            }
+            m.normalization
+                .condition_mean
+                .get(i)
+                .copied()
+                .unwrap_or(0.0)
+        })
+        .collect()
+}
+
+/// The most a learned motion is slowed down to keep it inside the velocity limits; a model that
+/// needs more is refused (its output is far from what it was trained on).
+pub const MAX_TIME_SCALE: f64 = 2.0;
+
+/// Longest interval between the samples a learned trajectory is generated at (s): the
+/// reference is densified to it first ([`Trajectory::densified`]).
+pub const LEARNED_SAMPLE_S: f64 = 0.02;
+
+/// Margin on the slow-down, so the stretched motion is not exactly at a limit.
+const TIME_SCALE_SLACK: f64 = 1.02;
+
+/// Share of a learned trajectory at each end over which [`align_ends`] fades an offset.
+pub const ALIGN_FRACTION: f64 = 0.3;
+
+/// The plan says where a primitive starts and ends, the model how it moves in between (as a
+/// DMP's start and goal do): `q_LfD(s) += (q0 - q_LfD(0)) (1 - m(s / f)) + (q_end - q_LfD(1))
+/// m((s - 1 + f) / f)`, `m` the minimum-jerk ramp 0 -> 1, `f` = [`ALIGN_FRACTION`], `q0` the
+/// arm's joints, `q_end` the reference's last sample. Without it the blend (32) would step at
+/// the first tick (with `w >= tanh(k / 2)` a start offset of the model is a jump of `w` times
+/// it) and settle `w` times the model's end error away from the planned end. The result is
+/// validated like any model output (limits, velocity) before it is used.
+pub fn align_ends(q: &mut [f64], times: &[f64], q0: &[f64], q_end: &[f64]) {
+    let n = q0.len();
+    if n == 0 || q_end.len() != n || q.len() < n || times.is_empty() {
+        return;
+    }
+    let ramp = |x: f64| {
+        let x = x.clamp(0.0, 1.0);
+        x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
+    };
+    let start: Vec<f64> = q0.iter().zip(&q[..n]).map(|(a, b)| a - b).collect();
+    let last = q.len() - n;
+    let end: Vec<f64> = q_end.iter().zip(&q[last..]).map(|(a, b)| a - b).collect();
+    for (row, s) in q.chunks_exact_mut(n).zip(times) {
+        let ms = 1.0 - ramp(s / ALIGN_FRACTION);
+        let me = ramp((s - 1.0 + ALIGN_FRACTION) / ALIGN_FRACTION);
+        for ((v, a), b) in row.iter_mut().zip(&start).zip(&end) {
+            *v += a * ms + b * me;
+        }
+    }
+}
+
+/// One arm's learned trajectory before validation.
+struct Candidate {
+    /// `primitive/arm`, for messages.
+    name: String,
+    /// With its ends on the arm and the plan ([`align_ends`]).
+    aligned: Vec<f64>,
+    /// As the model generated it.
+    raw: Vec<f64>,
+    /// The reference in the tissue retimed to the model's pace: from this sample on, these
+    /// rows replace the plan's ([`retarget_task`]); the plan's own rows, to put back if the
+    /// model is refused.
+    retimed: Option<Retimed>,
+}
+
+/// The reference of one arm in the tissue, retimed to a learned motion's pace along the same
+/// arc ([`suture_lfd::retarget::follow_path`]): the plan's path, the model's clock. With the
+/// reference and the learned motion at the same point of the arc, the blend (32) of the two is
+/// on the arc whatever `w` is (blending joints at two points of the arc cut across it, measured:
+/// 3.9 deg off the planned path at 90 % of a learned insert).
+#[derive(Debug, Clone)]
+struct Retimed {
+    /// The first sample it replaces.
+    from: usize,
+    /// The retimed rows (`dof` per sample).
+    rows: Vec<f64>,
+    /// The plan's rows they replace.
+    plan: Vec<f64>,
+}
+
+impl Retimed {
+    /// Puts the retimed rows (`true`) or the plan's (`false`) into `arm`'s reference.
+    fn apply(&self, t: &mut Trajectory, arm: usize, retimed: bool) {
+        let d = t.dof;
+        let rows = if retimed { &self.rows } else { &self.plan };
+        if let Some(dst) = t.q[arm].get_mut(self.from * d..self.from * d + rows.len()) {
+            dst.copy_from_slice(rows);
+        }
+    }
+}
+
+/// How learned motions are blended: `k` of (33) and the `--lfd` mode.
+#[derive(Debug, Clone, Copy)]
+pub struct Blending {
+    /// `k` of (33).
+    pub k: f64,
+    /// `--lfd`.
+    pub mode: LfdMode,
+}
+
+/// A key pose of a motion: a target the planner names (`grasp`, `insertion`, ...), where a
+/// learned motion must pass within [`KEY_POSE_TOLERANCE_M`] / [`KEY_POSE_TOLERANCE_RAD`].
+#[derive(Debug, Clone)]
+pub struct KeyPose {
+    arm: usize,
+    what: &'static str,
+    /// `world_from_tip` the plan requires there.
+    pose: nalgebra::Isometry3<f64>,
+    /// The planned joints there (to find the moment in the densified reference).
+    q: Vec<f64>,
+}
+
+/// How far a learned motion may pass from a key pose and still run (m): three quarters of the
+/// insert's entry and exit tolerance, the tightest success tolerance of any primitive.
+pub const KEY_POSE_TOLERANCE_M: f64 = 0.75 * ENTRY_TOLERANCE_M;
+/// The orientation part of [`KEY_POSE_TOLERANCE_M`] (rad): the needle's tip sits a needle
+/// radius or two from the jaw, so 3 degrees move it by about 1 mm (with 0.2 rad a learned
+/// insert passed its key poses and entered the tissue 3.3 mm off).
+pub const KEY_POSE_TOLERANCE_RAD: f64 = 0.05;
+/// How far a learned motion may pass from a fixed path ([`FIXED_PATHS`], m): a quarter of the
+/// entry and exit tolerance. Learned poses there are put on the path ([`retarget_task`]), so
+/// only the IK and the blend move them off it; with the key poses' 1.5 mm / 3 degrees, a jaw
+/// 1.4 mm and 2.5 degrees off put the needle's tip 2.38 mm from the planned entry (tolerance
+/// 2 mm), measured.
+pub const PATH_TOLERANCE_M: f64 = 0.25 * ENTRY_TOLERANCE_M;
+/// The orientation part of [`PATH_TOLERANCE_M`] (rad): 1 degree moves the needle's tip
+/// by about 0.3 mm.
+pub const PATH_TOLERANCE_RAD: f64 = 0.0175;
+
+/// The key poses where a jaw closes on the needle: where it takes the needle, the needle sits
+/// in the jaw until the next grasp, and every later needle tip position inherits the offset, so
+/// a learned motion must meet these within [`PATH_TOLERANCE_M`] /
+/// [`PATH_TOLERANCE_RAD`] (measured: a learned grasp within the key poses' 1.5 mm / 3
+/// degrees, then an insert on the planned path, entered the tissue 2.37 mm from the planned
+/// point).
+const NEEDLE_GRASPS: [&str; 3] = ["grasp", "tip_grasp", "regrasp"];
+/// The largest share of the velocity limits the rolled-out blend may use (the loop blends every
+/// millisecond, the roll-out every [`LEARNED_SAMPLE_S`]: a margin for what lies between).
+pub const BLEND_SPEED_SHARE: f64 = 0.9;
+
+/// The key poses of a planned motion.
+pub fn key_poses(m: &suture_planner::MotionPlan) -> Vec<KeyPose> {
+    m.targets
+        .iter()
+        .filter(|t| t.index < m.len())
+        .map(|t| KeyPose {
+            arm: t.arm.index(),
+            what: t.what,
+            pose: t.pose.to_isometry(),
+            q: m.q(t.arm, t.index).to_vec(),
+        })
+        .collect()
+}
+
+/// The reference's sample where `arm` is at joints `q` (the planned moment of a key pose).
+fn moment(t: &Trajectory, arm: usize, q: &[f64]) -> usize {
+    (0..t.len())
+        .min_by(|&i, &j| {
+            let di = suture_lfd::blend::joint_distance(t.q_at(arm, i), q);
+            let dj = suture_lfd::blend::joint_distance(t.q_at(arm, j), q);
+            di.total_cmp(&dj)
+        })
+        .unwrap_or(0)
+}
+
+/// The key poses between which the task fixes the instrument's path, so that a learned motion
+/// follows the plan's path there at its own pace ([`suture_lfd::retarget::follow_path`]) and is
+/// checked against it within the span's tolerance (m, rad), not only at its key poses. The
+/// insert's needle from where its tip starts down onto the entry point (a learned descent that
+/// met the insertion pose had pierced the tissue 2.37 mm away on the way, measured) to where it
+/// is left; the pull-out's from the tip grasp to where the needle is out (blends that met both
+/// of the insert's key poses left the tissue 4.5 mm off the exit point, or never entered it,
+/// measured): both in the tissue, at [`PATH_TOLERANCE_M`] / [`PATH_TOLERANCE_RAD`]. The knot's
+/// loops from above their start to their end: the thread must wind about the other jaw, and an
+/// average of demonstrations that started the loops at different moments starts them during
+/// the descent (measured: learned knots wound the thread 1.00 of the plan's 2.00 turns, on
+/// every held-out plan); in the air, at the key poses' tolerance.
+pub const FIXED_PATHS: [(PrimitiveKind, &str, &str, f64, f64); 3] = [
+    (
+        PrimitiveKind::Insert,
+        "above_insertion",
+        "insert_end",
+        PATH_TOLERANCE_M,
+        PATH_TOLERANCE_RAD,
+    ),
+    (
+        PrimitiveKind::PullOut,
+        "tip_grasp",
+        "pulled_out",
+        PATH_TOLERANCE_M,
+        PATH_TOLERANCE_RAD,
+    ),
+    (
+        PrimitiveKind::Knot,
+        "above_loops",
+        "loops_done",
+        KEY_POSE_TOLERANCE_M,
+        KEY_POSE_TOLERANCE_RAD,
+    ),
+];
+
+/// How far a learned motion may leave the fixed path of a `kind` motion ([`FIXED_PATHS`]; m,
+/// rad).
+fn fixed_path_tolerance(kind: PrimitiveKind) -> (f64, f64) {
+    FIXED_PATHS
+        .iter()
+        .find(|f| f.0 == kind)
+        .map_or((PATH_TOLERANCE_M, PATH_TOLERANCE_RAD), |f| (f.3, f.4))
+}
+
+/// The samples of `arm` on a fixed path during a `kind` motion of `t`: from the moment of the
+/// first key pose [`FIXED_PATHS`] names to the second's. `None` when the motion has no such
+/// span for this arm.
+fn fixed_path(
+    t: &Trajectory,
+    kind: PrimitiveKind,
+    arm: usize,
+    keys: &[KeyPose],
+) -> Option<std::ops::RangeInclusive<usize>> {
+    let (_, from, to, _, _) = FIXED_PATHS.iter().find(|f| f.0 == kind)?;
+    let key = |what: &str| keys.iter().find(|k| k.arm == arm && k.what == what);
+    let (a, b) = (moment(t, arm, &key(from)?.q), moment(t, arm, &key(to)?.q));
+    (b > a).then_some(a..=b)
+}
+
+/// Turns of the thread's head (the needle's tail, carried by the driver's jaw) about the vertical
+/// axis through `post` over `path` (the reference's layout) from sample `from` to `to`.
+fn thread_turns(
+    path: &[f64],
+    dof: usize,
+    (from, to): (usize, usize),
+    post: &nalgebra::Point3<f64>,
+    world_from_base: &nalgebra::Isometry3<f64>,
+    tail_in_tip: &nalgebra::Point3<f64>,
+    robot: &suture_kinematics::Robot,
+) -> f64 {
+    let mut ws = robot.workspace();
+    let tails = (from..=to).filter_map(|k| {
+        let q = path.get(k * dof..(k + 1) * dof)?;
+        let tip = robot.forward(q, &mut ws).ok()?;
+        Some(world_from_base * suture_planner::to_isometry(tip) * tail_in_tip)
+    });
+    turns_about(tails, post)
+}
+
+/// Signed turns (counter-clockwise seen from above positive) of a sequence of points about the
+/// vertical axis through `post`.
+fn turns_about(
+    points: impl Iterator<Item = nalgebra::Point3<f64>>,
+    post: &nalgebra::Point3<f64>,
+) -> f64 {
+    let mut prev: Option<f64> = None;
+    let mut turns = 0.0;
+    for tail in points {
+        let a = (tail.y - post.y).atan2(tail.x - post.x);
+        if let Some(p) = prev {
+            let mut da = a - p;
+            while da > std::f64::consts::PI {
+                da -= std::f64::consts::TAU;
+            }
+            while da < -std::f64::consts::PI {
+                da += std::f64::consts::TAU;
+            }
+            turns += da / std::f64::consts::TAU;
+        }
+        prev = Some(a);
+    }
+    turns
+}
+
+/// How many fewer turns than the plan's a learned knot may wind the thread about the post.
+pub const WINDING_TOLERANCE_TURNS: f64 = 0.1;
+
+/// The point of a planned tip path (`planned`, from sample `from` on) nearest to `here`: the
+/// sample it lies closest to, and the distance (m, to the path's segments on either side of that
+/// sample) and angle (rad, to that sample's orientation). `None` for an empty path; an unknown
+/// pose (`here` `None`) is infinitely far.
+fn nearest_on_path(
+    here: Option<&nalgebra::Isometry3<f64>>,
+    planned: &[nalgebra::Isometry3<f64>],
+    from: usize,
+) -> Option<(usize, (f64, f64))> {
+    let last = planned.len().checked_sub(1)?;
+    let from = from.min(last);
+    let Some(here) = here else {
+        return Some((from, (f64::INFINITY, f64::INFINITY)));
+    };
+    let p = here.translation.vector;
+    let point = |j: usize| planned[j].translation.vector;
+    let to_segment = |a: nalgebra::Vector3<f64>, b: nalgebra::Vector3<f64>| {
+        let ab = b - a;
+        let l2 = ab.norm_squared();
+        let u = if l2 > 0.0 {
+            ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (a + ab * u - p).norm()
+    };
+    let j =
+        (from..=last).min_by(|&x, &y| (point(x) - p).norm().total_cmp(&(point(y) - p).norm()))?;
+    let mut lin = (point(j) - p).norm();
+    if j > from {
+        lin = lin.min(to_segment(point(j - 1), point(j)));
+    }
+    if j < last {
+        lin = lin.min(to_segment(point(j), point(j + 1)));
+    }
+    Some((j, (lin, here.rotation.angle_to(&planned[j].rotation))))
+}
+
+/// Checks the blended motion of `arm` (`path`, the reference's layout) before it moves: it is at
+/// each of its key poses at the planned moment (the jaws open and close on the plan's clock: a
+/// learned grasp that arrives a little late grasped the needle off its planned point, measured,
+/// and the insert after it missed by 3.5 mm), it stays on the planned tip path, at its own speed
+/// along it, wherever the task fixes the path ([`FIXED_PATHS`]), a knot winds the
+/// thread as the plan's does, and it ends within half the success check's tolerance of the
+/// plan's end. `Err` says what it misses, and by how much.
+fn check_key_poses(
+    t: &Trajectory,
+    kind: PrimitiveKind,
+    arm: usize,
+    path: &[f64],
+    keys: &[KeyPose],
+    plan: &Plan,
+    robot: &suture_kinematics::Robot,
+) -> Result<(), Refused> {
+    let d = t.dof;
+    let n = t.len();
+    let world_from_base = plan.cell.base(Arm::ALL[arm]).to_isometry();
+    let mut ws = robot.workspace();
+    let mut tip = |q: &[f64]| {
+        robot
+            .forward(q, &mut ws)
+            .ok()
+            .map(|x| world_from_base * suture_planner::to_isometry(x))
+    };
+    let miss = |a: Option<nalgebra::Isometry3<f64>>, b: &nalgebra::Isometry3<f64>| {
+        a.map_or((f64::INFINITY, f64::INFINITY), |a| {
+            (
+                (a.translation.vector - b.translation.vector).norm(),
+                a.rotation.angle_to(&b.rotation),
+            )
+        })
+    };
+    let within =
+        |(lin, ang): (f64, f64)| lin <= KEY_POSE_TOLERANCE_M && ang <= KEY_POSE_TOLERANCE_RAD;
+    for key in keys.iter().filter(|k| k.arm == arm) {
+        let at = moment(t, arm, &key.q);
+        // At the key pose for as long as the plan holds it there (a jaw opens or closes).
+        let mut k = at;
+        while k < n && (k == at || suture_lfd::blend::joint_distance(t.q_at(arm, k), &key.q) < 1e-9)
+        {
+            let off = miss(path.get(k * d..(k + 1) * d).and_then(&mut tip), &key.pose);
+            let grasp = NEEDLE_GRASPS.contains(&key.what);
+            if grasp && !(off.0 <= PATH_TOLERANCE_M && off.1 <= PATH_TOLERANCE_RAD) {
+                return Err(Refused::OffTheGrasp {
+                    what: key.what,
+                    off_m: off.0,
+                    off_rad: off.1,
+                });
+            }
+            if !within(off) {
+                return Err(Refused::MissesKeyPose {
+                    what: key.what,
+                    off_m: off.0,
+                    off_rad: off.1,
+                });
+            }
+            k += 1;
+        }
+    }
+    if let Some(span) = fixed_path(t, kind, arm, keys) {
+        // On the planned path in the tissue: each sample near the nearest point of it (on a
+        // segment between planned samples), never backing up along it. The needle's arc is
+        // fixed by the tissue; how fast the needle moves along it is the model's (comparing
+        // the two at the same moment refused every learned insert that drove the arc at its
+        // own speed, measured: 1.4 mm / 2.9 deg at 73 % of the motion).
+        let planned: Vec<nalgebra::Isometry3<f64>> =
+            span.clone().filter_map(|k| tip(t.q_at(arm, k))).collect();
+        let (lin, ang) = fixed_path_tolerance(kind);
+        let mut from = 0usize;
+        for k in span {
+            let Some(q) = path.get(k * d..(k + 1) * d) else {
+                continue;
+            };
+            let here = tip(q);
+            let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
+                continue;
+            };
+            if !(off.0 <= lin && off.1 <= ang) {
+                return Err(Refused::LeavesPath {
+                    off_m: off.0,
+                    off_rad: off.1,
+                    at_percent: 100.0 * t.t_s[k] / t.duration_s().max(1e-9),
+                    tolerance_m: lin,
+                    tolerance_rad: ang,
+                });
+            }
+            from = j;
+        }
+    }
+    // The knot's loops, rolled out, must wind the thread about the post (the receiver's jaw at
+    // its `post` key pose) as the plan's do, within WINDING_TOLERANCE_TURNS: the key poses at the
+    // loops' start and end say nothing of what lies between (measured: a learned knot that met
+    // every key pose wound 1.00 of the 1.75 turns the world needs).
+    'winding: {
+        if !(kind == PrimitiveKind::Knot && Arm::ALL[arm] == plan.assignment.driver) {
+            break 'winding;
+        }
+        let find = |what: &str| keys.iter().find(|k| k.what == what);
+        let (Some(start), Some(done), Some(post)) =
+            (find("loop_start"), find("loops_done"), find("post"))
+        else {
+            break 'winding;
+        };
+        let (from, to) = (moment(t, arm, &start.q), moment(t, arm, &done.q));
+        if to <= from {
+            break 'winding;
+        }
+        let needle = &plan.needle;
+        let tail_in_tip = suture_planner::needle_from_grasp(needle.radius_m, &needle.primary_grasp)
+            .inverse()
+            * nalgebra::Point3::new(needle.radius_m, 0.0, 0.0);
+        let world_from_base = plan.cell.base(Arm::ALL[arm]).to_isometry();
+        let post = nalgebra::Point3::from(post.pose.translation.vector);
+        let planned: Vec<f64> = (0..t.len()).flat_map(|k| t.q_at(arm, k).to_vec()).collect();
+        let args = (&post, &world_from_base, &tail_in_tip, robot);
+        let want = thread_turns(&planned, t.dof, (from, to), args.0, args.1, args.2, args.3);
+        let got = thread_turns(path, t.dof, (from, to), args.0, args.1, args.2, args.3);
+        if got * want.signum() < want.abs() - WINDING_TOLERANCE_TURNS {
+            return Err(Refused::TooFewTurns { got, want });
+        }
+    }
+    let (Some(end), Some(planned)) = (
+        path.get(n.saturating_sub(1) * d..n * d),
+        (n > 0).then(|| t.q_at(arm, n - 1)),
+    ) else {
+        return Err(Refused::EmptyMotion);
+    };
+    let gap = suture_lfd::blend::joint_distance(end, planned);
+    if gap > 0.5 * SUCCESS_TOLERANCE_RAD {
+        return Err(Refused::EndsOffPlan { gap_rad: gap });
+    }
+    Ok(())
+}
+
+/// Puts `lfd` in as `arm`'s learned motion and checks it: the trajectory validates (limits,
+/// speeds), and the blend the loop will command, rolled out, stays inside the speed share, passes
+/// the motion's key poses ([`check_key_poses`]) and keeps the clearance ([`check_clearance`]).
+/// `Ok` is the blend's mean `w`; on `Err` the motion stays in `t` (the caller takes it out).
+fn run_checks(
+    t: &mut Trajectory,
+    arm: usize,
+    lfd: Vec<f64>,
+    (kind, keys, plan, robot, start): (
+        PrimitiveKind,
+        &[KeyPose],
+        &Plan,
+        &suture_kinematics::Robot,
+        &ArmsState,
+    ),
+    clearance: Option<&mut CellClearance>,
+) -> Result<f64, Refused> {
+    t.lfd[arm] = Some(lfd);
+    t.validate(robot)?;
+    let (path, w) = t
+        .predicted_blend(arm, &start.q[arm])
+        .ok_or(Refused::NoLearnedTrajectory)?;
+    // The blend moves between the plan and the model as w changes, which adds speed neither
+    // has: the loop would refuse it mid-motion (measured: a knot stopped at the velocity
+    // limit), so it is refused here, before it moves.
+    let speed = t.speed_ratio(&path, robot);
+    if speed > BLEND_SPEED_SHARE {
+        return Err(Refused::TooFast { share: speed });
+    }
+    check_key_poses(t, kind, arm, &path, keys, plan, robot)?;
+    check_clearance(t, arm, &path, start, clearance)?;
+    Ok(w)
+}
+
+/// Checks the blended motion of `arm` (`path`, the reference's layout) against the cell's
+/// clearance at every sample, with the other arm where it will be: on its own blend when it
+/// already has a learned motion, on the plan otherwise (the arms are decided in order, so the
+/// last one decided sees the final pair). `None` (no clearance model for this cell): nothing
+/// to check here; the control loop has none either.
+fn check_clearance(
+    t: &Trajectory,
+    arm: usize,
+    path: &[f64],
+    start: &ArmsState,
+    clearance: Option<&mut CellClearance>,
+) -> Result<(), Refused> {
+    let Some(c) = clearance else {
+        return Ok(());
+    };
+    let d = t.dof;
+    let other = 1 - arm;
+    let other_path = t.predicted_blend(other, &start.q[other]).map(|(p, _)| p);
+    for k in 0..t.len() {
+        let (Some(q), Some(o)) = (
+            path.get(k * d..(k + 1) * d),
+            other_path
+                .as_deref()
+                .map_or(Some(t.q_at(other, k)), |p| p.get(k * d..(k + 1) * d)),
+        ) else {
+            return Err(Refused::MissingSample { sample: k });
+        };
+        let (p, s) = if arm == 0 { (q, o) } else { (o, q) };
+        if let Err(v) = c.check(t.contact, p, s) {
+            return Err(Refused::BreaksClearance {
+                at_percent: 100.0 * t.t_s[k] / t.duration_s().max(1e-9),
+                bodies: c.describe(&v),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// A task-space model's output (`T x 9` at the normalised `times`) as joints of `arm`: the poses
+/// in the arm's base frame (the model's task frame of this stitch), pinned to the arm's tip at
+/// the start, the plan's key poses at their moments and its last pose at the end
+/// ([`suture_lfd::retarget::align_pose_keys`]), then
+/// the IK along the path from the arm's joints, its nullspace drawn toward the plan's joints
+/// ([`suture_lfd::retarget::Retarget`]).
+#[allow(clippy::too_many_arguments)]
+fn retarget_task(
+    features: &[f64],
+    m: &suture_lfd::Manifest,
+    times: &[f64],
+    t: &Trajectory,
+    a: usize,
+    arm: Arm,
+    plan: &Plan,
+    stitch: usize,
+    robot: &suture_kinematics::Robot,
+    q_start: &[f64],
+    keys: &[KeyPose],
+    kind: PrimitiveKind,
+) -> Result<(Vec<f64>, Option<Retimed>), Refused> {
+    use suture_lfd::retarget::{
+        MAX_ARC_SPEEDUP, Retarget, align_pose_keys, follow_path, poses_in_base,
+    };
+    let frame = m
+        .frame
+        .as_deref()
+        .and_then(suture_planner::TaskFrame::parse)
+        .ok_or_else(|| Refused::UnknownFrame {
+            frame: m.frame.clone(),
+        })?;
+    let base_from_frame = frame
+        .base_from_frame(plan, stitch, arm)
+        .ok_or(Refused::NoFrame {
+            stitch,
+            frame: frame.as_str(),
+        })?;
+    let mut poses = Vec::with_capacity(times.len());
+    poses_in_base(
+        features,
+        &suture_planner::to_transform(&base_from_frame),
+        &mut poses,
+    )?;
+    let n = t.len();
+    if poses.len() != n || n == 0 {
+        return Err(Refused::PoseCount {
+            poses: poses.len(),
+            samples: n,
+        });
+    }
+    let mut ws = robot.workspace();
+    let start_tip = *robot.forward(q_start, &mut ws)?;
+    let end_tip = *robot.forward(t.q_at(a, n - 1), &mut ws)?;
+    // The model reaches the plan's key poses at its own moments (its demonstrations kept other
+    // paces): moved onto the plan's, where the other arm and the pins below expect them.
+    let planned_tips = (0..n)
+        .map(|k| robot.forward(t.q_at(a, k), &mut ws).copied())
+        .collect::<Result<Vec<_>, _>>()?;
+    let key_samples: Vec<usize> = keys
+        .iter()
+        .filter(|k| k.arm == a)
+        .map(|k| moment(t, a, &k.q))
+        .collect();
+    suture_lfd::retarget::retime_to_keys(&mut poses, times, &planned_tips, &key_samples);
+    // The plan's key poses of this arm at their planned moments, between the arm's tip now
+    // and the plan's last pose.
+    let base_from_world = plan.cell.base(arm).to_isometry().inverse();
+    let mut pins = vec![(0.0, 0.0, start_tip)];
+    for k in keys.iter().filter(|k| k.arm == a) {
+        let from = moment(t, a, &k.q);
+        // Held for as long as the plan holds it (a jaw opens or closes there).
+        let mut to = from;
+        while to + 1 < n && suture_lfd::blend::joint_distance(t.q_at(a, to + 1), &k.q) < 1e-9 {
+            to += 1;
+        }
+        let pose = suture_planner::to_transform(&(base_from_world * k.pose));
+        let at = |i: usize| times.get(i).copied().unwrap_or(0.0);
+        pins.push((at(from), at(to), pose));
+    }
+    pins.push((1.0, 1.0, end_tip));
+    align_pose_keys(&mut poses, times, &pins);
+    let d = t.dof;
+    let mut posture: Vec<f64> = (0..n).flat_map(|k| t.q_at(a, k).iter().copied()).collect();
+    // Where the task fixes the path (the needle's arc in the tissue, FIXED_PATHS): the plan's
+    // tip path, at the model's progress along it, and the IK's posture the plan's joints at that
+    // same progress (at the same moment they would pull the arm toward another
+    // point of the arc: measured, a wrist joint lagging 0.8 rad and then rushing at 6 rad/s).
+    let mut retimed = None;
+    if let Some(span) = fixed_path(t, kind, a, keys) {
+        let planned = span
+            .clone()
+            .map(|j| robot.forward(t.q_at(a, j), &mut ws).copied())
+            .collect::<Result<Vec<_>, _>>()?;
+        let first = *span.start();
+        let len = span.end() + 1 - first;
+        if let Some(model) = poses.get_mut(span) {
+            let at = follow_path(model, &planned, MAX_ARC_SPEEDUP)?;
+            for (i, x) in at.iter().enumerate() {
+                let (j, u) = (x.floor() as usize, x.fract());
+                let (qa, qb) = (t.q_at(a, first + j), t.q_at(a, (first + j + 1).min(n - 1)));
+                for (p, (ya, yb)) in posture[(first + i) * d..(first + i + 1) * d]
+                    .iter_mut()
+                    .zip(qa.iter().zip(qb))
+                {
+                    *p = ya + (yb - ya) * u;
+                }
+            }
+            retimed = Some(Retimed {
+                from: first,
+                rows: posture[first * d..(first + len) * d].to_vec(),
+                plan: t.q[a][first * d..(first + len) * d].to_vec(),
+            });
+        }
+    }
+    let mut out = vec![0.0; n * t.dof];
+    Retarget::default()
+        .run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out)
+        .map_err(Refused::IkCannotFollow)?;
+    Ok((out, retimed))
+}
+
+/// Adds learned trajectories to a validated reference where the registry has a model, keeping
+/// each only if the result still validates and, rolled out through the blend, passes every key
+/// pose of its arm within tolerance. A model whose condition lies outside its training range is
+/// not run (the plan is).
+#[allow(clippy::too_many_arguments)]
+pub fn prepare(
+    mut t: Trajectory,
+    activity: Activity,
+    plan: &Plan,
+    registry: &Registry,
+    robot: &suture_kinematics::Robot,
+    start: &ArmsState,
+    blending: Blending,
+    keys: &[KeyPose],
+) -> Prepared {
+    let mut sources = [Source::Geometric; ARMS];
+    let mut refused_models = Vec::new();
+    let mut outside_training_range = Vec::new();
+    let mut mean_w = [None; ARMS];
+    let mut time_scale = 1.0;
+    if let Activity::Primitive { kind, stitch } = activity
+        && blending.mode != LfdMode::Off
+    {
+        let modelled = Arm::ALL
+            .iter()
+            .any(|arm| registry.get(kind.as_str(), arm.as_str()).is_ok());
+        if modelled {
+            t = t.densified(LEARNED_SAMPLE_S);
+        }
+        let n = t.len();
+        let duration = t.duration_s().max(1e-9);
+        let times: Vec<f64> = t
+            .t_s
+            .iter()
+            .map(|x| (x / duration).clamp(0.0, 1.0))
+            .collect();
+        let mut candidates: [Option<Candidate>; ARMS] = [None, None];
+        let mut task_spaces = [false; ARMS];
+        for (a, arm) in Arm::ALL.iter().enumerate() {
+            let Ok(model) = registry.get(kind.as_str(), arm.as_str()) else {
+                continue;
+            };
+            let m = model.manifest();
+            let name = format!("{}/{}", kind.as_str(), arm.as_str());
+            let task_space = m.space == suture_lfd::Space::Task;
+            task_spaces[a] = task_space;
+            if !task_space && m.dof != t.dof {
+                refused_models.push(format!(
+                    "{name}: the model has {} joints, the robot {}",
+                    m.dof, t.dof
+                ));
+                continue;
+            }
+            let c = condition_for(model.as_ref(), plan, stitch, &start.q[a]);
+            if let Some(range) = &m.training_range {
+                let outside = range.outside(&c);
+                if !outside.is_empty() {
+                    let fields: Vec<String> = outside
+                        .iter()
+                        .map(|(i, v, lo, hi)| {
+                            let field = m.condition.get(*i).map_or("?", |f| f.name.as_str());
+                            format!("{field} = {v:.4} outside [{lo:.4}, {hi:.4}]")
+                        })
+                        .collect();
+                    outside_training_range.push(format!("{name}: {}", fields.join(", ")));
+                    continue;
+                }
+            }
+            let mut ws = model.workspace();
+            let mut q = vec![0.0; n * m.dof];
+            if let Err(e) = model.generate_into(&c, &times, &mut ws, &mut q, None) {
+                refused_models.push(format!("{name}: {e}"));
+                continue;
+            }
+            let mut retimed = None;
+            if task_space {
+                // The model said where the tip goes in its frame; the arm's IK says how.
+                match retarget_task(
+                    &q,
+                    m,
+                    &times,
+                    &t,
+                    a,
+                    *arm,
+                    plan,
+                    stitch,
+                    robot,
+                    &start.q[a],
+                    keys,
+                    kind,
+                ) {
+                    Ok((joints, r)) => {
+                        q = joints;
+                        retimed = r;
+                    }
+                    Err(e) => {
+                        refused_models.push(format!("{name}: {e}"));
+                        continue;
+                    }
+                }
+            }
+            let mut aligned = q.clone();
+            align_ends(
+                &mut aligned,
+                &times,
+                &start.q[a],
+                t.q_at(a, n.saturating_sub(1)),
+            );
+            candidates[a] = Some(Candidate {
+                name,
+                aligned,
+                raw: q,
+                retimed,
+            });
+        }
+        t.blend_k = blending.k;
+        t.law = match blending.mode {
+            LfdMode::Alone => BlendLaw::Alone,
+            _ => BlendLaw::Keys {
+                scale_rad: KEY_SCALE_RAD,
+            },
+        };
+        // A learned path (or the blend of it with the plan, which moves between the two as w
+        // changes and adds speed neither has) faster than the velocity limits on the
+        // reference's clock is run slower: the whole motion, uniformly, by up to
+        // MAX_TIME_SCALE, never clamped (the checks below roll the blend out again on the
+        // stretched clock).
+        // In the tissue the reference moves at the model's pace (see `Retimed`).
+        for (a, c) in candidates.iter().enumerate() {
+            if let Some(r) = c.as_ref().and_then(|c| c.retimed.as_ref()) {
+                r.apply(&mut t, a, true);
+            }
+        }
+        let mut ratio = 0.0f64;
+        for (a, c) in candidates.iter().enumerate() {
+            let Some(c) = c else { continue };
+            ratio = ratio.max(t.speed_ratio(&c.aligned, robot));
+            t.lfd[a] = Some(c.aligned.clone());
+            if let Some((path, _)) = t.predicted_blend(a, &start.q[a]) {
+                ratio = ratio.max(t.speed_ratio(&path, robot) / BLEND_SPEED_SHARE);
+            }
+            t.lfd[a] = None;
+        }
+        // The cell's clearance, as the control loop checks every target (a learned insert that
+        // met every key pose brushed the pad and was stopped mid-motion, measured).
+        let mut clearance = candidates
+            .iter()
+            .any(Option::is_some)
+            .then(|| clearance_for(plan))
+            .flatten();
+        if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
+            time_scale = ratio * TIME_SCALE_SLACK;
+            t.stretch(time_scale);
+        }
+        for (a, candidate) in candidates.into_iter().enumerate() {
+            let Some(Candidate {
+                name,
+                aligned,
+                raw,
+                retimed,
+            }) = candidate
+            else {
+                continue;
+            };
+            // Aligned first, and when that fails a check (moving the ends onto the arm and the
+            // plan can make a model far from both too fast), the model's own output as it came.
+            // A task-space model's retargeted joints already start on the arm and end on the
+            // plan's pose: they are tried as they came first (moving their end joints onto the
+            // plan's shifts every pose in between, the tissue's too: measured, an insert entered
+            // 2.38 mm off). The first failure's reason is reported.
+            let (first, second) = if task_spaces[a] {
+                (raw, aligned)
+            } else {
+                (aligned, raw)
+            };
+            let mut checked = run_checks(
+                &mut t,
+                a,
+                first,
+                (kind, keys, plan, robot, start),
+                clearance.as_deref_mut(),
+            );
+            if checked.is_err() {
+                let again = run_checks(
+                    &mut t,
+                    a,
+                    second,
+                    (kind, keys, plan, robot, start),
+                    clearance.as_deref_mut(),
+                );
+                if again.is_ok() {
+                    checked = again;
+                }
+            }
+            match checked {
+                Ok(w) => {
+                    sources[a] = Source::Model;
+                    mean_w[a] = Some(w);
+                }
+                Err(e) => {
+                    refused_models.push(format!("{name}: {e}"));
+                    t.lfd[a] = None;
+                    if let Some(r) = &retimed {
+                        r.apply(&mut t, a, false);
+                    }
+                }
+            }
+        }
+    }
+    if !refused_models.is_empty() || !outside_training_range.is_empty() {
+        // Logged under the supervisor's target as before the split: `RUST_LOG` filters and
+        // `scripts/sim-eval.py` read this line.
+        tracing::warn!(
+            target: "suture::supervisor",
+            ?refused_models,
+            ?outside_training_range,
+            "learned models not used; the geometric motion is"
+        );
+    }
+    Prepared {
+        trajectory: Box::new(t),
+        sources,
+        refused_models,
+        time_scale,
+        mean_w,
+        outside_training_range,
+    }
+}
+
+/// A segment's condition JSON: [`condition_values`] of the stitch (the names the server fills
+/// in for a model at run time) and, for a primitive, its task frame in the world
+/// ([`frame_values`], what task-space training data is expressed in).
+pub fn condition_json(plan: &Plan, stitch: usize, kind: Option<PrimitiveKind>) -> String {
+    let frame = kind.map_or_else(Vec::new, |k| frame_values(plan, stitch, k));
+    let map: BTreeMap<String, serde_json::Value> = condition_values(plan, stitch)
+        .into_iter()
+        .chain(frame)
+        .map(|(k, v)| (k.to_owned(), serde_json::json!(v)))
+        .collect();
+    // A map of strings to numbers always serialises; "{}" is a defensive default.
+    serde_json::to_string(&map).unwrap_or_else(|_| "{}".to_owned())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The refusal texts `scripts/sim-eval.py` counts (its `REASONS`) and the rest, word for
+    /// word as before they were typed (reference: the format strings they replaced).
+    #[test]
+    fn refusal_reasons_read_as_sim_eval_counts_them() {
+        let ik = suture_lfd::Error::Manifest("x".to_owned());
+        for (refused, text) in [
+            (
+                Refused::TooFast { share: 0.953 },
+                "the blend would move at 95 % of the velocity limits (at most 90 %)",
+            ),
+            (
+                Refused::OffTheGrasp {
+                    what: "grasp",
+                    off_m: 0.00061,
+                    off_rad: 0.01,
+                },
+                "would take the needle 0.6 mm / 0.6 deg off its grasp pose (tolerance 0.5 mm / 1 deg: the needle stays where the jaw takes it)",
+            ),
+            (
+                Refused::MissesKeyPose {
+                    what: "insertion",
+                    off_m: 0.0021,
+                    off_rad: 0.1,
+                },
+                "would miss its insertion pose by 2.1 mm / 5.7 deg (tolerance 1.5 mm / 3 deg)",
+            ),
+            (
+                Refused::LeavesPath {
+                    off_m: 0.0006,
+                    off_rad: 0.02,
+                    at_percent: 73.4,
+                    tolerance_m: PATH_TOLERANCE_M,
+                    tolerance_rad: PATH_TOLERANCE_RAD,
+                },
+                "would leave the planned path by 0.6 mm / 1.1 deg at 73 % of the motion (tolerance 0.5 mm / 1 deg)",
+            ),
+            (
+                Refused::TooFewTurns {
+                    got: 1.0,
+                    want: 2.0,
+                },
+                "would wind the thread 1.00 turns about the post, the plan 2.00 (at most 0.1 fewer)",
+            ),
+            (
+                Refused::EndsOffPlan { gap_rad: 0.04 },
+                "would end 0.040 rad from the plan's end (at most 0.025)",
+            ),
+            (
+                Refused::BreaksClearance {
+                    at_percent: 12.0,
+                    bodies: "a and b".to_owned(),
+                },
+                "would break the clearance at 12 % of the motion: a and b",
+            ),
+            (
+                Refused::UnknownFrame {
+                    frame: Some("x".to_owned()),
+                },
+                "unknown task frame Some(\"x\")",
+            ),
+            (
+                Refused::IkCannotFollow(ik),
+                "the IK cannot follow the learned tip path: invalid manifest: x",
+            ),
+        ] {
+            assert_eq!(refused.to_string(), text);
+        }
+    }
+
+    /// `align_ends` puts the first sample on the arm and the last on the plan's end, leaves the
+    /// middle 40 % as the model made it, and moves smoothly in between (no sample jumps more
+    /// than the offsets allow).
+    #[test]
+    fn learned_trajectories_are_aligned_at_both_ends_only() {
+        let times: Vec<f64> = (0..=100).map(|k| f64::from(k) / 100.0).collect();
+        let model: Vec<f64> = times.iter().flat_map(|s| [s.sin(), 2.0 * s]).collect();
+        let mut q = model.clone();
+        let (q0, q_end) = ([0.3, -0.2], [1.5, 1.0]);
+        align_ends(&mut q, &times, &q0, &q_end);
+        assert_eq!(&q[..2], &q0);
+        assert!((q[200] - q_end[0]).abs() < 1e-12 && (q[201] - q_end[1]).abs() < 1e-12);
+        for (k, s) in times.iter().enumerate() {
+            let (a, b) = (&q[2 * k..2 * k + 2], &model[2 * k..2 * k + 2]);
+            if (*s >= ALIGN_FRACTION) && (*s <= 1.0 - ALIGN_FRACTION) {
+                assert_eq!(a, b, "s = {s}");
+            }
+            if k > 0 {
+                // The offsets are 0.3 / 0.2 and 0.66 / 1.0; min-jerk peaks at 1.875x the mean
+                // slope over 30 % of the span: a step stays below the model's plus that.
+                for j in 0..2 {
+                    let step = (a[j] - q[2 * (k - 1) + j]).abs();
+                    let model_step = (b[j] - model[2 * (k - 1) + j]).abs();
+                    assert!(step <= model_step + 1.875 * 1.0 / 30.0 + 1e-9, "s = {s}");
+                }
+            }
+        }
+    }
+
+    /// The nearest point of a planned path: on its segments (not only at its samples), from the
+    /// last match on (a path that backs up is far from it), and an unknown pose is infinitely far.
+    /// Reference: the distance from a point to the x axis, by hand.
+    #[test]
+    fn a_tip_on_the_planned_path_at_another_speed_is_on_it() {
+        let planned: Vec<nalgebra::Isometry3<f64>> = (0..=10)
+            .map(|i| nalgebra::Isometry3::translation(0.001 * f64::from(i), 0.0, 0.0))
+            .collect();
+        let at = |x: f64, y: f64| nalgebra::Isometry3::translation(x, y, 0.0);
+        let (j, (lin, ang)) = nearest_on_path(Some(&at(0.0045, 0.0003)), &planned, 0).unwrap();
+        assert!(j == 4 || j == 5, "{j}");
+        assert!((lin - 0.0003).abs() < 1e-12 && ang.abs() < 1e-12, "{lin}");
+        let (j, (lin, _)) = nearest_on_path(Some(&at(0.002, 0.0)), &planned, 7).unwrap();
+        assert_eq!(j, 7);
+        assert!((lin - 0.005).abs() < 1e-9, "backing up is far: {lin}");
+        let (_, (lin, _)) = nearest_on_path(None, &planned, 0).unwrap();
+        assert!(lin.is_infinite());
+        assert!(nearest_on_path(Some(&at(0.0, 0.0)), &[], 0).is_none());
+    }
+
+    /// The default plan's first insert and pull-out as Go plans them (home, approach, grasp,
+    /// then those), with their key poses.
+    fn planned(kind: PrimitiveKind) -> (Plan, Trajectory, Vec<KeyPose>) {
+        use suture_planner::{MotionPlanner, MotionSettings};
+        let plan = Plan::default_plan();
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        for k in PrimitiveKind::ALL {
+            let m = mp.plan(k, 0, &state).unwrap();
+            if k == kind {
+                return (plan, Trajectory::from_motion_plan(&m), key_poses(&m));
+            }
+            state = suture_planner::MotionPlanner::end_state(&m);
+        }
+        unreachable!("{kind:?} is a primitive")
+    }
+
+    /// The insert's needle is on its path from above the insertion point to its end pose, the
+    /// pull-out's from the tip grasp to the pulled-out pose, on the arm that holds it (the
+    /// samples where the plan's FK is at those key poses, an independent check); other motions
+    /// and the other arm have no such span.
+    #[test]
+    fn the_needle_is_in_the_tissue_between_its_entry_and_exit_key_poses() {
+        for (kind, arm, from, to) in [
+            (PrimitiveKind::Insert, 0, "above_insertion", "insert_end"),
+            (PrimitiveKind::PullOut, 1, "tip_grasp", "pulled_out"),
+            (PrimitiveKind::Knot, 0, "above_loops", "loops_done"),
+        ] {
+            let (plan, t, keys) = planned(kind);
+            let span = fixed_path(&t, kind, arm, &keys).unwrap();
+            let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+            let mut ws = robot.workspace();
+            let world = plan.cell.base(Arm::ALL[arm]).to_isometry();
+            for (k, what) in [(*span.start(), from), (*span.end(), to)] {
+                let key = keys.iter().find(|x| x.what == what).unwrap();
+                let tip = world
+                    * suture_planner::to_isometry(robot.forward(t.q_at(arm, k), &mut ws).unwrap());
+                let gap = (tip.translation.vector - key.pose.translation.vector).norm();
+                assert!(gap < 1e-6, "{kind:?} sample {k} is {gap} m from {what}");
+            }
+            assert!(span.end() - span.start() > 10, "{kind:?}: {span:?}");
+            assert!(fixed_path(&t, kind, 1 - arm, &keys).is_none());
+        }
+        let (_, t, keys) = planned(PrimitiveKind::Grasp);
+        assert!(fixed_path(&t, PrimitiveKind::Grasp, 0, &keys).is_none());
+    }
+
+    /// The plan's own insert keeps the cell's clearance; the same motion with the primary's
+    /// shoulder lowered by 0.8 rad drives it into the pad and table and is refused with the
+    /// bodies named.
+    #[test]
+    fn a_learned_motion_into_the_cell_is_refused_before_it_moves() {
+        let (plan, t, _) = planned(PrimitiveKind::Insert);
+        let mut c = clearance_for(&plan).unwrap();
+        let start = ArmsState {
+            q: [t.q_at(0, 0).to_vec(), t.q_at(1, 0).to_vec()],
+            jaw: [0.0, 0.0],
+        };
+        let own: Vec<f64> = (0..t.len()).flat_map(|k| t.q_at(0, k).to_vec()).collect();
+        check_clearance(&t, 0, &own, &start, Some(&mut c)).unwrap();
+        let mut low = own.clone();
+        for q in low.chunks_exact_mut(t.dof) {
+            q[1] += 0.8;
+        }
+        let err = check_clearance(&t, 0, &low, &start, Some(&mut c))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("would break the clearance"), "{err}");
+        assert!(check_clearance(&t, 0, &low, &start, None).is_ok());
+    }
+
+    /// Turns about a vertical axis: two loops around it are 2 (clockwise -2), a loop beside it
+    /// is 0, whatever the height (reference: the loops as drawn).
+    #[test]
+    fn turns_about_the_post_count_loops_around_it_only() {
+        let post = nalgebra::Point3::new(0.1, 0.2, 0.0);
+        let circle = |cx: f64, sense: f64| {
+            (0..=400).map(move |k| {
+                let a = sense * std::f64::consts::TAU * 2.0 * f64::from(k) / 400.0;
+                nalgebra::Point3::new(cx + 0.01 * a.cos(), 0.2 + 0.01 * a.sin(), 0.03 * a.sin())
+            })
+        };
+        assert!((turns_about(circle(0.1, 1.0), &post) - 2.0).abs() < 1e-9);
+        assert!((turns_about(circle(0.1, -1.0), &post) + 2.0).abs() < 1e-9);
+        assert!(turns_about(circle(0.13, 1.0), &post).abs() < 1e-9);
+        assert_eq!(turns_about(std::iter::empty(), &post), 0.0);
+    }
+}
