@@ -35,9 +35,9 @@ const _: () = assert!(suture_crtk::LIMIT_TOLERANCE_RAD == 0.01);
 use suture_planner::{MetaState, Plan};
 
 use crate::api::ApiError;
-use crate::app::AppState;
 use crate::cli::serve::{Args, Backend};
 use crate::ros2_graph::Graph;
+use crate::state::AppState;
 
 /// `--backend crtk` and `--ros2` of one server.
 pub struct RosSide {
