@@ -93,6 +93,8 @@ bench-crtk: build setup-cyclonedds-venv
 lint: setup-rust setup-libtorch
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets $(TORCH_FEATURES) -- -D warnings
+	# No import circles among the server's modules (ARCHITECTURE.md).
+	$(PYTHON) scripts/server-module-graph.py >/dev/null
 	# The crates with a `torch` feature must also be clean without it (plain `cargo build`).
 	$(CARGO) clippy -p suture-lfd -p suture-server -p suture-torch --all-targets -- -D warnings
 

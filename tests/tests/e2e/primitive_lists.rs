@@ -1,8 +1,9 @@
 //! One primitive list per language, checked against the Rust one
 //! (`suture_planner::PrimitiveKind::ALL`) and the model folders (`suture_tests::PRIMITIVE_ARMS`):
 //! the web's `PRIMITIVES` (`web/src/lib/types.ts`), the evaluation script's `PAIRS`
-//! (`scripts/sim-eval.py`, whose `PRIMITIVES` derives from it), and the pairs the shell scripts
-//! train (`scripts/train-models.sh`, `scripts/sim-eval.sh`). Reads the files as text.
+//! (`scripts/sim-eval.py`, whose `PRIMITIVES` derives from it), the pairs the shell scripts
+//! train (`scripts/train-models.sh`, `scripts/sim-eval.sh`), and the Python trainer's
+//! needle-frame primitives (`lfd/python/train_cnmp.py`). Reads the files as text.
 
 use suture_planner::PrimitiveKind;
 use suture_tests::{PRIMITIVE_ARMS, workspace_root};
@@ -79,6 +80,17 @@ fn every_language_lists_the_rust_primitives() {
     assert_eq!(train, rust_pairs(), "scripts/train-models.sh pairs");
 
     let eval = read("scripts/sim-eval.sh");
-    let eval = colon_pairs(between(&eval, "for pa in ", "; do"));
+    let eval = colon_pairs(between(&eval, "pairs=\"", "\""));
     assert_eq!(eval, rust_pairs(), "scripts/sim-eval.sh pairs");
+
+    // The Python trainer's task frames: the primitives it puts in the needle frame are the
+    // planner's (`TaskFrame::of`), every other one's is the stitch frame.
+    let trainer = read("lfd/python/train_cnmp.py");
+    let needle = quoted(between(&trainer, "NEEDLE_FRAME = (", ")"));
+    let planner: Vec<String> = PrimitiveKind::ALL
+        .into_iter()
+        .filter(|k| suture_planner::TaskFrame::of(*k) == suture_planner::TaskFrame::Needle)
+        .map(|k| k.as_str().to_owned())
+        .collect();
+    assert_eq!(needle, planner, "lfd/python/train_cnmp.py NEEDLE_FRAME");
 }
