@@ -69,6 +69,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(err) => {
             // clap prints help/version to stdout with exit 0, usage errors to stderr with 2.
+            // Nowhere left to write when printing fails; the exit code still says it.
             let _ = err.print();
             return if err.use_stderr() {
                 ExitCode::from(2)

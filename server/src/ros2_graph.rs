@@ -121,6 +121,8 @@ impl Pubs {
         })
     }
 
+    /// Publishes one frame. A failed publish (DDS refused one sample) is dropped here and in
+    /// [`Self::run`]: the topics are a live view, the next frame follows at the telemetry rate.
     fn frame(&self, t: &Telemetry) {
         for (p, s) in self.arms.iter().zip(&t.arms) {
             let header = Header::now("world");
@@ -160,6 +162,7 @@ impl Pubs {
             match out {
                 Out::Frame(t) => self.frame(&t),
                 Out::State(s) => {
+                    // As in `frame`.
                     let _ = self.state.publish(StdString { data: s });
                 }
                 Out::Event(s) => {

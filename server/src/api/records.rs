@@ -26,6 +26,14 @@ async fn db<T: Send + 'static>(
         .map_err(ApiError::internal)
 }
 
+/// Marks a demonstration's recording `failed` after the recorder failed on it. The recorder's
+/// error is what the client gets; a failure to write this row is logged here, not returned.
+async fn mark_failed(st: &AppState, id: i64) {
+    if let Err(e) = db(st, move |s| s.recording_finished(id, "failed", 0, 0, 0)).await {
+        tracing::error!(recording = id, error = %e, "marking the demonstration's recording failed");
+    }
+}
+
 fn parse_id(id: &str, what: &str) -> Result<i64, ApiError> {
     id.parse::<i64>().map_err(|_| ApiError::NotFound {
         message: format!("no {what} {id:?}"),
@@ -305,7 +313,7 @@ pub async fn demo_start(
     let info = crate::recorder::info(st.control.robot.name(), mode, plan_json, "demo");
     let path = st.data_dir.join("recordings").join(&file);
     if let Err(e) = st.recorder.start(id, path, info).await {
-        let _ = db(&st, move |s| s.recording_finished(id, "failed", 0, 0, 0)).await;
+        mark_failed(&st, id).await;
         return Err(match e {
             crate::recorder::RecorderError::Busy(active) => ApiError::Conflict {
                 message: format!("recording {active} (a run) is active: wait for it to end"),
@@ -336,7 +344,7 @@ pub async fn demo_stop(State(st): State<AppState>) -> Result<Json<Value>, ApiErr
     let stats = match stats {
         Ok(s) => s,
         Err(e) => {
-            let _ = db(&st, move |s| s.recording_finished(id, "failed", 0, 0, 0)).await;
+            mark_failed(&st, id).await;
             return Err(ApiError::internal(e));
         }
     };
@@ -344,6 +352,7 @@ pub async fn demo_stop(State(st): State<AppState>) -> Result<Json<Value>, ApiErr
         s.recording_finished(id, "complete", stats.bytes, stats.frames, stats.segments)
     })
     .await?;
+    // No subscriber (no stream client) is not an error: the event is for them only.
     let _ = st
         .supervisor
         .events

@@ -160,7 +160,9 @@ pub struct Running {
 impl Running {
     /// Stops the control loop, finishes any open recording and waits for the threads.
     pub fn shutdown(self) {
+        // A loop that has already ended needs no shutdown command.
         let _ = self.state.control.send(Command::Shutdown);
+        // A thread that panicked has reported its panic; shutting down goes on without it.
         let _ = self.control_thread.join();
         let _ = self.bridge_thread.join();
         self.state.recorder.shutdown();
@@ -383,6 +385,8 @@ pub fn resolve_token(flag: Option<String>, data_dir: &Path) -> anyhow::Result<St
 /// # Errors
 /// Bad flags, an unusable data dir, an address that cannot be bound.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    // Fails only when a subscriber is already installed (tests start several servers): that
+    // one logs.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
@@ -537,6 +541,8 @@ async fn shutdown_signal() {
             match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
                 Ok(s) => s,
                 Err(_) => {
+                    // No SIGTERM handler: Ctrl-C alone; an error there means no signal ever
+                    // comes, and the server runs until killed, as without a handler.
                     let _ = ctrl_c.await;
                     return;
                 }
@@ -548,6 +554,7 @@ async fn shutdown_signal() {
     }
     #[cfg(not(unix))]
     {
+        // As above.
         let _ = ctrl_c.await;
     }
 }
