@@ -20,10 +20,13 @@ impl Rows {
     pub const ANGULAR: Rows = Rows { start: 3, len: 3 };
 }
 
-/// A Cholesky factor `L` of an `m x m` symmetric positive definite matrix (`m <= 6`).
+/// A Cholesky factor `L` of an `m x m` symmetric positive definite matrix (`m <= 6`), with the
+/// reciprocals of its diagonal (a solve multiplies instead of dividing: a step of the velocity IK
+/// solves with one factor 3 + n times).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Cholesky {
     l: [[f64; 6]; 6],
+    inv_diag: [f64; 6],
     m: usize,
 }
 
@@ -32,6 +35,7 @@ impl Cholesky {
     /// to working precision.
     pub fn factor(a: &[[f64; 6]; 6], m: usize) -> Option<Self> {
         let mut l = [[0.0; 6]; 6];
+        let mut inv_diag = [0.0; 6];
         for i in 0..m {
             for j in 0..=i {
                 let mut s = a[i][j];
@@ -43,12 +47,13 @@ impl Cholesky {
                         return None;
                     }
                     l[i][i] = s.sqrt();
+                    inv_diag[i] = 1.0 / l[i][i];
                 } else {
-                    l[i][j] = s / l[j][j];
+                    l[i][j] = s * inv_diag[j];
                 }
             }
         }
-        Some(Self { l, m })
+        Some(Self { l, inv_diag, m })
     }
 
     /// `prod(diag(L))` = `sqrt(det(A))`.
@@ -57,21 +62,31 @@ impl Cholesky {
     }
 
     /// Solves `A x = b` in place (`b` has `m` used entries).
+    #[inline]
     pub fn solve(&self, b: &mut [f64; 6]) {
-        let m = self.m;
+        // The sizes the solvers use get their own copy, with the loops unrolled.
+        match self.m {
+            6 => self.solve_size(6, b),
+            3 => self.solve_size(3, b),
+            m => self.solve_size(m, b),
+        }
+    }
+
+    #[inline(always)]
+    fn solve_size(&self, m: usize, b: &mut [f64; 6]) {
         for i in 0..m {
             let mut s = b[i];
             for k in 0..i {
                 s -= self.l[i][k] * b[k];
             }
-            b[i] = s / self.l[i][i];
+            b[i] = s * self.inv_diag[i];
         }
         for i in (0..m).rev() {
             let mut s = b[i];
             for k in i + 1..m {
                 s -= self.l[k][i] * b[k];
             }
-            b[i] = s / self.l[i][i];
+            b[i] = s * self.inv_diag[i];
         }
     }
 }
@@ -113,6 +128,20 @@ pub(crate) fn pinv_apply(
         out.iter_mut().for_each(|x| *x = 0.0);
         return false;
     };
+    pinv_apply_factored(cols, active, rows, &ch, rhs, out);
+    true
+}
+
+/// [`pinv_apply`] with the factor of `J_S J_S^T + lambda2 I` already at hand (one factor serves
+/// every pseudo-inverse of a step: (16), the projector of (28) and the correction of (18)).
+pub(crate) fn pinv_apply_factored(
+    cols: &[Col],
+    active: u64,
+    rows: Rows,
+    ch: &Cholesky,
+    rhs: &[f64; 6],
+    out: &mut [f64],
+) {
     let mut y = [0.0; 6];
     y[..rows.len].copy_from_slice(&rhs[rows.start..rows.start + rows.len]);
     ch.solve(&mut y);
@@ -123,7 +152,6 @@ pub(crate) fn pinv_apply(
             (0..rows.len).map(|r| c[rows.start + r] * y[r]).sum()
         };
     }
-    true
 }
 
 /// `J_S v` over the chosen rows (written to `out[rows.start..]`, the other rows zero).

@@ -106,8 +106,20 @@ pub(crate) fn mu_of(cols: &[Col], active: u64, rows: Rows) -> f64 {
 /// a suffix and a prefix sum: O(n) after the n solves, instead of O(n^2).
 /// Needs FK and the Jacobian in `ws`. Returns mu; `out` is zero when mu = 0.
 pub(crate) fn mu_gradient(ws: &mut Workspace, active: u64, out: &mut [f64]) -> f64 {
+    let ch = Cholesky::factor(&gram(&ws.jacobian, active, Rows::ALL, 0.0), 6);
+    mu_gradient_factored(ws, active, ch.as_ref(), out)
+}
+
+/// [`mu_gradient`] with the Cholesky factor of the undamped `J_S J_S^T` already at hand (`None`:
+/// not positive definite, mu = 0), as the velocity IK has it from its own pseudo-inverse.
+pub(crate) fn mu_gradient_factored(
+    ws: &mut Workspace,
+    active: u64,
+    ch: Option<&Cholesky>,
+    out: &mut [f64],
+) -> f64 {
     let n = ws.n;
-    let Some(ch) = Cholesky::factor(&gram(&ws.jacobian, active, Rows::ALL, 0.0), 6) else {
+    let Some(ch) = ch else {
         out.iter_mut().for_each(|x| *x = 0.0);
         return 0.0;
     };

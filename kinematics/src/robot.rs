@@ -48,6 +48,10 @@ pub(crate) struct Joint {
     pub origin: Transform,
     /// `true` when `origin.rotation` is the identity (skips a 3x3 product).
     pub origin_rot_identity: bool,
+    /// `true` when `origin.rotation` is exactly `[1 0 0; 0 a b; 0 c d]`, a rotation about x (the
+    /// Panda's URDF origins, `rpy="+-pi/2 0 0"`): FK updates two columns instead of a 3x3
+    /// product, with the same values (the zero terms add nothing).
+    pub origin_rot_about_x: bool,
     pub axis: Axis,
     /// +1 or -1: a negative coordinate axis is stored as the positive axis with `q` negated.
     pub sign: f64,
@@ -243,10 +247,15 @@ impl Robot {
             }
             let origin_rot_identity =
                 (pending.rotation - nalgebra::Matrix3::identity()).amax() == 0.0;
+            let m = &pending.rotation;
+            let origin_rot_about_x = !origin_rot_identity
+                && m[(0, 0)] == 1.0
+                && [m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(2, 0)]] == [0.0; 4];
             joints.push(Joint {
                 name: j.name.clone(),
                 origin: pending,
                 origin_rot_identity,
+                origin_rot_about_x,
                 axis,
                 sign,
                 limits,

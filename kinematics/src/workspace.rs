@@ -6,7 +6,8 @@ use crate::transform::Transform;
 
 /// Buffers for one robot model, sized once by [`Robot::workspace`]. Results of the last call
 /// (frames, Jacobian, Hessian) are read back through the accessors. One workspace per thread;
-/// using it with another model gives [`crate::Error::WorkspaceMismatch`].
+/// using it with another model gives [`crate::Error::WorkspaceMismatch`]. It keeps the last FK:
+/// an FK (or Jacobian, or IK step) of the same joints, bit for bit, reuses it.
 #[derive(Debug, Clone)]
 pub struct Workspace {
     pub(crate) robot_id: u64,
@@ -16,6 +17,12 @@ pub struct Workspace {
     /// Joint axes in base axes.
     pub(crate) axes: Vec<[f64; 3]>,
     pub(crate) tip: Transform,
+    /// The joints of the last base-frame FK, and whether `frames`, `axes` and `tip` are still
+    /// theirs (FK from another frame, e.g. the collision cell's world, clears it).
+    pub(crate) fk_q: Vec<f64>,
+    pub(crate) fk_of_q_valid: bool,
+    /// `[sin, cos]` of each joint angle of the last FK computed with libm.
+    pub(crate) sin_cos: Vec<[f64; 2]>,
     /// Geometric Jacobian of the tip, column per joint, rows `[vx vy vz wx wy wz]`.
     pub(crate) jacobian: Vec<Col>,
     /// `hessian[i * n + j]` = dJ_j / dq_i (6 rows).
@@ -39,6 +46,9 @@ impl Workspace {
             frames: vec![Transform::identity(); n],
             axes: vec![[0.0; 3]; n],
             tip: Transform::identity(),
+            fk_q: vec![0.0; n],
+            fk_of_q_valid: false,
+            sin_cos: vec![[0.0, 1.0]; n],
             jacobian: vec![[0.0; 6]; n],
             hessian: vec![[0.0; 6]; n * n],
             q_a: vec![0.0; n],

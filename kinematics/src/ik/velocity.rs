@@ -1,8 +1,8 @@
 //! Velocity-level IK: (16)-(19) with damped least squares, and the nullspace term of (27)-(28).
 
 use crate::error::{Error, Result, check_finite};
-use crate::linalg::{Cholesky, Rows, gram, jac_apply, pinv_apply};
-use crate::manipulability::{ActiveSet, mu_gradient, mu_of};
+use crate::linalg::{Cholesky, Rows, gram, jac_apply, pinv_apply, pinv_apply_factored};
+use crate::manipulability::{ActiveSet, mu_gradient_factored, mu_of};
 use crate::robot::Robot;
 use crate::transform::{Transform, pose_error};
 use crate::workspace::Workspace;
@@ -339,26 +339,40 @@ impl VelocityIk {
         let n = robot.dof();
         robot.fk_unchecked(q, ws);
         robot.jacobian_from_fk(ws);
-        let mu = mu_of(&ws.jacobian, active, Rows::ALL);
+        // One Gram matrix `A = J_S J_S^T` and one factor for the whole step: mu (20), the
+        // gradient of (28) (31) and, when undamped, every pseudo-inverse of (16), (28) and (18);
+        // a second factor of `A + lambda^2 I` only when the damping is on.
+        let a = gram(&ws.jacobian, active, Rows::ALL, 0.0);
+        let undamped = Cholesky::factor(&a, 6);
+        let mu = undamped.as_ref().map_or(0.0, Cholesky::sqrt_det);
         let l2 = self.lambda2(mu);
-        let mut dq = std::mem::take(&mut ws.q_a);
-        let mut tmp = std::mem::take(&mut ws.q_b);
+        let damped_factor;
+        let damped = if l2 == 0.0 {
+            undamped.as_ref()
+        } else {
+            let mut a = a;
+            for (r, row) in a.iter_mut().enumerate() {
+                row[r] += l2;
+            }
+            damped_factor = Cholesky::factor(&a, 6);
+            damped_factor.as_ref()
+        };
         // (16): q_dot = J^+ X_dot.
-        let ok = pinv_apply(&ws.jacobian, active, Rows::ALL, l2, twist, &mut dq);
-        if !ok {
-            ws.q_a = dq;
-            ws.q_b = tmp;
+        let Some(ch) = damped else {
             return Err(Error::Singular {
                 manipulability: mu,
                 threshold: self.damping_threshold,
             });
-        }
+        };
+        let mut dq = std::mem::take(&mut ws.q_a);
+        let mut tmp = std::mem::take(&mut ws.q_b);
+        pinv_apply_factored(&ws.jacobian, active, Rows::ALL, ch, twist, &mut dq);
         // (27)-(28): + (I - J^+ J) k dmu/dq (+ k_p (q_posture - q), see `step_posture`).
         let posture_on = posture.is_some_and(|(_, k)| k > 0.0);
         if self.nullspace_gain > 0.0 || posture_on {
             let mut g = std::mem::take(&mut ws.grad);
             if self.nullspace_gain > 0.0 {
-                mu_gradient(ws, active, &mut g);
+                mu_gradient_factored(ws, active, undamped.as_ref(), &mut g);
             } else {
                 g.fill(0.0);
             }
@@ -371,7 +385,7 @@ impl VelocityIk {
                 };
             }
             let jb = jac_apply(&ws.jacobian, active, Rows::ALL, &g);
-            pinv_apply(&ws.jacobian, active, Rows::ALL, l2, &jb, &mut tmp);
+            pinv_apply_factored(&ws.jacobian, active, Rows::ALL, ch, &jb, &mut tmp);
             for i in 0..n {
                 dq[i] += g[i] - tmp[i];
             }
@@ -380,12 +394,13 @@ impl VelocityIk {
         for i in 0..n {
             out[i] = q[i] + dq[i] * dt_s;
         }
-        // (17)-(19): FK error correction with the same J^+.
-        robot.fk_unchecked(out, ws);
+        // (17)-(19): FK error correction with the same J^+ (FK from the step's own: `out` is one
+        // step from `q`).
+        robot.fk_unchecked_near(out, ws);
         let e = pose_error(target, &ws.tip);
         let ke = e.map(|x| x * self.k_error);
         // FK overwrote the frames but not the Jacobian: this is still J(q), as in (18).
-        pinv_apply(&ws.jacobian, active, Rows::ALL, l2, &ke, &mut tmp);
+        pinv_apply_factored(&ws.jacobian, active, Rows::ALL, ch, &ke, &mut tmp);
         for i in 0..n {
             out[i] += tmp[i];
         }

@@ -7,4 +7,5 @@ mod collision;
 mod derivatives;
 mod ik;
 mod reference;
+mod step_reference;
 mod testutil;
