@@ -1,7 +1,11 @@
 //! Task-space retarget of a 4 s motion sampled at 1 kHz: 4000 poses, one velocity-IK step each
 //! (10-DOF `panda-wrist`, manipulability nullspace of (28) plus the posture term, joint and
 //! velocity limits checked every step), as `suture_lfd::retarget::Retarget::run` does at Go.
-//! And the pose pinning and the 9-channel -> pose decoding around it.
+//! And the pose pinning and the 9-channel -> pose decoding around it, and the whole chain of one
+//! learned primitive at Go: a task-space ProMP (fitted to `suture_lfd::synth` insert
+//! demonstrations seen from a stitch frame) generating 4000 samples, `poses_in_base`,
+//! `align_pose_keys` to the start and the end, `Retarget::run`, and the limit and velocity checks
+//! of every row the supervisor runs on a learned motion.
 //!
 //! Target (issue 14): retarget <= 10 ms; generation + retarget + checks of one primitive <= 20 ms.
 
@@ -10,10 +14,11 @@
 use std::hint::black_box;
 
 use criterion::Criterion;
-use nalgebra::Vector3;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use suture_kinematics::{Robot, Transform, exp_so3};
 use suture_lfd::retarget::{Retarget, align_pose_keys, poses_in_base};
-use suture_lfd::task::pose_to_features;
+use suture_lfd::task::{TASK_CHANNELS, TASK_DOF, pose_to_features};
+use suture_lfd::{Dataset, Method, Space, synth, train};
 
 fn main() {
     let mut c = Criterion::default().configure_from_args();
@@ -71,5 +76,103 @@ fn main() {
             black_box(&decoded);
         })
     });
+    generate_retarget_check(&mut c, &robot);
     c.final_summary();
+}
+
+/// Synthetic insert demonstrations (joint space, tip poses by FK) seen from a stitch frame: the
+/// task-space dataset a lab's recordings give `suture train`.
+fn task_space_inserts(dir: &std::path::Path, base_from_frame: &Transform) -> Dataset {
+    let eps = synth::insert_episodes(40, 200, 1, 0.002);
+    synth::write_export(&dir.join("insert.parquet"), &eps, 4.0).expect("export");
+    let mut data = Dataset::load(dir, "insert", "primary").expect("dataset");
+    let frame_from_base = base_from_frame.inverse();
+    for d in &mut data.demos {
+        let (pos, rot) = (
+            d.tip.as_ref().expect("tip"),
+            d.tip_rot.as_ref().expect("rot"),
+        );
+        d.q = pos
+            .chunks_exact(3)
+            .zip(rot.chunks_exact(4))
+            .flat_map(|(p, r)| {
+                let q = UnitQuaternion::from_quaternion(Quaternion::new(r[3], r[0], r[1], r[2]));
+                let tip = Transform::from_parts(
+                    *q.to_rotation_matrix().matrix(),
+                    Vector3::new(p[0], p[1], p[2]),
+                );
+                pose_to_features(&(frame_from_base * tip))
+            })
+            .collect();
+    }
+    data.dof = TASK_DOF;
+    data.joint_names = TASK_CHANNELS.map(str::to_owned).to_vec();
+    data.space = Space::Task;
+    data.frame = Some("stitch".into());
+    data
+}
+
+/// Generation + retarget + checks of one primitive, as the supervisor runs a task-space model at
+/// Go (`retarget_task`, without the plan's retiming and path following, which this synthetic
+/// primitive has no plan for): the plan's joints are the synthetic truth of the same condition.
+fn generate_retarget_check(c: &mut Criterion, robot: &Robot) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let base_from_frame = Transform::from_parts(
+        exp_so3(&Vector3::new(0.0, 0.0, 0.3)),
+        Vector3::new(0.45, 0.0, 0.05),
+    );
+    let data = task_space_inserts(tmp.path(), &base_from_frame);
+    let dir = tmp.path().join("promp/insert/primary");
+    train::train_native(&data, Method::Promp, &dir).expect("fit");
+    let model = suture_lfd::load_model(&dir).expect("load");
+    let cond = data.demos[0].condition.clone();
+    let n = 4000;
+    let dof = robot.dof();
+    // 1 kHz: one IK step per sample.
+    let t_s: Vec<f64> = (0..n).map(|k| 1e-3 * k as f64).collect();
+    let s: Vec<f64> = t_s.iter().map(|t| t / t_s[n - 1]).collect();
+    let mut posture = vec![0.0; n * dof];
+    for (row, &u) in posture.chunks_exact_mut(dof).zip(&s) {
+        synth::insert_truth(&cond, u, row);
+    }
+    let q_start = posture[..dof].to_vec();
+    let mut ws = robot.workspace();
+    let start = *robot.forward(&q_start, &mut ws).expect("fk");
+    let end = *robot
+        .forward(&posture[(n - 1) * dof..], &mut ws)
+        .expect("fk");
+    let pins = [(0.0, 0.0, start), (1.0, 1.0, end)];
+    let mut mws = model.workspace();
+    let mut features = vec![0.0; n * TASK_DOF];
+    let mut poses = Vec::with_capacity(n);
+    let mut out = vec![0.0; n * dof];
+    let mut dq = vec![0.0; dof];
+    let r = Retarget::default();
+    let mut run = || {
+        model
+            .generate_into(black_box(&cond), &s, &mut mws, &mut features, None)
+            .expect("generate");
+        poses_in_base(&features, &base_from_frame, &mut poses).expect("decode");
+        align_pose_keys(&mut poses, &s, &pins);
+        let report = r
+            .run(robot, &mut ws, &poses, &t_s, &q_start, &posture, &mut out)
+            .expect("retarget");
+        for (k, row) in out.chunks_exact(dof).enumerate() {
+            robot.check_limits(row).expect("limits");
+            if k > 0 {
+                let dt = t_s[k] - t_s[k - 1];
+                for (v, (a, b)) in dq.iter_mut().zip(out[(k - 1) * dof..].iter().zip(row)) {
+                    *v = (b - a) / dt;
+                }
+                robot.check_velocity(&dq).expect("velocity");
+            }
+        }
+        report
+    };
+    let report = run();
+    assert_eq!(report.steps, n - 1);
+    assert!(report.max_position_error_m < 1e-4, "{report:?}");
+    c.bench_function("retarget_4000x10/promp_generate_retarget_check", |b| {
+        b.iter(|| black_box(run()))
+    });
 }

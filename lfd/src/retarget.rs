@@ -542,6 +542,18 @@ impl Retarget {
             let progress = (t_s[k] - t_s[0]) / (t_s[steps - 1] - t_s[0]).max(1e-9);
             let gain = self.posture_gain * (1.0 + 9.0 * ramp((progress - 0.7) / 0.3));
             let dr = log_so3(&(b.rotation * a.rotation.transpose()));
+            // The twist is per `dt` of the motion's own clock; the IK sees it on the slowest
+            // clock allowed, so its velocity check is against that clock.
+            let slow = self.time_slack.max(1.0);
+            // The posture is an objective, not a command: its pull on each joint is capped
+            // at a third of the joint's speed limit (on the slowest clock), so a posture far
+            // away at a stiff gain draws the joints at a steady speed instead of past their
+            // speed limit (measured: pull-outs refused at 3.07 rad/s on joint 9 in the last
+            // 10 %, where the gain is 100/s).
+            let mut reach = [0.0f64; 16];
+            for (r, l) in reach.iter_mut().zip(robot.limits()) {
+                *r = l.velocity * slow / (3.0 * gain.max(1e-9));
+            }
             for j in 1..=subs {
                 let u = j as f64 / subs as f64;
                 let target = Transform::from_parts(
@@ -558,17 +570,8 @@ impl Retarget {
                     e[5] / dt,
                 ];
                 let (pa, pb) = (&posture[(k - 1) * n..k * n], &posture[k * n..(k + 1) * n]);
-                // The twist is per `dt` of the motion's own clock; the IK sees it on the slowest
-                // clock allowed, so its velocity check is against that clock.
-                let slow = self.time_slack.max(1.0);
-                // The posture is an objective, not a command: its pull on each joint is capped
-                // at a third of the joint's speed limit (on the slowest clock), so a posture far
-                // away at a stiff gain draws the joints at a steady speed instead of past their
-                // speed limit (measured: pull-outs refused at 3.07 rad/s on joint 9 in the last
-                // 10 %, where the gain is 100/s).
                 for (i, ((t, x), y)) in target_posture.iter_mut().zip(pa).zip(pb).enumerate() {
-                    let reach = robot.limits()[i].velocity * slow / (3.0 * gain.max(1e-9));
-                    *t = (x + (y - x) * u).clamp(q[i] - reach, q[i] + reach);
+                    *t = (x + (y - x) * u).clamp(q[i] - reach[i], q[i] + reach[i]);
                 }
                 let twist_slow = twist.map(|v| v / slow);
                 // A step that would take a joint past its limit is solved again with that joint
@@ -604,6 +607,8 @@ impl Retarget {
                 prev = target;
                 report.steps += 1;
             }
+            // The FK of the sample's joints; the next step starts from the same joints and
+            // keeps it (the workspace holds the last FK), so this costs no second FK.
             let tip = *robot.forward(q, ws).map_err(|e| fail(k, e))?;
             let e = pose_error(&b, &tip);
             report.max_position_error_m = report
