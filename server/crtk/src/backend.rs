@@ -476,39 +476,17 @@ impl CrtkHandle {
 
 #[cfg(test)]
 mod tests {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
+    use suture_counting_alloc::{Counting, allocations};
 
     use super::*;
-
-    struct Counting;
-
-    thread_local! {
-        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-    }
-
-    // SAFETY: forwards to the system allocator; only counts.
-    #[allow(unsafe_code)]
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            unsafe { System.dealloc(ptr, layout) }
-        }
-    }
 
     #[global_allocator]
     static GLOBAL: Counting = Counting;
 
-    fn allocations() -> usize {
-        ALLOCATIONS.with(|c| c.get())
-    }
-
-    /// Arms at home, ENABLED and just heard, behind a fresh exchange (no DDS).
+    /// The measured-limit tolerance of these tests (rad).
     const TOLERANCE: f64 = 0.01;
 
+    /// Arms at home, ENABLED and just heard, behind a fresh exchange (no DDS).
     fn arms() -> (CrtkArms, Arc<Exchange>) {
         let robot = Arc::new(Robot::builtin("panda-wrist").unwrap());
         let ex = Arc::new(Exchange::new());
