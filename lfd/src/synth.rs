@@ -147,9 +147,9 @@ pub fn write_task_export(path: &Path, episodes: &[SynthEpisode], duration_s: f64
 pub const TISSUE_Z_M: f64 = 0.05;
 
 /// The bite and the stitch frame (`world_from_frame` as `x y z qx qy qz qw`) of an `insert`
-/// condition: see [`write_task_export`].
-pub fn stitch_frame(condition: &[f64]) -> (f64, [f64; 7]) {
-    let (ix, iy, ex, ey) = (condition[0], condition[1], condition[2], condition[3]);
+/// condition ([`INSERT_CONDITION`]): see [`write_task_export`].
+pub fn stitch_frame(condition: &[f64; 4]) -> (f64, [f64; 7]) {
+    let [ix, iy, ex, ey] = *condition;
     let (dx, dy) = (ex - ix, ey - iy);
     let bite = dx.hypot(dy);
     // Rotation about z by the direction of the exit: x toward it, z the tissue normal.
@@ -159,6 +159,21 @@ pub fn stitch_frame(condition: &[f64]) -> (f64, [f64; 7]) {
 
 fn write(path: &Path, episodes: &[SynthEpisode], duration_s: f64, task: bool) -> Result<()> {
     let robot = Robot::builtin("panda-wrist")?;
+    // Episodes made by hand are checked here, not trusted: a short condition or joint rows of
+    // another size would otherwise write a file with misaligned columns.
+    for (e, ep) in episodes.iter().enumerate() {
+        if ep.condition.len() != INSERT_CONDITION.len() || ep.q.len() != ep.t.len() * robot.dof() {
+            return Err(Error::Dataset(format!(
+                "synthetic episode {e}: {} condition values and {} joint values for {} times \
+                 (want {} and {} per time)",
+                ep.condition.len(),
+                ep.q.len(),
+                ep.t.len(),
+                INSERT_CONDITION.len(),
+                robot.dof()
+            )));
+        }
+    }
     let arm = Robot::builtin("panda")?;
     let mut ws = robot.workspace();
     let mut ws_arm = arm.workspace();
@@ -237,7 +252,9 @@ fn write(path: &Path, episodes: &[SynthEpisode], duration_s: f64, task: bool) ->
                 put(c);
             }
             if task {
-                let (bite, frame) = stitch_frame(&ep.condition);
+                let condition = <&[f64; 4]>::try_from(ep.condition.as_slice())
+                    .map_err(|_| Error::Dataset("a synthetic condition of 4 values".into()))?;
+                let (bite, frame) = stitch_frame(condition);
                 put(bite);
                 for v in frame {
                     put(v);
@@ -315,6 +332,24 @@ mod tests {
         assert_eq!(data.sha256.len(), 64);
         assert!(crate::Dataset::load(dir.path(), "insert", "secondary").is_err());
         assert!(crate::Dataset::load(dir.path(), "knot", "primary").is_err());
+    }
+
+    /// A hand-made episode of the wrong shape is refused with the reason, and no file is left.
+    #[test]
+    fn malformed_episodes_are_refused_before_anything_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("insert.parquet");
+        let mut eps = insert_episodes(2, 10, 3, 0.0);
+        eps[1].condition.pop();
+        let err = write_task_export(&path, &eps, 4.0).unwrap_err().to_string();
+        assert!(
+            err.contains("episode 1") && err.contains("3 condition values"),
+            "{err}"
+        );
+        let mut eps = insert_episodes(1, 10, 3, 0.0);
+        eps[0].q.truncate(95);
+        assert!(write_export(&path, &eps, 4.0).is_err());
+        assert!(!path.exists());
     }
 
     #[test]

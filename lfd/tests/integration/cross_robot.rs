@@ -116,7 +116,7 @@ fn a_task_space_model_is_evaluated_on_held_out_joint_demonstrations_in_its_frame
     let mut mws = model.workspace();
     let (mut sq, mut n) = (0.0, 0usize);
     for ep in &held_eps {
-        let (bite, f) = synth::stitch_frame(&ep.condition);
+        let (bite, f) = synth::stitch_frame(ep.condition.as_slice().try_into().unwrap());
         let frame = Transform::from_parts(
             *nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
                 f[6], f[3], f[4], f[5],

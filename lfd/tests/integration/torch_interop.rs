@@ -191,7 +191,10 @@ fn python_trains_task_space_models_by_default_that_rust_reads_the_same_way() {
         .collect();
     assert_eq!(cond, task.demos[0].condition);
     // The condition is the bite alone (where the stitch lies is the frame's business).
-    assert!((cond[0] - synth::stitch_frame(&eps[0].condition).0).abs() < 1e-15);
+    assert!(
+        (cond[0] - synth::stitch_frame(eps[0].condition.as_slice().try_into().unwrap()).0).abs()
+            < 1e-15
+    );
 
     // The model is a suture-lfd/2 task-space model in the stitch frame, and the Rust registry
     // generates what Python's forward pass gives.
