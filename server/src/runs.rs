@@ -8,7 +8,7 @@
 //! channel, not `tokio::task::spawn_blocking`.** The supervisor's tokio task never calls
 //! SQLite (a write waits on the connection's mutex and on the disk). A run's writes must land
 //! in order: its row before its outcome and before the link to its recording, the
-//! recording's row before the recorder starts on it, the recording's end after its start.
+//! recording's end after its start.
 //! Every `spawn_blocking` call is an independent task on whichever blocking thread is free, so
 //! two writes of one run could land out of order; one thread draining a FIFO keeps the order
 //! by construction, and sending to it is a non-blocking push from the supervisor. The thread
@@ -16,6 +16,15 @@
 //! tasks of their own, and reports a finished recording through a callback
 //! ([`RecordingFinished`], the supervisor's event stream). It ends when the supervisor (the
 //! last [`RunLog`]) is dropped, after the writes already queued.
+//!
+//! **The recording starts on the supervisor's task, not on the writer thread.** The
+//! recorder's start is queued on the recorder's own channel when the run starts, before any
+//! of the run's transitions or primitive events, which take that same channel: the recording
+//! holds the run from its first motion on, however long the store takes. (Started from the
+//! writer thread, after the store's rows, a slow disk let the first approach's start event
+//! reach the recorder before the recording, and the run's recording lost its first segment.)
+//! A run's recording is keyed in the recorder by [`recording_key`] until the writer has its
+//! row; the row's id is what the store, the API and [`RecordingFinished`] report.
 //!
 //! The queue is what the supervisor's state runs ahead of: a run's outcome is queued before
 //! the supervisor publishes it, so a client that sees the outcome (`GET /task`) and then reads
@@ -140,8 +149,11 @@ enum Job {
     NextId(oneshot::Sender<u64>),
     Started {
         run: u64,
-        plan: Arc<Plan>,
-        robot: String,
+        plan_json: String,
+        stitches: usize,
+        file: String,
+        /// The recorder's answer to the start queued by [`RunLog::started`].
+        recording: oneshot::Receiver<Result<(), RecorderError>>,
     },
     Finished {
         run: u64,
@@ -157,6 +169,27 @@ enum Job {
 pub struct RunLog {
     tx: mpsc::Sender<Job>,
     recorder: RecorderHandle,
+    recordings_dir: PathBuf,
+}
+
+/// The recorder's key for run `run`'s recording until its row exists: negative, so it never
+/// equals a store row id (demonstrations are keyed by theirs).
+pub fn recording_key(run: u64) -> i64 {
+    -(run.min(i64::MAX as u64) as i64)
+}
+
+/// The run whose recording the recorder key `key` is ([`recording_key`]), `None` for a
+/// demonstration's (a store row id).
+pub fn run_of_key(key: i64) -> Option<u64> {
+    (key < 0).then(|| key.unsigned_abs())
+}
+
+/// A run's recording as the writer tracks it.
+struct RunRecording {
+    /// Its key in the recorder ([`recording_key`]).
+    key: i64,
+    /// Its store row, when that was written.
+    row: Option<i64>,
 }
 
 impl RunLog {
@@ -174,7 +207,6 @@ impl RunLog {
         let mut writer = Writer {
             store,
             recorder: recorder.clone(),
-            recordings_dir,
             finished,
             recording: None,
         };
@@ -185,7 +217,11 @@ impl RunLog {
                     writer.run(job);
                 }
             })?;
-        Ok(Self { tx, recorder })
+        Ok(Self {
+            tx,
+            recorder,
+            recordings_dir,
+        })
     }
 
     fn queue(&self, job: Job) {
@@ -204,12 +240,22 @@ impl RunLog {
         rx.await.unwrap_or(1)
     }
 
-    /// A run started: its row, then its recording (`robot`: the cell's robot model).
-    pub fn started(&self, run: u64, plan: Arc<Plan>, robot: &str) {
+    /// A run started: its recording starts now (queued on the recorder's channel ahead of
+    /// the run's events), its rows on the writer thread (`robot`: the cell's robot model).
+    pub fn started(&self, run: u64, plan: &Plan, robot: &str) {
+        // A plan (plain numbers and strings) always serialises; an empty text is stored if not.
+        let plan_json = serde_json::to_string(plan).unwrap_or_default();
+        let file = format!("run-{run}-{}.mcap", crate::store::now_ms());
+        let info = crate::recorder::info(robot, "conventional", Some(plan_json.clone()), "run");
+        let recording =
+            self.recorder
+                .begin(recording_key(run), self.recordings_dir.join(&file), info);
         self.queue(Job::Started {
             run,
-            plan,
-            robot: robot.to_owned(),
+            plan_json,
+            stitches: plan.stitches.len(),
+            file,
+            recording,
         });
     }
 
@@ -282,10 +328,9 @@ fn transition_record(t: &Transition, stitch: Option<usize>) -> TaskTransition {
 struct Writer {
     store: Arc<Store>,
     recorder: RecorderHandle,
-    recordings_dir: PathBuf,
     finished: RecordingFinished,
-    /// The current run's recording row.
-    recording: Option<i64>,
+    /// The current run's recording.
+    recording: Option<RunRecording>,
 }
 
 impl Writer {
@@ -302,8 +347,14 @@ impl Writer {
                 // The supervisor waits for this answer; gone, it needs none.
                 let _ = reply.send(id);
             }
-            Job::Started { run, plan, robot } => {
-                if let Err(e) = self.begin(run, &plan, &robot) {
+            Job::Started {
+                run,
+                plan_json,
+                stitches,
+                file,
+                recording,
+            } => {
+                if let Err(e) = self.begin(run, &plan_json, stitches, &file, recording) {
                     e.log();
                 }
             }
@@ -320,47 +371,54 @@ impl Writer {
                     RunsError::Finished { run, source }.log();
                 }
                 if let Some(rec) = self.recording.take() {
-                    self.end_recording(rec);
+                    self.end_recording(&rec);
                 }
             }
         }
     }
 
-    /// Persists a started run and starts its recording.
-    fn begin(&mut self, run: u64, plan: &Plan, robot: &str) -> Result<(), RunsError> {
-        // A plan (plain numbers and strings) always serialises; an empty text is stored if not.
-        let plan_json = serde_json::to_string(plan).unwrap_or_default();
-        if let Err(source) = self
-            .store
-            .run_started(run as i64, plan.stitches.len(), &plan_json)
-        {
+    /// Persists a started run and links it to its recording, which the recorder started
+    /// (or refused) on the supervisor's side.
+    fn begin(
+        &mut self,
+        run: u64,
+        plan_json: &str,
+        stitches: usize,
+        file: &str,
+        recording: oneshot::Receiver<Result<(), RecorderError>>,
+    ) -> Result<(), RunsError> {
+        if let Err(source) = self.store.run_started(run as i64, stitches, plan_json) {
             // The recording is still made, as the run still runs.
             RunsError::Started { run, source }.log();
         }
         let name = format!("run-{run}");
-        let file = format!("{name}-{}.mcap", crate::store::now_ms());
-        let rec = self
+        let row = self
             .store
-            .recording_started("run", &name, &file, Some(run as i64))
-            .map_err(|source| RunsError::RecordingRow { run, source })?;
-        let info = crate::recorder::info(robot, "conventional", Some(plan_json), "run");
-        let rx = self
-            .recorder
-            .begin(rec, self.recordings_dir.join(&file), info);
-        self.recording = Some(rec);
-        let linked = match rx.blocking_recv() {
-            Ok(Ok(())) => rec,
+            .recording_started("run", &name, file, Some(run as i64))
+            .map_err(|source| RunsError::RecordingRow { run, source });
+        let key = recording_key(run);
+        let linked = match recording.blocking_recv() {
+            Ok(Ok(())) => {
+                // Recording, with or without its row: it is ended when the run ends.
+                self.recording = Some(RunRecording {
+                    key,
+                    row: row.as_ref().ok().copied(),
+                });
+                row?
+            }
             // A demonstration is recording: the run goes into it.
             Ok(Err(RecorderError::Busy(active))) => {
-                self.set_status(rec, "merged");
+                let row = row?;
+                self.set_status(row, "merged");
                 active
             }
             Ok(Err(source)) => {
-                self.set_status(rec, "failed");
+                let row = row?;
+                self.set_status(row, "failed");
                 return Err(RunsError::RecordingStart { run, source });
             }
             // The recorder thread is gone (shutting down): nothing records.
-            Err(_) => return Ok(()),
+            Err(_) => return row.map(|_| ()),
         };
         self.store
             .set_run_recording(run as i64, linked)
@@ -371,19 +429,31 @@ impl Writer {
             })
     }
 
-    /// Ends the run's recording and reports how it ended.
-    fn end_recording(&mut self, rec: i64) {
-        let status = match self.recorder.end(rec).blocking_recv() {
+    /// Ends the run's recording and reports how it ended (a recording without a row is only
+    /// ended: the store has nothing to mark, and no one is told of an id that does not exist).
+    fn end_recording(&mut self, rec: &RunRecording) {
+        let outcome = self.recorder.end(rec.key).blocking_recv();
+        let Some(row) = rec.row else {
+            if let Ok(Err(source)) = outcome {
+                RunsError::Finishing {
+                    recording: rec.key,
+                    source,
+                }
+                .log();
+            }
+            return;
+        };
+        let status = match outcome {
             Ok(Ok(stats)) => {
                 if let Err(source) = self.store.recording_finished(
-                    rec,
+                    row,
                     "complete",
                     stats.bytes,
                     stats.frames,
                     stats.segments,
                 ) {
                     RunsError::RecordingStatus {
-                        recording: rec,
+                        recording: row,
                         status: "complete",
                         source,
                     }
@@ -391,21 +461,19 @@ impl Writer {
                 }
                 "complete"
             }
-            // Not active: the run went into a demonstration's recording, which goes on.
-            Ok(Err(RecorderError::NotActive(_))) => return,
             Ok(Err(source)) => {
                 RunsError::Finishing {
-                    recording: rec,
+                    recording: row,
                     source,
                 }
                 .log();
-                self.set_status(rec, "failed");
+                self.set_status(row, "failed");
                 "failed"
             }
             // The recorder thread is gone (shutting down): the store marks the file at restart.
             Err(_) => return,
         };
-        (self.finished)(rec, status);
+        (self.finished)(row, status);
     }
 
     /// Writes a recording's final status without a file (logged when it cannot).
@@ -446,7 +514,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(runs.next_run_id().await, 1);
-        runs.started(1, plan.clone(), &plan.cell.robot);
+        runs.started(1, &plan, &plan.cell.robot);
         runs.finished(1, "completed", 3, Some("a last error".to_owned()));
         let (rec, status) = tokio::task::spawn_blocking(move || {
             done_rx.recv_timeout(std::time::Duration::from_secs(30))
@@ -467,6 +535,72 @@ mod tests {
             ("complete", Some(1))
         );
         assert_eq!(runs.next_run_id().await, 2);
+    }
+
+    /// The run's first motion is in its recording however slow the store is: the primitive
+    /// events sent right after the run starts, while the writer thread still waits on the
+    /// store (held here by a long write transaction of another connection), are in the file
+    /// (reference: the file read back by the recordings crate's own reader).
+    #[tokio::test]
+    async fn the_first_segment_is_recorded_while_the_store_is_slow() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("db.sqlite");
+        let store = Arc::new(Store::open(&db).unwrap());
+        let (_frames_tx, frames_rx) = std::sync::mpsc::sync_channel(16);
+        let plan = Arc::new(Plan::default_plan());
+        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+        let names = robot.joint_names().map(str::to_owned).collect();
+        let (recorder, _thread) = crate::recorder::spawn(frames_rx, names).unwrap();
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        let runs = RunLog::spawn(
+            store.clone(),
+            recorder,
+            dir.path().to_owned(),
+            Box::new(move |rec, status| done_tx.send((rec, status)).unwrap()),
+        )
+        .unwrap();
+        // Another writer holds the database for a while: the run's rows wait behind it.
+        let blocker = rusqlite::Connection::open(&db).unwrap();
+        blocker.execute_batch("BEGIN IMMEDIATE").unwrap();
+        runs.started(1, &plan, &plan.cell.robot);
+        let approach = Activity::Primitive {
+            kind: suture_planner::PrimitiveKind::Approach,
+            stitch: 0,
+        };
+        runs.primitive(&plan, approach, PrimitiveEventKind::Start);
+        runs.primitive(&plan, approach, PrimitiveEventKind::End);
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        blocker.execute_batch("COMMIT").unwrap();
+        runs.finished(1, "completed", 1, None);
+        let (rec, status) = tokio::task::spawn_blocking(move || {
+            done_rx.recv_timeout(std::time::Duration::from_secs(30))
+        })
+        .await
+        .unwrap()
+        .unwrap();
+        assert_eq!(status, "complete");
+        let row = store.recording(rec).unwrap().unwrap();
+        let seen = suture_recordings::inspect(&dir.path().join(&row.file)).unwrap();
+        let approaches: Vec<_> = seen
+            .segments
+            .iter()
+            .filter(|s| s.primitive == "approach" && s.stitch == 0)
+            .collect();
+        assert_eq!(
+            approaches.len(),
+            suture_planner::PrimitiveKind::Approach.arms().len(),
+            "{:?}",
+            seen.segments
+        );
+        assert_eq!(store.run(1).unwrap().unwrap().0.recording_id, Some(rec));
+    }
+
+    /// A run's recording key never equals a store row id and names its run.
+    #[test]
+    fn a_run_recording_key_names_its_run() {
+        assert_eq!(run_of_key(recording_key(7)), Some(7));
+        assert_eq!(run_of_key(3), None);
+        assert!(recording_key(1) < 0);
     }
 
     /// How a run ended, from where the machine stopped.

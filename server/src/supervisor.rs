@@ -481,8 +481,7 @@ impl Supervisor {
                             self.run_outcome = None;
                             self.results =
                                 vec![StitchMeasurements::default(); self.plan.stitches.len()];
-                            self.runs
-                                .started(id, self.plan.clone(), self.control.robot.name());
+                            self.runs.started(id, &self.plan, self.control.robot.name());
                             self.publish();
                             Some(id)
                         } else {

@@ -315,10 +315,17 @@ pub async fn demo_start(
     if let Err(e) = st.recorder.start(id, path, info).await {
         mark_failed(&st, id).await;
         return Err(match e {
-            crate::recorder::RecorderError::Busy(active) => ApiError::Conflict {
-                message: format!("recording {active} (a run) is active: wait for it to end"),
-                details: json!({"recording_id": active}),
-            },
+            crate::recorder::RecorderError::Busy(active) => {
+                // A run's recording is keyed by its run (`runs::recording_key`), not its row.
+                let run = crate::runs::run_of_key(active);
+                ApiError::Conflict {
+                    message: match run {
+                        Some(run) => format!("run {run} is recording: wait for it to end"),
+                        None => format!("recording {active} is active: wait for it to end"),
+                    },
+                    details: json!({"run_id": run}),
+                }
+            }
             other => ApiError::internal(other),
         });
     }
