@@ -493,14 +493,27 @@ impl Writer {
 mod tests {
     use super::*;
 
-    /// A run's rows land in order on the writer thread: the row, the recording linked to it,
-    /// the outcome, and the recording's end, reported through the callback; the next id
-    /// follows the stored runs (reference: the store's own rows, read back).
-    #[tokio::test]
-    async fn a_run_is_written_in_order_and_its_recording_reported() {
+    use suture_control::Telemetry;
+
+    type Done = std::sync::mpsc::Receiver<(i64, &'static str)>;
+
+    /// What a test holds: the folder, the store, the default plan, the run log, the receiver
+    /// of its finished recordings, and the recorder's frame sender (dropped, the recorder
+    /// stops).
+    struct Fixture {
+        dir: tempfile::TempDir,
+        store: Arc<Store>,
+        plan: Arc<Plan>,
+        runs: RunLog,
+        done_rx: Done,
+        _frames: std::sync::mpsc::SyncSender<Telemetry>,
+    }
+
+    /// A store and a recorder in a temporary folder and a run log on them.
+    fn fixture() -> Fixture {
         let dir = tempfile::tempdir().unwrap();
         let store = Arc::new(Store::open(&dir.path().join("db.sqlite")).unwrap());
-        let (_frames_tx, frames_rx) = std::sync::mpsc::sync_channel(16);
+        let (frames_tx, frames_rx) = std::sync::mpsc::sync_channel(16);
         let plan = Arc::new(Plan::default_plan());
         let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
         let names = robot.joint_names().map(str::to_owned).collect();
@@ -513,6 +526,29 @@ mod tests {
             Box::new(move |rec, status| done_tx.send((rec, status)).unwrap()),
         )
         .unwrap();
+        Fixture {
+            dir,
+            store,
+            plan,
+            runs,
+            done_rx,
+            _frames: frames_tx,
+        }
+    }
+
+    /// A run's rows land in order on the writer thread: the row, the recording linked to it,
+    /// the outcome, and the recording's end, reported through the callback; the next id
+    /// follows the stored runs (reference: the store's own rows, read back).
+    #[tokio::test]
+    async fn a_run_is_written_in_order_and_its_recording_reported() {
+        let Fixture {
+            dir: _dir,
+            store,
+            plan,
+            runs,
+            done_rx,
+            _frames,
+        } = fixture();
         assert_eq!(runs.next_run_id().await, 1);
         runs.started(1, &plan, &plan.cell.robot);
         runs.finished(1, "completed", 3, Some("a last error".to_owned()));
@@ -543,22 +579,15 @@ mod tests {
     /// (reference: the file read back by the recordings crate's own reader).
     #[tokio::test]
     async fn the_first_segment_is_recorded_while_the_store_is_slow() {
-        let dir = tempfile::tempdir().unwrap();
+        let Fixture {
+            dir,
+            store,
+            plan,
+            runs,
+            done_rx,
+            _frames,
+        } = fixture();
         let db = dir.path().join("db.sqlite");
-        let store = Arc::new(Store::open(&db).unwrap());
-        let (_frames_tx, frames_rx) = std::sync::mpsc::sync_channel(16);
-        let plan = Arc::new(Plan::default_plan());
-        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
-        let names = robot.joint_names().map(str::to_owned).collect();
-        let (recorder, _thread) = crate::recorder::spawn(frames_rx, names).unwrap();
-        let (done_tx, done_rx) = std::sync::mpsc::channel();
-        let runs = RunLog::spawn(
-            store.clone(),
-            recorder,
-            dir.path().to_owned(),
-            Box::new(move |rec, status| done_tx.send((rec, status)).unwrap()),
-        )
-        .unwrap();
         // Another writer holds the database for a while: the run's rows wait behind it.
         let blocker = rusqlite::Connection::open(&db).unwrap();
         blocker.execute_batch("BEGIN IMMEDIATE").unwrap();
