@@ -26,7 +26,15 @@
 //! step at a limit, or the step would be too fast, it walks the arm along the planned joints at
 //! <= 90 % of the velocity limits), so the demonstrations vary where a human varies, not in the
 //! null space.
-//! Every joint target passes the limit and velocity checks before the simulated cell gets it.
+//!
+//! The joint targets reach the simulated cell through the real control loop
+//! ([`suture_control::build`], ticked here one control period at a time, as fast as the
+//! machine runs) as teleop targets ([`Command::Teleop`]), so they pass the loop's own checks,
+//! those of a run and of `WS /api/v1/teleop`: joint limits, velocity against the previous
+//! target, and the cell's clearance model ([`crate::learned::clearance_for`]). A refused target
+//! discards the draw with the loop's reason. The needle is loaded and the tip imaged by the
+//! loop's commands, as in a run.
+//!
 //! Human-like variability:
 //!
 //! - time warping: the whole primitive 0.85-1.3x the planned duration, and a smooth monotone
@@ -36,8 +44,10 @@
 //!   start and at the target;
 //! - small corrective pauses: up to two holds of 0.1-0.4 s inside the motion.
 //!
-//! Each primitive ends like a supervised run: the arms settle, then the world is asked the
-//! same success questions as in [`suture_sim::world_check`] (needle in the right jaw,
+//! Each primitive ends like a supervised run: the loop holds the last command until the arms
+//! settle (its tolerance, speed and timeout: a trajectory that holds it, with the primitive's
+//! contact set), then the run's success check is asked of the settled arms and the world
+//! ([`suture_sim::settled_check`], [`suture_sim::world_check`] (needle in the right jaw,
 //! entry and exit within 2 mm of the plan, tip imaged, knot looped and pulled). A session
 //! whose primitive fails is discarded (its file removed) and drawn again, as a lab keeps only
 //! successful demonstrations; the summary counts the discarded ones.
@@ -56,18 +66,22 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
-use suture_control::{ARMS, MAX_DOF, RobotBackend, Scene, SceneLayout, TipImage, Trajectory};
-use suture_kinematics::{ActiveSet, HapticCost, Robot, Transform, VelocityIk, Workspace};
+use suture_control::{
+    ARMS, Command, ControlConfig, ControlHandle, FailReason, Loop, LoopEvent, MAX_DOF, Outputs,
+    RobotBackend, SceneLayout, Telemetry, TipImage, Trajectory, WorldCheck,
+};
+use suture_kinematics::{Robot, Transform, Workspace};
 use suture_lfd::synth::SplitMix;
 use suture_planner::{
     Activity, Arm, ArmsState, MotionPlanner, MotionSettings, Plan, PlanDistribution, PrimitiveKind,
     ReachSettings,
 };
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, Recorder, RecorderOptions};
-use suture_sim::{SimCell, SimParams, StitchMeasurements, world_check};
+use suture_sim::{SimCell, SimParams, StitchMeasurements, settled_check, world_check};
 
 use crate::learned::{FIXED_PATHS, condition_json};
 use crate::recorder::{self, RECORD_HZ};
+use crate::teleop_ik::{IkMode, Posture, TeleopIk};
 
 /// Control period of the simulated cell (s).
 pub const DT_S: f64 = 0.001;
@@ -191,21 +205,18 @@ pub enum Failed {
     /// Forward kinematics of the plan failed.
     #[error(transparent)]
     Kinematics(suture_kinematics::Error),
-    /// A joint target outside the joint limits.
-    #[error("joint limit: {0}")]
-    JointLimit(#[source] suture_kinematics::Error),
-    /// A joint target faster than the velocity limits.
-    #[error("velocity limit: {0}")]
-    VelocityLimit(#[source] suture_kinematics::Error),
-    /// The cell refused a target.
-    #[error(transparent)]
-    Backend(suture_control::BackendError),
-    /// The arms did not come to rest.
-    #[error("the arms did not settle within 3 s")]
-    NotSettled,
+    /// The control loop refused a teleop target or the final settle (joint or velocity
+    /// limit, the cell's clearance, the arms not settling, the backend), as it would in a run.
+    #[error("the control loop refused: {}", loop_reason(.0))]
+    Loop(FailReason),
     /// The world says the primitive did not do its job.
     #[error(transparent)]
     Check(#[from] suture_sim::CheckFailed),
+}
+
+/// A loop refusal in the words of the wire (`{"reason":"clearance","arm":0}`).
+fn loop_reason(why: &FailReason) -> String {
+    serde_json::to_string(why).unwrap_or_else(|_| format!("{why:?}"))
 }
 
 /// Options of [`generate`].
@@ -540,7 +551,17 @@ impl Way {
 
 /// One session's state.
 struct Session {
-    sim: SimCell,
+    /// The control loop the operator's targets go through, ticked here: one control period of
+    /// the simulated cell per tick, as fast as the machine runs.
+    lp: Loop,
+    control: ControlHandle,
+    outputs: Outputs,
+    /// The latest telemetry frame (the arms and world after the last tick).
+    last: Telemetry,
+    /// Loop events of the current primitive not yet looked at.
+    events: Vec<LoopEvent>,
+    /// Id of the next settle trajectory.
+    next_id: u64,
     robot: Arc<Robot>,
     planner: MotionPlanner,
     plan: Plan,
@@ -555,7 +576,8 @@ struct Session {
     segments: usize,
     assisted: u64,
     ws: [Workspace; ARMS],
-    ik: VelocityIk,
+    /// The teleoperation console's IK, as `WS /api/v1/teleop` runs it (conventional mode).
+    console: TeleopIk,
     world_from_base: [(Matrix3<f64>, Vector3<f64>); ARMS],
     rng: SplitMix,
     results: Vec<StitchMeasurements>,
@@ -617,6 +639,17 @@ impl Session {
         let sim = SimCell::new(&plan, SimParams::default())
             .map_err(|e| DemoError::Setup(e.to_string()))?;
         let robot = sim.robot().clone();
+        let (control, outputs, mut lp) =
+            suture_control::build(Box::new(sim), ControlConfig::default());
+        // The run's clearance model: the operator's targets keep the same distances.
+        control
+            .send(Command::SetClearance(crate::learned::clearance_for(&plan)))
+            .map_err(|e| DemoError::Setup(e.to_string()))?;
+        lp.tick();
+        let last = outputs
+            .telemetry
+            .try_recv()
+            .map_err(|_| DemoError::Setup("the control loop sent no telemetry".to_owned()))?;
         let planner =
             MotionPlanner::new(&plan, settings).map_err(|e| DemoError::Setup(e.to_string()))?;
         let mut rec =
@@ -643,10 +676,14 @@ impl Session {
                 .map_err(|e| DemoError::Setup(e.to_string()))?,
         ));
         Ok(Session {
-            sim,
+            lp,
+            control,
+            outputs,
+            last,
+            events: Vec::new(),
+            next_id: 1,
             joint_names: robot.joint_names().map(str::to_owned).collect(),
             ws: [robot.workspace(), robot.workspace()],
-            robot,
             planner,
             settings,
             rec,
@@ -657,7 +694,8 @@ impl Session {
             frames: 0,
             segments: 0,
             assisted: 0,
-            ik: VelocityIk::conventional(),
+            console: TeleopIk::new(robot.clone(), &plan),
+            robot,
             world_from_base,
             rng,
             results: vec![StitchMeasurements::default(); n_stitches],
@@ -673,9 +711,38 @@ impl Session {
 
     fn arms_state(&self) -> ArmsState {
         ArmsState {
-            q: [0, 1].map(|a| self.sim.state(a).q().to_vec()),
-            jaw: [0, 1].map(|a| self.sim.state(a).jaw),
+            q: [0, 1].map(|a| self.last.arms[a].q().to_vec()),
+            jaw: [0, 1].map(|a| self.last.arms[a].jaw),
         }
+    }
+
+    /// Queues a command for the loop's next tick.
+    fn send(&self, cmd: Command) -> Result<(), DemoError> {
+        self.control
+            .send(cmd)
+            .map_err(|e| DemoError::Setup(format!("the control loop: {e}")))
+    }
+
+    /// One tick of the loop (its commands, one control period, one read), then its outputs:
+    /// the latest frame and the events kept for [`Session::take_event`]. Callers record the
+    /// frame ([`Session::record_frame`]) after anything they record for the same instant.
+    fn tick(&mut self) {
+        self.lp.tick();
+        while let Ok(t) = self.outputs.telemetry.try_recv() {
+            self.last = t;
+        }
+        self.events.extend(self.outputs.events.try_iter());
+        // Finished trajectories come back to be freed outside the loop: here.
+        while self.outputs.retired.try_recv().is_ok() {}
+        self.t_s = self.last.sim_time_s;
+    }
+
+    /// The first kept event that `pick` maps to a value (removed with the events before it).
+    fn take_event<T>(&mut self, mut pick: impl FnMut(&LoopEvent) -> Option<T>) -> Option<T> {
+        let at = self.events.iter().position(|e| pick(e).is_some())?;
+        let out = pick(&self.events[at]);
+        self.events.drain(..=at);
+        out
     }
 
     /// Writes a frame of both arms when one is due (100 Hz of simulated time) or `force`d.
@@ -683,11 +750,8 @@ impl Session {
         if !force && self.t_s - self.last_frame_s < 1.0 / RECORD_HZ - 1e-9 {
             return Ok(());
         }
-        self.sim
-            .read()
-            .map_err(|e| DemoError::Setup(e.to_string()))?;
         self.last_frame_s = self.t_s;
-        let arms = [*self.sim.state(0), *self.sim.state(1)];
+        let arms = self.last.arms;
         let t_ns = self.now_ns();
         recorder::write_frames(&mut self.rec, &self.joint_names, t_ns, &arms)
             .map_err(|e| rec_err(&self.path, e))?;
@@ -701,43 +765,22 @@ impl Session {
         Ok(())
     }
 
-    /// The teleop input and force cue of an arm whose hand commands `target` (base frame).
-    fn record_input(
-        &mut self,
-        arm: usize,
-        target: &Transform,
-        q: &[f64],
-        jaw: f64,
-    ) -> Result<(), DemoError> {
-        let (r, p) = self.world_from_base[arm];
-        let world = Transform::from_parts(r * target.rotation, r * target.translation + p);
-        let wrench = match HapticCost::default().force_cue(&self.robot, q, &mut self.ws[arm]) {
-            Ok(cue) => {
-                let w = cue.wrench;
-                let f = r * Vector3::new(w[0], w[1], w[2]);
-                let t = r * Vector3::new(w[3], w[4], w[5]);
-                [f.x, f.y, f.z, t.x, t.y, t.z]
-            }
-            Err(_) => [0.0; 6],
-        };
-        let t_ns = self.now_ns();
-        let arm_id = recorder::recording_arm(arm);
+    /// The console's recorded input and force cue of arm `arm` (what `WS /api/v1/teleop`
+    /// records): the commanded tip pose in the world, the jaw, the cue in world axes.
+    fn record_input(&mut self, arm: usize, other_q: &[f64]) -> Result<(), DemoError> {
+        let mut input = self.console.recorded_input(arm, false);
+        let cues = self.console.cues(arm, other_q);
+        let (f, t) = (cues.force_world, cues.torque_world);
+        input.t_ns = self.now_ns();
         self.rec
-            .write_teleop_input(&suture_recordings::TeleopInput {
-                arm: arm_id,
-                t_ns,
-                target: suture_recordings::Pose {
-                    position: [
-                        world.translation.x,
-                        world.translation.y,
-                        world.translation.z,
-                    ],
-                    orientation: world.quaternion_xyzw(),
-                },
-                jaw,
-                clutch: false,
+            .write_teleop_input(&input)
+            .and_then(|()| {
+                self.rec.write_force_cue(
+                    input.arm,
+                    input.t_ns,
+                    &[f[0], f[1], f[2], t[0], t[1], t[2]],
+                )
             })
-            .and_then(|()| self.rec.write_force_cue(arm_id, t_ns, &wrench))
             .map_err(|e| rec_err(&self.path, e))
     }
 
@@ -787,26 +830,39 @@ impl Session {
         if let Err(e) = traj.validate(&self.robot) {
             return Ok(Err(Failed::Refused(e)));
         }
+        self.events.clear();
         if kind == PrimitiveKind::Approach {
-            self.sim.load_needle(&SceneLayout::of_plan(&self.plan));
+            // The assistant loads a needle before the first tick of the approach.
+            self.send(Command::LoadNeedle(SceneLayout::of_plan(&self.plan)))?;
         }
         self.segment_event(kind, stitch, PrimitiveEventKind::Start)?;
         if kind == PrimitiveKind::LocalizeTip {
-            self.image = Some(self.sim.image_tip());
+            self.send(Command::ImageTip)?;
+            self.tick();
+            self.record_frame(false)?;
+            self.image = self
+                .take_event(|e| match e {
+                    LoopEvent::TipImaged { image } => Some(*image),
+                    _ => None,
+                })
+                .flatten();
         }
         let ways = self.ways(&traj, &motion, kind);
-        let result = self.drive(&traj, &ways)?;
-        let result = result.and_then(|()| {
-            let world = Some(self.sim.world().check);
-            world_check(
-                Activity::Primitive { kind, stitch },
-                world.as_ref(),
-                &self.plan,
-                &self.settings,
-                self.image.as_ref(),
-                &mut self.results,
-            )
-            .map_err(Failed::from)
+        let result = self.drive(&traj, &ways, kind)?;
+        // The run's success check: settled at the end, then what the world shows.
+        let result = result.and_then(|(errors, world)| {
+            settled_check(&errors)
+                .and_then(|()| {
+                    world_check(
+                        Activity::Primitive { kind, stitch },
+                        world.as_ref(),
+                        &self.plan,
+                        &self.settings,
+                        self.image.as_ref(),
+                        &mut self.results,
+                    )
+                })
+                .map_err(Failed::from)
         });
         match result {
             Ok(()) => {
@@ -900,12 +956,15 @@ impl Session {
         out
     }
 
-    /// Drives the planned motion through the hand and the teleop IK, then settles.
+    /// Drives the planned motion through the hand, the teleop IK and the control loop's teleop
+    /// path, then settles through the loop (its settle rule and timeout): the arms' distance
+    /// from the last command and the world when they settled.
     fn drive(
         &mut self,
         traj: &Trajectory,
         ways: &[Vec<Way>; ARMS],
-    ) -> Result<Result<(), Failed>, DemoError> {
+        kind: PrimitiveKind,
+    ) -> Result<Result<Settled, Failed>, DemoError> {
         let planned_s = traj.duration_s();
         let n = self.robot.dof();
         let hand = Hand::draw(
@@ -921,7 +980,13 @@ impl Session {
                 .zip(traj.q_at(a, last))
                 .any(|(x, y)| (x - y).abs() > 1e-9)
         });
-        let mut q_cmd: [Vec<f64>; ARMS] = [0, 1].map(|a| self.sim.state(a).q().to_vec());
+        let mut q_cmd: [Vec<f64>; ARMS] = [0, 1].map(|a| self.last.arms[a].q().to_vec());
+        for (a, q) in q_cmd.iter().enumerate() {
+            let jaw = self.last.arms[a].jaw;
+            if let Err(e) = self.console.engage(a, q, jaw) {
+                return Ok(Err(Failed::Kinematics(e)));
+            }
+        }
         let mut q_ref = [[0.0; MAX_DOF]; ARMS];
         let mut jaw = [0.0; ARMS];
         let mut cursor = 0usize;
@@ -985,65 +1050,72 @@ impl Session {
                         twist_between(&goal_prev[a], &goal, DT_S)
                     };
                     goal_prev[a] = goal;
-                    let mut q = q_cmd[a].clone();
-                    // Posture assist in the IK's nullspace: the redundant joints stay near
-                    // the planned ones without pulling the tip back onto the planned path.
+                    // The console's step, with a posture assist in the IK's nullspace: the
+                    // redundant joints stay near the planned ones without pulling the tip back
+                    // onto the planned path.
                     let stepped = self
-                        .ik
-                        .step_posture(
-                            &self.robot,
-                            &mut self.ws[a],
-                            &mut q,
+                        .console
+                        .step_to(
+                            a,
+                            IkMode::Conventional,
                             &twist,
                             &goal,
                             DT_S,
-                            planned,
-                            POSTURE_GAIN / DT_S,
-                            ActiveSet::all(n),
+                            false,
+                            Some(Posture {
+                                q: planned,
+                                gain: POSTURE_GAIN / DT_S,
+                            }),
+                            &q_cmd[1 - a],
                         )
                         .is_ok();
+                    let q = self.console.arm(a).q();
                     if stepped {
                         for i in 0..n {
                             dq[i] = (q[i] - prev[i]) / DT_S;
                         }
                     }
                     if stepped && self.robot.check_velocity(&dq).is_ok() {
-                        q_cmd[a] = q;
+                        q_cmd[a].copy_from_slice(q);
                     } else {
-                        // Refused (a limit), or too fast with the posture term: the console
-                        // walks the arm along the planned joints instead.
+                        // Refused (a limit, the clearance), or too fast with the posture
+                        // term: the console walks the arm along the planned joints instead.
                         assisted += 1;
                         assist(&self.robot, &mut q_cmd[a], planned);
                     }
                 }
-                if let Err(e) = self.robot.check_limits(&q_cmd[a]) {
-                    return Ok(Err(Failed::JointLimit(e)));
+                if let Err(e) = self.console.place(a, &q_cmd[a]) {
+                    return Ok(Err(Failed::Kinematics(e)));
                 }
-                for i in 0..n {
-                    dq[i] = (q_cmd[a][i] - prev[i]) / DT_S;
-                }
-                if let Err(e) = self.robot.check_velocity(&dq) {
-                    return Ok(Err(Failed::VelocityLimit(e)));
-                }
-                if let Err(e) = self.sim.set_target(a, &q_cmd[a], jaw[a]) {
-                    return Ok(Err(Failed::Backend(e)));
-                }
+                self.console.set_jaw(a, jaw[a]);
+                // The loop checks the target (limits, velocity, clearance) as in a run.
+                let mut q = [0.0; MAX_DOF];
+                q[..n].copy_from_slice(&q_cmd[a]);
+                self.send(Command::Teleop {
+                    arm: a,
+                    q,
+                    jaw: jaw[a],
+                    dt_s: DT_S,
+                })?;
             }
-            self.sim
-                .write(DT_S)
-                .map_err(|e| DemoError::Setup(e.to_string()))?;
-            self.t_s += DT_S;
+            self.tick();
+            // The input of this tick is recorded with the frame it produced.
             let due = self.t_s - self.last_frame_s >= 1.0 / RECORD_HZ - 1e-9;
             if due {
                 for a in 0..ARMS {
                     if moving[a] {
-                        let t = goal_prev[a];
-                        let q = q_cmd[a].clone();
-                        self.record_input(a, &t, &q, jaw[a])?;
+                        let other = q_cmd[1 - a].clone();
+                        self.record_input(a, &other)?;
                     }
                 }
             }
             self.record_frame(false)?;
+            if let Some(why) = self.take_event(|e| match e {
+                LoopEvent::TeleopRefused { why, .. } => Some(*why),
+                _ => None,
+            }) {
+                return Ok(Err(Failed::Loop(why)));
+            }
             if done {
                 // The hand holds still at the target until the tip is there (a few ticks of
                 // corrections; at most CORRECT_S).
@@ -1061,29 +1133,54 @@ impl Session {
             }
         }
         self.assisted += assisted;
-        // Settle on the last command, as the control loop does (5e-3 rad, 0.05 rad/s, jaw).
-        let mut waited = 0.0;
-        loop {
-            let settled = (0..ARMS).all(|a| {
-                let s = self.sim.state(a);
-                (0..n).all(|i| (s.q[i] - q_cmd[a][i]).abs() <= 5e-3 && s.dq[i].abs() <= 0.05)
-                    && (s.jaw - jaw[a]).abs() <= 1e-3
-            });
-            if settled {
-                return Ok(Ok(()));
-            }
-            if waited > 3.0 {
-                return Ok(Err(Failed::NotSettled));
-            }
-            self.sim
-                .write(DT_S)
-                .map_err(|e| DemoError::Setup(e.to_string()))?;
-            self.t_s += DT_S;
-            waited += DT_S;
+        // Settle on the last command through the loop: a trajectory that holds it, with the
+        // primitive's contact set; the loop reports the arms settled (its tolerance, speed and
+        // timeout) or fails it.
+        let id = self.next_id;
+        self.next_id += 1;
+        let hold = |q: &[f64]| [q, q].concat();
+        let mut settle = Trajectory::new(
+            n,
+            vec![0.0, DT_S],
+            [hold(&q_cmd[0]), hold(&q_cmd[1])],
+            [vec![jaw[0]; 2], vec![jaw[1]; 2]],
+        );
+        settle.contact = suture_planner::Contact::for_primitive(kind);
+        self.send(Command::Execute {
+            id,
+            trajectory: Box::new(settle),
+        })?;
+        // The loop answers within its settle timeout; a loop that stays silent a second longer
+        // than that is taken as not settling.
+        let patience = ((self.control.config.settle_timeout_s + 1.0) / DT_S) as usize;
+        for _ in 0..patience {
+            self.tick();
             self.record_frame(false)?;
+            let ended = self.take_event(|e| match e {
+                LoopEvent::Completed {
+                    id: done,
+                    reference_error_rad,
+                    world,
+                    ..
+                } if *done == id => Some(Ok((*reference_error_rad, *world))),
+                LoopEvent::Failed { id: done, why } | LoopEvent::Refused { id: done, why }
+                    if *done == id =>
+                {
+                    Some(Err(Failed::Loop(*why)))
+                }
+                _ => None,
+            });
+            if let Some(ended) = ended {
+                return Ok(ended);
+            }
         }
+        Ok(Err(Failed::Loop(FailReason::SettleTimeout)))
     }
 }
+
+/// How a primitive's arms settled: per arm the distance from the last command (rad), and the
+/// world in that tick.
+type Settled = ([f64; ARMS], Option<WorldCheck>);
 
 /// One posture-assist tick: `q` moves towards the planned `q_ref` at <= 90 % of the velocity
 /// limits (always feasible: both are inside the position limits).
@@ -1198,6 +1295,62 @@ mod tests {
         assert!(total >= 2, "{total} ways over a whole stitch");
         // Cleaning up the test's temp dir; a leftover is harmless.
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The operator's hand goes through the console and the control loop: a hand that takes
+    /// the instrument 0.3 m down from its home pose 0.2 m above the table, over 5 s (slow enough
+    /// for the IK to follow), is held by the console at the clearance (the posture assist walks
+    /// the arm along the plan instead), and the control loop, which refuses any target inside
+    /// the clearance, accepts every target and settles; the approach as planned passes, and the
+    /// grasp after it holds the needle the loop loaded.
+    #[test]
+    fn the_console_holds_a_hand_that_would_hit_the_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let plan = Plan::default_plan();
+        let mut s = Session::new(&dir.path().join("s.mcap"), 5, plan, SplitMix::new(5)).unwrap();
+        let state = s.arms_state();
+        let mut moved = state.q[0].clone();
+        moved[0] += 0.01;
+        let traj = Trajectory::new(
+            s.robot.dof(),
+            vec![0.0, 5.0],
+            [
+                [state.q[0].clone(), moved].concat(),
+                [state.q[1].clone(), state.q[1].clone()].concat(),
+            ],
+            [vec![state.jaw[0]; 2], vec![state.jaw[1]; 2]],
+        );
+        let down = Way {
+            from_s: 0.0,
+            to_s: 5.0,
+            offset_world: Vector3::new(0.0, 0.0, -0.3),
+            roll_rad: 0.0,
+        };
+        let kind = PrimitiveKind::Approach;
+        let out = s.drive(&traj, &[vec![down], Vec::new()], kind).unwrap();
+        assert!(out.is_ok(), "{out:?}");
+        assert!(s.assisted > 100, "held {} ticks", s.assisted);
+        let text = Failed::Loop(FailReason::Clearance { arm: 0 }).to_string();
+        assert!(text.contains("\"reason\":\"clearance\""), "{text}");
+
+        let mut s = Session::new(
+            &dir.path().join("t.mcap"),
+            5,
+            Plan::default_plan(),
+            SplitMix::new(5),
+        )
+        .unwrap();
+        for kind in [PrimitiveKind::Approach, PrimitiveKind::Grasp] {
+            let result = s.primitive(kind, 0).unwrap();
+            assert!(result.is_ok(), "{kind:?}: {result:?}");
+        }
+        // The needle the loop loaded is in the driver's jaw.
+        let world = s.last.world.unwrap();
+        assert_eq!(
+            world.check.holder,
+            Some(s.plan.assignment.driver.index()),
+            "{world:?}"
+        );
     }
 
     /// The twist between two poses, integrated the way a teleop target is

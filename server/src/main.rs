@@ -23,6 +23,7 @@ mod runs;
 mod state;
 mod store;
 mod supervisor;
+mod teleop_ik;
 #[cfg(test)]
 mod world_tests;
 

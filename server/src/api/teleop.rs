@@ -18,37 +18,37 @@
 //! in adaptive mode, the active configuration; `mode` after a mode change; `held` when the
 //! 200 ms watchdog fires (no input) or the loop refuses a target; `error` for a refused input.
 //!
-//! Each input runs one IK step on this connection's task ([`VelocityIk`] or [`AdaptiveIk`],
-//! with their own [`Workspace`]); the checked joints go to the control loop as
-//! [`Command::Teleop`], which checks them again and holds the arm when input stops for 200 ms.
+//! Each input runs one step of the console's IK on this connection's task
+//! ([`TeleopIk`](crate::teleop_ik::TeleopIk), the one demonstration generation uses too); the
+//! checked joints go to the control loop as [`Command::Teleop`], which checks them again and
+//! holds the arm when input stops for 200 ms.
 //!
-//! Clearance ([`CellClearance`], the same policy as validation and the control loop, with the
-//! instrument tips of the two arms allowed to meet as in a handover): a step that would bring
-//! the arm inside the clearance of the other arm, the table or the tissue pad is held (the arm
-//! stays, the reply's `ik_error` and `clearance.held` say why) unless it moves out of it; the
-//! force cue gains a push away from the other arm that grows linearly from 0 at
-//! [`CLEARANCE_CUE_RANGE_M`] outside the clearance to [`CLEARANCE_CUE_N`] at it (added to
-//! `force_cue_world`, in world axes like `torque_cue_world`). Each `state` carries `clearance: {arms_m, environment_m, margin_m, held,
-//! cue_n}` (`held`: why the step was held, or null; `cue_n`: the clearance part of the cue).
+//! Clearance (the same policy as validation and the control loop, with the instrument tips of
+//! the two arms allowed to meet as in a handover): a step that would bring the arm inside the
+//! clearance of the other arm, the table or the tissue pad is held (the arm stays, the reply's
+//! `ik_error` and `clearance.held` say why) unless it moves out of it; the force cue gains a
+//! push away from the other arm that grows linearly from 0 at
+//! [`CLEARANCE_CUE_RANGE_M`](crate::teleop_ik::CLEARANCE_CUE_RANGE_M) outside the clearance to
+//! [`CLEARANCE_CUE_N`](crate::teleop_ik::CLEARANCE_CUE_N) at it (added to `force_cue_world`, in
+//! world axes like `torque_cue_world`). Each `state` carries `clearance: {arms_m,
+//! environment_m, margin_m, held, cue_n}` (`held`: why the step was held, or null; `cue_n`: the
+//! clearance part of the cue).
 
-use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::Duration;
 
 use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
-use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use suture_control::{ARMS, Command, MAX_DOF, TELEOP_WATCHDOG_TICKS};
-use suture_kinematics::{
-    ActiveSet, AdaptiveIk, HapticCost, Robot, Speed, Transform, VelocityIk, Workspace,
-};
-use suture_planner::{Arm, CellClearance, ClearancePolicy, Contact, MetaState};
-use suture_recordings::{PrimitiveEvent, PrimitiveEventKind, TeleopInput};
+use suture_planner::{Arm, MetaState};
+use suture_recordings::{PrimitiveEvent, PrimitiveEventKind};
 use tokio::time::Instant;
 
 use crate::state::AppState;
+pub use crate::teleop_ik::IkMode;
+use crate::teleop_ik::{StepRefused, TeleopIk};
 
 /// Watchdog: no input for this long holds the arms.
 pub const WATCHDOG: Duration = Duration::from_millis(TELEOP_WATCHDOG_TICKS);
@@ -56,55 +56,6 @@ pub const WATCHDOG: Duration = Duration::from_millis(TELEOP_WATCHDOG_TICKS);
 pub const MAX_LINEAR_M_S: f64 = 0.5;
 /// Largest accepted angular input speed (rad/s).
 pub const MAX_ANGULAR_RAD_S: f64 = 3.0;
-/// Distance margin (m, beyond the cell's clearance) inside which the force cue pushes the arm
-/// away from the other arm or the environment.
-pub const CLEARANCE_CUE_RANGE_M: f64 = 0.03;
-/// The clearance cue's magnitude at the clearance itself (N), growing linearly from 0 at
-/// [`CLEARANCE_CUE_RANGE_M`] outside it.
-pub const CLEARANCE_CUE_N: f64 = 3.0;
-
-/// The IK mode of teleoperation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum IkMode {
-    /// (16)-(19).
-    Conventional = 0,
-    /// (27)-(28), nullspace manipulability gradient.
-    ManipulabilityMax = 1,
-    /// Adaptive active joint sets (Algorithms 1 and 2).
-    Adaptive = 2,
-}
-
-impl IkMode {
-    /// Every mode, in wire order.
-    pub const ALL: [IkMode; 3] = [
-        IkMode::Conventional,
-        IkMode::ManipulabilityMax,
-        IkMode::Adaptive,
-    ];
-
-    /// `conventional`, `manipulability-max`, `adaptive`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            IkMode::Conventional => "conventional",
-            IkMode::ManipulabilityMax => "manipulability-max",
-            IkMode::Adaptive => "adaptive",
-        }
-    }
-
-    /// From the wire name.
-    pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.as_str() == s)
-    }
-
-    /// The mode stored in the shared atomic.
-    pub fn load(a: &AtomicU8) -> Self {
-        match a.load(Ordering::Relaxed) {
-            1 => IkMode::ManipulabilityMax,
-            2 => IkMode::Adaptive,
-            _ => IkMode::Conventional,
-        }
-    }
-}
 
 #[derive(Debug, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
@@ -148,28 +99,16 @@ struct Marker {
     stitch: Option<i32>,
 }
 
-#[derive(Debug)]
-struct ArmSession {
-    engaged: bool,
-    q: Vec<f64>,
-    target: Transform,
-    jaw: f64,
-    last: Option<Instant>,
-    ws: Workspace,
-    world_from_base: Matrix3<f64>,
-    base_translation: Vector3<f64>,
-}
-
 struct Session {
     st: AppState,
-    robot: std::sync::Arc<Robot>,
-    arms: Vec<ArmSession>,
-    adaptive: Option<AdaptiveIk>,
-    nullspace_gain: f64,
-    seq: u64,
-    /// The cell's clearance (the plan's cell at session start; a plan with another cell is
+    /// The console's IK for the plan's cell at session start (a plan with another cell is
     /// refused while teleoperating).
-    clearance: Option<CellClearance>,
+    ik: TeleopIk,
+    /// Per arm, whether this session drives it.
+    engaged: [bool; ARMS],
+    /// Per arm, when its last input arrived.
+    last: [Option<Instant>; ARMS],
+    seq: u64,
 }
 
 /// Upgrades to a teleoperation session.
@@ -188,46 +127,15 @@ fn error(code: &str, message: impl std::fmt::Display) -> Value {
     json!({"type": "error", "code": code, "message": message.to_string()})
 }
 
-fn v3(v: &Vector3<f64>) -> [f64; 3] {
-    [v.x, v.y, v.z]
-}
-
 async fn run(st: AppState, mut socket: WebSocket) {
-    let robot = st.control.robot.clone();
     let plan = st.supervisor.plan.borrow().clone();
-    let arms = Arm::ALL
-        .iter()
-        .take(ARMS)
-        .map(|a| {
-            let iso = plan.cell.base(*a).to_isometry();
-            ArmSession {
-                engaged: false,
-                q: robot.home().to_vec(),
-                target: Transform::identity(),
-                jaw: 0.0,
-                last: None,
-                ws: robot.workspace(),
-                world_from_base: *iso.rotation.to_rotation_matrix().matrix(),
-                base_translation: iso.translation.vector,
-            }
-        })
-        .collect();
-    let adaptive = AdaptiveIk::for_robot(&robot).ok();
-    let clearance = match CellClearance::new(&plan, ClearancePolicy::default()) {
-        Ok(c) => Some(c),
-        Err(e) => {
-            tracing::error!(error = %e, "no clearance model for teleoperation: the loop still checks");
-            None
-        }
-    };
+    let ik = TeleopIk::new(st.control.robot.clone(), &plan);
     let mut s = Session {
         st,
-        robot,
-        arms,
-        adaptive,
-        nullspace_gain: 0.5,
+        ik,
+        engaged: [false; ARMS],
+        last: [None; ARMS],
         seq: 0,
-        clearance,
     };
     let hello = json!({
         "type": "hello",
@@ -243,11 +151,9 @@ async fn run(st: AppState, mut socket: WebSocket) {
     }
     let mut loop_events = s.st.supervisor.events.subscribe();
     loop {
-        let deadline = s
-            .arms
-            .iter()
-            .filter(|a| a.engaged)
-            .filter_map(|a| a.last)
+        let deadline = (0..ARMS)
+            .filter(|&k| s.engaged[k])
+            .filter_map(|k| s.last[k])
             .max()
             .map(|t| t + WATCHDOG);
         let watchdog = async {
@@ -289,9 +195,9 @@ async fn run(st: AppState, mut socket: WebSocket) {
                         _ => continue,
                     };
                     let mut names = Vec::new();
-                    for (i, a) in s.arms.iter_mut().enumerate() {
-                        if a.engaged && arm.is_none_or(|k| k == i) {
-                            a.engaged = false;
+                    for (i, engaged) in s.engaged.iter_mut().enumerate() {
+                        if *engaged && arm.is_none_or(|k| k == i) {
+                            *engaged = false;
                             names.push(Arm::ALL[i].as_str());
                         }
                     }
@@ -311,9 +217,9 @@ async fn run(st: AppState, mut socket: WebSocket) {
 impl Session {
     fn release_all(&mut self) -> Vec<&'static str> {
         let mut held = Vec::new();
-        for (i, a) in self.arms.iter_mut().enumerate() {
-            if a.engaged {
-                a.engaged = false;
+        for (i, engaged) in self.engaged.iter_mut().enumerate() {
+            if *engaged {
+                *engaged = false;
                 // Refused only when the queue is full or the loop has ended: the loop's own
                 // 200 ms teleop watchdog then holds the arm without this release.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: i });
@@ -332,7 +238,7 @@ impl Session {
                 if let Err(e) = self.set_mode(&ik_mode, nullspace_gain) {
                     return e;
                 }
-                json!({"type": "mode", "ik_mode": ik_mode, "nullspace_gain": self.nullspace_gain})
+                json!({"type": "mode", "ik_mode": ik_mode, "nullspace_gain": self.ik.nullspace_gain()})
             }
             ClientMsg::Release => {
                 let held = self.release_all();
@@ -349,16 +255,16 @@ impl Session {
                 format!("no IK mode {name:?} (conventional, manipulability-max, adaptive)"),
             ));
         };
-        if mode == IkMode::Adaptive && self.adaptive.is_none() {
+        if mode == IkMode::Adaptive && !self.ik.has_adaptive() {
             return Err(error("bad_request", "adaptive IK needs at least 6 joints"));
         }
         if let Some(k) = gain {
             if !(k.is_finite() && (0.0..=10.0).contains(&k)) {
                 return Err(error("bad_request", "nullspace_gain must be in [0, 10]"));
             }
-            self.nullspace_gain = k;
+            self.ik.set_nullspace_gain(k);
         }
-        self.st.ik_mode.store(mode as u8, Ordering::Relaxed);
+        mode.store(&self.st.ik_mode);
         Ok(())
     }
 
@@ -410,9 +316,9 @@ impl Session {
             .iter()
             .chain(&input.angular)
             .all(|x| x.is_finite());
-        let lin = Vector3::from(input.linear);
-        let ang = Vector3::from(input.angular);
-        if !finite || lin.norm() > MAX_LINEAR_M_S || ang.norm() > MAX_ANGULAR_RAD_S {
+        let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !finite || norm(input.linear) > MAX_LINEAR_M_S || norm(input.angular) > MAX_ANGULAR_RAD_S
+        {
             return error(
                 "bad_request",
                 format!(
@@ -431,8 +337,8 @@ impl Session {
             return e;
         }
         if let Some(r) = self.refusal() {
-            if self.arms[k].engaged {
-                self.arms[k].engaged = false;
+            if self.engaged[k] {
+                self.engaged[k] = false;
                 // As in `release_all`: the loop's teleop watchdog holds the arm if this is refused.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: k });
             }
@@ -440,211 +346,84 @@ impl Session {
         }
         let now = Instant::now();
         let mode = IkMode::load(&self.st.ik_mode);
-        let robot = self.robot.clone();
         let telemetry = *self.st.telemetry.borrow();
-        let a = &mut self.arms[k];
-        if !a.engaged {
+        if !self.engaged[k] {
             // Engage where the arm is.
-            a.q = telemetry.arms[k].q().to_vec();
-            a.jaw = telemetry.arms[k].jaw;
-            match robot.forward(&a.q, &mut a.ws) {
-                Ok(t) => a.target = *t,
-                Err(e) => return error("ik", e),
+            let arm = &telemetry.arms[k];
+            if let Err(e) = self.ik.engage(k, arm.q(), arm.jaw) {
+                return error("ik", e);
             }
-            a.last = None;
+            self.last[k] = None;
         }
-        let dt = a
-            .last
+        let dt = self.last[k]
             .map_or(0.002, |t| (now - t).as_secs_f64())
             .clamp(0.001, 0.05);
-        a.last = Some(now);
+        self.last[k] = Some(now);
         if let Some(j) = input.jaw {
-            a.jaw = j;
+            self.ik.set_jaw(k, j);
         }
-        let r_t = a.world_from_base.transpose();
-        let lv = r_t * lin;
-        let av = r_t * ang;
-        let twist = [lv.x, lv.y, lv.z, av.x, av.y, av.z];
+        let other = telemetry.arms[1 - k].q();
         let mut adaptive_report = Value::Null;
         let mut ik_error = Value::Null;
         let mut clearance_hold = Value::Null;
         if !input.clutch {
-            let target = a.target.integrate_twist(&twist, dt);
-            let mut q = a.q.clone();
-            let step = match mode {
-                IkMode::Conventional | IkMode::ManipulabilityMax => {
-                    let ik = if mode == IkMode::Conventional {
-                        VelocityIk::conventional()
-                    } else {
-                        VelocityIk::manipulability_max(self.nullspace_gain)
-                    };
-                    if input.wrist {
-                        ik.step_wrist(
-                            &robot,
-                            &mut a.ws,
-                            &mut q,
-                            &twist,
-                            &target,
-                            dt,
-                            ActiveSet::all(robot.dof()),
-                        )
-                        .map(|_| ())
-                    } else {
-                        ik.step(&robot, &mut a.ws, &mut q, &twist, &target, dt)
-                            .map(|_| ())
+            let twist = self.ik.base_twist(k, input.linear, input.angular);
+            match self.ik.step(k, mode, &twist, dt, input.wrist, other) {
+                Ok(choice) => {
+                    if let Some(c) = choice {
+                        adaptive_report = json!({
+                            "decided": c.decided,
+                            "used": c.used,
+                            "active_joints": c.active_joints,
+                            "goal_manipulability": c.goal_manipulability,
+                        });
                     }
-                }
-                IkMode::Adaptive => match &self.adaptive {
-                    Some(ad) => ad
-                        .step(&robot, &mut a.ws, &mut q, &twist, &target, dt, input.wrist)
-                        .map(|r| {
-                            let set = match r.used {
-                                Speed::Fast => ad.sets[0],
-                                Speed::Medium => ad.sets[1],
-                                Speed::Slow => ad.sets[2],
-                            };
-                            adaptive_report = json!({
-                                "decided": r.decided.as_str(),
-                                "used": r.used.as_str(),
-                                "active_joints": set.indices().collect::<Vec<_>>(),
-                                "goal_manipulability": r.goal_manipulability,
-                            });
-                        }),
-                    None => Ok(()),
-                },
-            };
-            let step = step.map_err(|e| e.to_string()).and_then(|()| {
-                // Held at the clearance: a step into it is refused unless it moves out.
-                let Some(c) = self.clearance.as_mut() else {
-                    return Ok(());
-                };
-                let other = telemetry.arms[1 - k].q().to_vec();
-                let pair = |mine: &[f64]| -> (Vec<f64>, Vec<f64>) {
-                    if k == 0 {
-                        (mine.to_vec(), other.clone())
-                    } else {
-                        (other.clone(), mine.to_vec())
-                    }
-                };
-                let (p1, s1) = pair(&q);
-                let Err(v) = c.check(Contact::Instruments, &p1, &s1) else {
-                    return Ok(());
-                };
-                let after = c.last_margin_m();
-                let message = c.describe(&v);
-                let (p0, s0) = pair(&a.q);
-                let before = match c.check(Contact::Instruments, &p0, &s0) {
-                    Ok(()) => f64::INFINITY,
-                    Err(_) => c.last_margin_m(),
-                };
-                if after > before {
-                    Ok(())
-                } else {
-                    clearance_hold = json!(message);
-                    Err(format!("held at the clearance: {message}"))
-                }
-            });
-            match step {
-                Ok(()) => {
-                    a.q = q;
-                    a.target = target;
                 }
                 Err(e) => {
-                    // Refused: the arm holds, the target snaps back to where it is.
-                    if let Ok(t) = robot.forward(&a.q, &mut a.ws) {
-                        a.target = *t;
+                    if let StepRefused::Clearance(why) = &e {
+                        clearance_hold = json!(why);
                     }
-                    ik_error = json!(e);
+                    ik_error = json!(e.to_string());
                 }
             }
         }
+        let arm = self.ik.arm(k);
         let mut qa = [0.0; MAX_DOF];
-        qa[..a.q.len()].copy_from_slice(&a.q);
+        qa[..arm.q().len()].copy_from_slice(arm.q());
         if let Err(e) = self.st.control.send(Command::Teleop {
             arm: k,
             q: qa,
-            jaw: a.jaw,
+            jaw: arm.jaw(),
             dt_s: dt,
         }) {
             return error("unavailable", e);
         }
-        a.engaged = true;
-        // Force cue (24) and cost terms at the commanded joints, into world axes.
-        let (force, torque, cost) = match HapticCost::default().force_cue(&robot, &a.q, &mut a.ws) {
-            Ok(cue) => {
-                let w = cue.wrench;
-                let f = a.world_from_base * Vector3::new(w[0], w[1], w[2]);
-                let t = a.world_from_base * Vector3::new(w[3], w[4], w[5]);
-                (
-                    v3(&f),
-                    v3(&t),
-                    json!({
-                        "H": cue.cost.total,
-                        "joint_limits": cue.cost.joint_limits,
-                        "singularity": cue.cost.singularity,
-                        "mu": cue.cost.manipulability,
-                    }),
-                )
-            }
-            Err(e) => ([0.0; 3], [0.0; 3], json!({"error": e.to_string()})),
+        self.engaged[k] = true;
+        // Force cue (24), cost terms and clearance at the commanded joints, world axes.
+        let cues = self.ik.cues(k, other);
+        let cost = match &cues.cost {
+            Ok(c) => json!({
+                "H": c.total,
+                "joint_limits": c.joint_limits,
+                "singularity": c.singularity,
+                "mu": c.manipulability,
+            }),
+            Err(e) => json!({"error": e}),
         };
-        // The clearance cue: pushes the tip away from the closest body of the other arm (or the
-        // environment) as the arm nears it, from 0 at CLEARANCE_CUE_RANGE_M outside the
-        // clearance to CLEARANCE_CUE_N at it.
-        let mut force = force;
-        let mut clearance_info = Value::Null;
-        let mut cue_n = [0.0; 3];
-        if let Some(c) = self.clearance.as_mut() {
-            let other = telemetry.arms[1 - k].q().to_vec();
-            let (p, s2) = if k == 0 {
-                (a.q.clone(), other)
-            } else {
-                (other, a.q.clone())
-            };
-            // Only the distances of this check are wanted (`last_margin_m`, `last_distances_m`
-            // below); whether it passed is read from the margin, and the step itself was
-            // checked before it was sent.
-            let _ = c.check(Contact::Instruments, &p, &s2);
-            let margin = c.last_margin_m();
-            let [arms_m, env_m] = c.last_distances_m();
-            let arms_margin = arms_m - c.policy().arms_m;
-            if arms_margin.is_finite() && arms_margin < CLEARANCE_CUE_RANGE_M {
-                let push = CLEARANCE_CUE_N * (1.0 - arms_margin / CLEARANCE_CUE_RANGE_M).min(1.0);
-                if let Some((_, _, n)) = c.arms_witness(Contact::Instruments) {
-                    // `n` points from the secondary's body to the primary's.
-                    let sign = if k == 0 { 1.0 } else { -1.0 };
-                    for i in 0..3 {
-                        cue_n[i] = sign * push * n[i];
-                        force[i] += cue_n[i];
-                    }
-                }
-            }
-            clearance_info = json!({
-                "arms_m": arms_m, "environment_m": env_m, "margin_m": margin,
-                "held": clearance_hold, "cue_n": cue_n,
-            });
-        }
-        let tip_base = a.target;
-        let tip_world_p = a.world_from_base * tip_base.translation + a.base_translation;
-        let tip_world_r = a.world_from_base * tip_base.rotation;
-        let tip_world = Transform::from_parts(tip_world_r, tip_world_p);
-        let quat = tip_world.quaternion_xyzw();
-        let wrench6 = [
-            force[0], force[1], force[2], torque[0], torque[1], torque[2],
-        ];
-        self.st.recorder.teleop(
-            TeleopInput {
-                arm: crate::recorder::recording_arm(k),
-                t_ns: 0,
-                target: suture_recordings::Pose {
-                    position: v3(&tip_world_p),
-                    orientation: quat,
-                },
-                jaw: a.jaw,
-                clutch: input.clutch,
-            },
-            wrench6,
-        );
+        let clearance_info = match &cues.clearance {
+            Some(c) => json!({
+                "arms_m": c.arms_m, "environment_m": c.environment_m, "margin_m": c.margin_m,
+                "held": clearance_hold, "cue_n": c.cue_n_world,
+            }),
+            None => Value::Null,
+        };
+        let f = cues.force_world;
+        let t = cues.torque_world;
+        let input_record = self.ik.recorded_input(k, input.clutch);
+        self.st
+            .recorder
+            .teleop(input_record, [f[0], f[1], f[2], t[0], t[1], t[2]]);
+        let arm = self.ik.arm(k);
         json!({
             "type": "state",
             "seq": self.seq,
@@ -652,11 +431,14 @@ impl Session {
             "ik_mode": mode.as_str(),
             "clutch": input.clutch,
             "wrist": input.wrist,
-            "q": a.q,
-            "jaw": a.jaw,
-            "target": {"position_m": v3(&tip_world_p), "quaternion_xyzw": quat},
-            "force_cue_world": force,
-            "torque_cue_world": torque,
+            "q": arm.q(),
+            "jaw": arm.jaw(),
+            "target": {
+                "position_m": input_record.target.position,
+                "quaternion_xyzw": input_record.target.orientation,
+            },
+            "force_cue_world": f,
+            "torque_cue_world": t,
             "cost": cost,
             "adaptive": adaptive_report,
             "ik_error": ik_error,
