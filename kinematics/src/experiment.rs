@@ -102,7 +102,6 @@ impl PegAndRing {
             out.push(Transform::from_parts(r_to, to)); // lower it onto the peg
             out.push(Transform::from_parts(r_to, to)); // pause
             rot_angle = next_angle;
-            let _ = r_to;
         }
         out
     }

@@ -307,6 +307,7 @@ impl Dataset {
 pub(crate) fn hex(bytes: &[u8]) -> String {
     use std::fmt::Write;
     bytes.iter().fold(String::new(), |mut s, b| {
+        // Writing into a String cannot fail.
         let _ = write!(s, "{b:02x}");
         s
     })

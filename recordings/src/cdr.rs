@@ -238,28 +238,31 @@ impl MsgSchema {
             structs,
             root: 0,
         };
-        schema
-            .check_acyclic()
-            .map_err(|s| err(0, format!("type {s} is recursive")))?;
+        if let Some(s) = schema.recursive_type() {
+            return Err(err(0, format!("type {s} is recursive")));
+        }
         Ok(schema)
     }
 
-    fn check_acyclic(&self) -> std::result::Result<(), String> {
+    /// The first type reachable from the root that contains itself, if any.
+    fn recursive_type(&self) -> Option<&str> {
         // 0 = unvisited, 1 = in progress, 2 = done.
-        fn visit(s: &MsgSchema, i: usize, state: &mut [u8]) -> std::result::Result<(), String> {
+        fn visit<'s>(s: &'s MsgSchema, i: usize, state: &mut [u8]) -> Option<&'s str> {
             match state[i] {
-                1 => return Err(s.structs[i].name.clone()),
-                2 => return Ok(()),
+                1 => return Some(&s.structs[i].name),
+                2 => return None,
                 _ => {}
             }
             state[i] = 1;
             for f in &s.structs[i].fields {
-                if let Base::Struct(j) = f.base {
-                    visit(s, j, state)?;
+                if let Base::Struct(j) = f.base
+                    && let Some(name) = visit(s, j, state)
+                {
+                    return Some(name);
                 }
             }
             state[i] = 2;
-            Ok(())
+            None
         }
         let mut state = vec![0u8; self.structs.len()];
         visit(self, self.root, &mut state)

@@ -36,6 +36,9 @@ pub fn spawn_bridge(
                     match out.telemetry.try_recv() {
                         Ok(f) => {
                             if let Some(tx) = &frames {
+                                // A full recorder queue drops the frame; the recorder counts
+                                // it from the `seq` gap (`frames_lost`), so nothing is lost
+                                // silently. Gone: the recorder has shut down.
                                 let _ = tx.try_send(f);
                             }
                             latest = Some(f);
@@ -58,6 +61,8 @@ pub fn spawn_bridge(
                     telemetry.send_replace(f);
                 }
                 while let Ok(ev) = out.events.try_recv() {
+                    // Unbounded: fails only when the supervisor (the receiver) has ended, at
+                    // shutdown, when no one acts on loop events any more.
                     let _ = events.send(ev);
                 }
                 while out.retired.try_recv().is_ok() {}

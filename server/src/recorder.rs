@@ -370,6 +370,8 @@ impl Worker {
                         segments: 0,
                     });
                 });
+                // The caller stopped waiting for the answer (its request was dropped): the
+                // recording started all the same and is ended by its stop.
                 let _ = reply.send(out);
             }
             Msg::Stop { id, reply } => {
@@ -380,6 +382,7 @@ impl Worker {
                         Err(RecorderError::NotActive(id))
                     }
                 };
+                // As for a start: nobody waits, the recording is finished either way.
                 let _ = reply.send(out);
             }
             Msg::Primitive(mut ev) => {

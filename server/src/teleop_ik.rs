@@ -158,7 +158,7 @@ pub struct Cues {
     /// The torque cue (N m, world axes).
     pub torque_world: [f64; 3],
     /// The cost terms, or why they could not be computed.
-    pub cost: Result<CostTerms, String>,
+    pub cost: Result<CostTerms, suture_kinematics::Error>,
     /// The clearance, when the cell has a clearance model.
     pub clearance: Option<ClearanceCue>,
 }
@@ -449,7 +449,7 @@ impl TeleopIk {
                         }),
                     )
                 }
-                Err(e) => ([0.0; 3], [0.0; 3], Err(e.to_string())),
+                Err(e) => ([0.0; 3], [0.0; 3], Err(e)),
             };
         let clearance = self.clearance.as_mut().map(|c| {
             let (p, s) = pair(k, &a.q, other_q);

@@ -324,7 +324,7 @@ impl Episode {
         start_ns: u64,
         rows: Rows,
         resample: Resample,
-    ) -> Result<Episode, String> {
+    ) -> crate::Result<Episode> {
         let layout = Layout {
             n: rows.n.unwrap_or(0),
         };
@@ -340,7 +340,11 @@ impl Episode {
             Resample::None => (src_t, rows.data),
             Resample::Rate { hz } => {
                 if !(hz > 0.0 && hz.is_finite()) {
-                    return Err(format!("--rate must be positive, got {hz}"));
+                    return Err(crate::Error::BadArgument {
+                        what: "--rate",
+                        value: hz.to_string(),
+                        reason: "must be positive".to_owned(),
+                    });
                 }
                 // A last frame within SNAP_S of the grid is on it.
                 let count = ((duration + SNAP_S) * hz).floor() as usize + 1;
@@ -350,7 +354,11 @@ impl Episode {
             }
             Resample::Length { n } => {
                 if n < 2 {
-                    return Err(format!("--length must be at least 2, got {n}"));
+                    return Err(crate::Error::BadArgument {
+                        what: "--length",
+                        value: n.to_string(),
+                        reason: "must be at least 2".to_owned(),
+                    });
                 }
                 let ts: Vec<f64> = (0..n)
                     .map(|i| duration * i as f64 / (n - 1) as f64)

@@ -447,8 +447,8 @@ pub fn export(opts: &ExportOptions, progress: &mut dyn FnMut(Progress)) -> Resul
     };
     let mut sources = Vec::new();
     let mut done = 0u64;
-    for (file_index, path) in opts.inputs.iter().enumerate() {
-        let mut v = ExportVisitor::new(opts, &arms, file_index, path, &mut sink, &mut report);
+    for path in &opts.inputs {
+        let mut v = ExportVisitor::new(opts, &arms, path, &mut sink, &mut report);
         let read = read_file(path, &ReadOptions::default(), &mut v)?;
         v.finish()?;
         if !read.complete {
@@ -527,7 +527,6 @@ struct ArmState {
 
 struct ExportVisitor<'a> {
     opts: &'a ExportOptions,
-    file_index: usize,
     path: &'a Path,
     sink: &'a mut sinks::Sink,
     report: &'a mut ExportReport,
@@ -561,14 +560,12 @@ impl<'a> ExportVisitor<'a> {
     fn new(
         opts: &'a ExportOptions,
         arms: &[ArmSpec],
-        file_index: usize,
         path: &'a Path,
         sink: &'a mut sinks::Sink,
         report: &'a mut ExportReport,
     ) -> Self {
         ExportVisitor {
             opts,
-            file_index,
             path,
             sink,
             report,
@@ -717,12 +714,7 @@ impl<'a> ExportVisitor<'a> {
             o.start_ns,
             o.rows,
             resample,
-        )
-        .map_err(|reason| Error::BadArgument {
-            what: "episode",
-            value: format!("{} in {}", o.primitive, self.path.display()),
-            reason,
-        })?;
+        )?;
         let frames = ep.len();
         self.sink.write(&ep, self.path)?;
         self.report.frames += frames as u64;
@@ -737,7 +729,6 @@ impl<'a> ExportVisitor<'a> {
             source_frames,
             frames,
         });
-        let _ = self.file_index;
         Ok(())
     }
 

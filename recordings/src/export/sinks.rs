@@ -263,6 +263,7 @@ impl Sink {
         for i in 0..ep.len() {
             use std::fmt::Write as _;
             line.clear();
+            // Writing into a String cannot fail (here and below).
             let _ = write!(
                 line,
                 "{},{},{},{},{p},{a},{}",
@@ -329,7 +330,6 @@ impl Sink {
     pub fn finish(mut self) -> Result<Vec<PathBuf>> {
         for (_, pf) in std::mem::take(&mut self.parquet) {
             pf.writer.close().map_err(pq_err(&pf.path))?;
-            let _ = pf.frames;
             self.outputs.push(pf.path);
         }
         for (_, mut cf) in std::mem::take(&mut self.csv) {

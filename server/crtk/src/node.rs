@@ -403,6 +403,8 @@ impl NodeThread {
                 velocity: Vec::new(),
                 effort: Vec::new(),
             };
+            // The jaw goes out beside the joints; a jaw sample the DDS writer refuses is
+            // superseded by the next period's, as a refused joint sample is (counted above).
             let _ = self.arms[a].jaw_servo_jp.publish(jaw);
         }
         if any {

@@ -408,7 +408,7 @@ impl Session {
                 "singularity": c.singularity,
                 "mu": c.manipulability,
             }),
-            Err(e) => json!({"error": e}),
+            Err(e) => json!({"error": e.to_string()}),
         };
         let clearance_info = match &cues.clearance {
             Some(c) => json!({

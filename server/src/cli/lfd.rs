@@ -312,6 +312,7 @@ fn train_cnmp(
             p.mae,
             start.elapsed().as_secs_f64()
         );
+        // Progress only: a stderr that cannot be flushed loses a progress line, not a result.
         let _ = std::io::stderr().flush();
     })?;
     eprintln!();
