@@ -167,7 +167,10 @@ impl CrtkArms {
                 what: self.sentences[a].outside_limits,
             });
         }
-        if self.driven && m.op != OpState::Enabled {
+        // Paused by the server (the task is paused, the loop holds the motion): PAUSED is the
+        // state asked for. Paused on their own, or in any other state, the arms cannot follow.
+        let paused_here = m.op == OpState::Paused && self.exchange.paused.load(Ordering::Acquire);
+        if self.driven && m.op != OpState::Enabled && !paused_here {
             return Err(BackendError::Fault {
                 what: self.sentences[a].disabled,
             });
@@ -376,13 +379,17 @@ impl CrtkHandle {
         home_timeout: Duration,
     ) -> Result<(), Error> {
         for a in 0..ARMS {
-            if self.exchange.measured(a).op != OpState::Enabled {
-                self.send(a, StateCommand::Enable)?;
+            match self.exchange.measured(a).op {
+                OpState::Enabled => {}
+                // Left paused by a paused task that was aborted: CRTK resumes a PAUSED arm.
+                OpState::Paused => self.send(a, StateCommand::Resume)?,
+                _ => self.send(a, StateCommand::Enable)?,
             }
         }
         for a in 0..ARMS {
             self.wait(a, "ENABLED", enable_timeout, |m| m.op == OpState::Enabled)?;
         }
+        self.exchange.paused.store(false, Ordering::Release);
         for a in 0..ARMS {
             if !self.exchange.measured(a).homed {
                 self.send(a, StateCommand::Home)?;
@@ -394,6 +401,49 @@ impl CrtkHandle {
             })?;
         }
         Ok(())
+    }
+
+    /// Pauses both arms (`pause`, waiting for PAUSED) while the task is paused: they stop
+    /// following servo commands, which are not sent until [`CrtkHandle::resume`]. An arm that
+    /// is not ENABLED is left as it is (a paused task on disabled arms has nothing to pause).
+    ///
+    /// # Errors
+    /// [`Error::StateTimeout`]; [`Error::NodeGone`].
+    pub fn pause(&self, timeout: Duration) -> Result<(), Error> {
+        self.exchange.paused.store(true, Ordering::Release);
+        let enabled: [bool; ARMS] =
+            std::array::from_fn(|a| self.exchange.measured(a).op == OpState::Enabled);
+        for a in (0..ARMS).filter(|&a| enabled[a]) {
+            self.send(a, StateCommand::Pause)?;
+        }
+        for a in (0..ARMS).filter(|&a| enabled[a]) {
+            self.wait(a, "PAUSED", timeout, |m| m.op == OpState::Paused)?;
+        }
+        Ok(())
+    }
+
+    /// Resumes paused arms (`resume`, waiting for ENABLED); servo commands flow again once
+    /// both are ENABLED, from the target the loop held.
+    ///
+    /// # Errors
+    /// [`Error::StateTimeout`] (the arms stay marked paused, so nothing is sent to them);
+    /// [`Error::NodeGone`].
+    pub fn resume(&self, timeout: Duration) -> Result<(), Error> {
+        for a in 0..ARMS {
+            if self.exchange.measured(a).op == OpState::Paused {
+                self.send(a, StateCommand::Resume)?;
+            }
+        }
+        for a in 0..ARMS {
+            self.wait(a, "ENABLED", timeout, |m| m.op != OpState::Paused)?;
+        }
+        self.exchange.paused.store(false, Ordering::Release);
+        Ok(())
+    }
+
+    /// Whether the server has the arms paused.
+    pub fn paused(&self) -> bool {
+        self.exchange.paused.load(Ordering::Acquire)
     }
 
     /// Sends `disable` to both arms and waits for DISABLED.
@@ -409,6 +459,8 @@ impl CrtkHandle {
                 matches!(m.op, OpState::Disabled | OpState::Fault)
             })?;
         }
+        // Disabled arms are not paused; enabling them starts afresh.
+        self.exchange.paused.store(false, Ordering::Release);
         Ok(())
     }
 
@@ -544,7 +596,7 @@ mod tests {
     }
 
     #[test]
-    fn a_read_faults_on_fault_silence_limits_and_a_disabled_arm_under_motion() {
+    fn a_read_faults_on_fault_silence_limits_and_a_disabled_or_self_paused_arm_under_motion() {
         let (mut arms, ex) = arms();
         assert!(arms.read().is_ok());
         Exchange::lock(&ex.measured[1]).fault = Some("secondary arm /PSM2 reported FAULT: x");
@@ -590,6 +642,18 @@ mod tests {
         assert!(
             matches!(arms.read(), Err(BackendError::Fault { what }) if what.contains("not ENABLED"))
         );
+        // PAUSED under a motion: a fault when the arm paused on its own, the asked-for state
+        // while the server has the arms paused (the task is paused, the loop holds).
+        Exchange::lock(&ex.measured[0]).op = OpState::Paused;
+        arms.set_target(0, &home, 0.0).unwrap();
+        assert!(
+            matches!(arms.read(), Err(BackendError::Fault { what }) if what.contains("not ENABLED"))
+        );
+        ex.paused.store(true, Ordering::Release);
+        arms.set_target(0, &home, 0.0).unwrap();
+        assert!(arms.read().is_ok());
+        ex.paused.store(false, Ordering::Release);
+        Exchange::lock(&ex.measured[0]).op = OpState::Enabled;
         // The brakes: nothing more is handed over.
         arms.set_brakes(true);
         let seq = Exchange::lock(&ex.targets).seq;

@@ -103,6 +103,9 @@ pub(crate) struct Exchange {
     pub targets: Mutex<Targets>,
     /// The loop's brakes (e-stop): nothing is published, and the arms are sent `disable`.
     pub braked: AtomicBool,
+    /// The server paused the arms ([`crate::CrtkHandle::pause`]): PAUSED is what they should
+    /// report, not a fault, and nothing is published until they are resumed.
+    pub paused: AtomicBool,
     /// The node thread runs.
     pub alive: AtomicBool,
     /// Asks the node thread to end.
@@ -139,6 +142,7 @@ impl Exchange {
                 seq: [0; ARMS],
             }),
             braked: AtomicBool::new(false),
+            paused: AtomicBool::new(false),
             alive: AtomicBool::new(true),
             shutdown: AtomicBool::new(false),
             servo_published: AtomicU64::new(0),

@@ -234,7 +234,8 @@ impl NodeThread {
             was_braked = braked;
             let now = Instant::now();
             if now >= next_publish {
-                if !braked {
+                // Paused arms ignore servo commands: none are sent until they are resumed.
+                if !braked && !ex.paused.load(Ordering::Acquire) {
                     self.publish_servo(&mut published_seq, start);
                 }
                 next_publish += period;

@@ -8,6 +8,11 @@
 //!   not homed `home`, each waited for (its operating state) before the request reaches the
 //!   supervisor, so no motion starts on arms that cannot follow it; a timeout answers 503 with
 //!   the arms' states;
+//! - `POST /api/v1/task/pause` (after the supervisor accepted it: the loop holds the motion)
+//!   sends `pause` and waits for PAUSED, and no `servo_jp` goes out while paused;
+//!   `POST /api/v1/task/resume` sends `resume` and waits for ENABLED before the request reaches
+//!   the supervisor (a timeout answers 503 and the task stays paused); `POST /api/v1/task/abort`
+//!   from a pause resumes the arms, which hold;
 //! - `POST /api/v1/task/disable` (after the supervisor accepted it) sends `disable` and waits;
 //! - the e-stop needs nothing here: the loop's brakes stop `servo_jp` and send `disable` from
 //!   the backend itself, within one node cycle;
@@ -230,6 +235,43 @@ async fn gate(State(g): State<Gate>, req: Request, next: Next) -> Response {
         let (enable, home) = (g.config.enable_timeout, g.config.home_timeout);
         let ready = tokio::task::spawn_blocking(move || crtk.enable_and_home(enable, home)).await;
         match ready {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return unavailable(e, &g.crtk),
+            Err(e) => return ApiError::internal(e).into_response(),
+        }
+        return next.run(req).await;
+    }
+    if path == "/api/v1/task/pause" || path == "/api/v1/task/abort" {
+        // Paused: the loop holds the motion, and the arms are paused too (they stop following
+        // servo commands, which stop). Aborted from a pause: the arms are resumed, holding.
+        let pausing = path == "/api/v1/task/pause";
+        let resp = next.run(req).await;
+        if resp.status().is_success() && (pausing || g.crtk.paused()) {
+            let crtk = g.crtk.clone();
+            let timeout = g.config.enable_timeout;
+            let done = tokio::task::spawn_blocking(move || {
+                if pausing {
+                    crtk.pause(timeout)
+                } else {
+                    crtk.resume(timeout)
+                }
+            })
+            .await;
+            match done {
+                Ok(Ok(())) => {}
+                // The task's own state holds either way (the loop holds a paused motion); the
+                // arms' states are in /robot/crtk.
+                Ok(Err(e)) => tracing::warn!(error = %e, path, "pausing or resuming the CRTK arms"),
+                Err(e) => tracing::error!(error = %e, path, "pausing or resuming the CRTK arms"),
+            }
+        }
+        return resp;
+    }
+    if path == "/api/v1/task/resume" && g.crtk.paused() {
+        // The arms first: the motion resumes only on arms that follow it again.
+        let crtk = g.crtk.clone();
+        let timeout = g.config.enable_timeout;
+        match tokio::task::spawn_blocking(move || crtk.resume(timeout)).await {
             Ok(Ok(())) => {}
             Ok(Err(e)) => return unavailable(e, &g.crtk),
             Err(e) => return ApiError::internal(e).into_response(),

@@ -211,6 +211,7 @@ fn fake_stats(fake: &mut Peer) -> Value {
 
 /// The whole CRTK life cycle against the fake arms: connect (joints checked), Go enables and
 /// homes the arms and runs a one-stitch plan to completion on them, the e-stop disables them,
+/// a paused task pauses them (no servo_jp while paused) and resuming completes the run,
 /// an arm's FAULT faults the task with the arm's reason, and a silent arm faults it through
 /// the watchdog.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -283,6 +284,69 @@ async fn a_plan_runs_on_crtk_arms_and_their_faults_fault_the_task() {
         let (s, v) = server.call(reqwest::Method::POST, path, None).await;
         assert_eq!(s, 200, "{path}: {v}");
     }
+
+    // Pausing the task pauses the arms, and no servo_jp reaches them while paused; resuming
+    // resumes them first, and the run completes.
+    let (s, v) = server
+        .call(reqwest::Method::PUT, "/plan", Some(&plan))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let (s, v) = server.call(reqwest::Method::POST, "/plan/go", None).await;
+    assert_eq!(s, 202, "{v}");
+    wait_task(&server, Duration::from_secs(20), |t| {
+        !t["running"].is_null()
+    })
+    .await;
+    let (s, v) = server
+        .call(reqwest::Method::POST, "/task/pause", None)
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let until = Instant::now() + Duration::from_secs(5);
+    for ns in NS {
+        while state_of(&fake, ns, "PAUSED") == 0 {
+            if Instant::now() >= until {
+                let crtk = server.get("/robot/crtk").await;
+                let task = server.get("/task").await;
+                panic!(
+                    "{ns} was not paused: {} pause commands; {crtk}; {task}",
+                    commanded(&fake, ns, "pause")
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(commanded(&fake, ns, "pause"), 1, "{ns}");
+    }
+    let task = server.get("/task").await;
+    assert_eq!(task["meta_state"], "paused", "{task}");
+    let crtk = server.get("/robot/crtk").await;
+    assert_eq!(crtk["arms"][0]["state"], "PAUSED", "{crtk}");
+    let before = fake_stats(&mut fake);
+    std::thread::sleep(Duration::from_millis(300));
+    let after = fake_stats(&mut fake);
+    for ns in NS {
+        assert_eq!(
+            before["arms"][ns]["servo_jp"], after["arms"][ns]["servo_jp"],
+            "servo_jp reached {ns} while paused"
+        );
+    }
+    let enabled_before: Vec<usize> = NS.iter().map(|ns| state_of(&fake, ns, "ENABLED")).collect();
+    let (s, v) = server
+        .call(reqwest::Method::POST, "/task/resume", None)
+        .await;
+    assert_eq!(s, 200, "{v}");
+    for (ns, before) in NS.iter().zip(enabled_before) {
+        assert_eq!(commanded(&fake, ns, "resume"), 1, "{ns}");
+        assert!(
+            state_of(&fake, ns, "ENABLED") > before,
+            "{ns} was not resumed"
+        );
+    }
+    let task = wait_task(&server, Duration::from_secs(90), |t| {
+        t["phase"] == "done" || t["meta_state"] == "fault"
+    })
+    .await;
+    assert_eq!(task["phase"], "done", "{task}");
+    assert_eq!(task["run_outcome"], "completed", "{task}");
 
     // An arm that goes FAULT faults the task with its reason.
     let (s, v) = server
