@@ -1133,9 +1133,19 @@ impl Session {
             }
         }
         self.assisted += assisted;
-        // Settle on the last command through the loop: a trajectory that holds it, with the
-        // primitive's contact set; the loop reports the arms settled (its tolerance, speed and
-        // timeout) or fails it.
+        self.settle(&q_cmd, jaw, kind)
+    }
+
+    /// Settles the arms on the last command through the loop: a trajectory that holds it, with
+    /// the primitive's contact set; the loop reports the arms settled (its tolerance, speed and
+    /// timeout) or fails it.
+    fn settle(
+        &mut self,
+        q_cmd: &[Vec<f64>; ARMS],
+        jaw: [f64; ARMS],
+        kind: PrimitiveKind,
+    ) -> Result<Result<Settled, Failed>, DemoError> {
+        let n = self.robot.dof();
         let id = self.next_id;
         self.next_id += 1;
         let hold = |q: &[f64]| [q, q].concat();

@@ -360,6 +360,28 @@ struct Candidate {
     /// rows replace the plan's ([`retarget_task`]); the plan's own rows, to put back if the
     /// model is refused.
     retimed: Option<Retimed>,
+    /// Whether the model predicts tip poses (retargeted here) rather than joints.
+    task_space: bool,
+}
+
+/// Why an arm's model was not run (its arm runs on the plan).
+enum NotRun {
+    /// Refused: `primitive/arm: reason` ([`Prepared::refused_models`]).
+    Refused(String),
+    /// Its condition lies outside its training range
+    /// ([`Prepared::outside_training_range`]).
+    OutsideTrainingRange(String),
+}
+
+/// What [`prepare`] works with, for one primitive of one stitch.
+#[derive(Clone, Copy)]
+struct Setting<'a> {
+    kind: PrimitiveKind,
+    stitch: usize,
+    plan: &'a Plan,
+    robot: &'a suture_kinematics::Robot,
+    start: &'a ArmsState,
+    keys: &'a [KeyPose],
 }
 
 /// The reference of one arm in the tissue, retimed to a learned motion's pace along the same
@@ -941,6 +963,11 @@ fn retarget_task(
 /// each only if the result still validates and, rolled out through the blend, passes every key
 /// pose of its arm within tolerance. A model whose condition lies outside its training range is
 /// not run (the plan is).
+///
+/// The steps: each arm's [`candidate`] (condition, range, generation, retargeting, ends), the
+/// blend law, the uniform [`time_scale`] that keeps the learned paths and their blends inside
+/// the velocity limits, then per arm [`choose`] (the checks of the rolled-out blend, with a
+/// second form of the motion when the first fails).
 #[allow(clippy::too_many_arguments)]
 pub fn prepare(
     mut t: Trajectory,
@@ -960,13 +987,20 @@ pub fn prepare(
     if let Activity::Primitive { kind, stitch } = activity
         && blending.mode != LfdMode::Off
     {
+        let at = Setting {
+            kind,
+            stitch,
+            plan,
+            robot,
+            start,
+            keys,
+        };
         let modelled = Arm::ALL
             .iter()
             .any(|arm| registry.get(kind.as_str(), arm.as_str()).is_ok());
         if modelled {
             t = t.densified(LEARNED_SAMPLE_S);
         }
-        let n = t.len();
         let duration = t.duration_s().max(1e-9);
         let times: Vec<f64> = t
             .t_s
@@ -974,83 +1008,15 @@ pub fn prepare(
             .map(|x| (x / duration).clamp(0.0, 1.0))
             .collect();
         let mut candidates: [Option<Candidate>; ARMS] = [None, None];
-        let mut task_spaces = [false; ARMS];
         for (a, arm) in Arm::ALL.iter().enumerate() {
             let Ok(model) = registry.get(kind.as_str(), arm.as_str()) else {
                 continue;
             };
-            let m = model.manifest();
-            let name = format!("{}/{}", kind.as_str(), arm.as_str());
-            let task_space = m.space == suture_lfd::Space::Task;
-            task_spaces[a] = task_space;
-            if !task_space && m.dof != t.dof {
-                refused_models.push(format!(
-                    "{name}: the model has {} joints, the robot {}",
-                    m.dof, t.dof
-                ));
-                continue;
+            match candidate(model.as_ref(), a, &t, &times, at) {
+                Ok(c) => candidates[a] = Some(c),
+                Err(NotRun::Refused(why)) => refused_models.push(why),
+                Err(NotRun::OutsideTrainingRange(why)) => outside_training_range.push(why),
             }
-            let c = condition_for(model.as_ref(), plan, stitch, &start.q[a]);
-            if let Some(range) = &m.training_range {
-                let outside = range.outside(&c);
-                if !outside.is_empty() {
-                    let fields: Vec<String> = outside
-                        .iter()
-                        .map(|(i, v, lo, hi)| {
-                            let field = m.condition.get(*i).map_or("?", |f| f.name.as_str());
-                            format!("{field} = {v:.4} outside [{lo:.4}, {hi:.4}]")
-                        })
-                        .collect();
-                    outside_training_range.push(format!("{name}: {}", fields.join(", ")));
-                    continue;
-                }
-            }
-            let mut ws = model.workspace();
-            let mut q = vec![0.0; n * m.dof];
-            if let Err(e) = model.generate_into(&c, &times, &mut ws, &mut q, None) {
-                refused_models.push(format!("{name}: {e}"));
-                continue;
-            }
-            let mut retimed = None;
-            if task_space {
-                // The model said where the tip goes in its frame; the arm's IK says how.
-                match retarget_task(
-                    &q,
-                    m,
-                    &times,
-                    &t,
-                    a,
-                    *arm,
-                    plan,
-                    stitch,
-                    robot,
-                    &start.q[a],
-                    keys,
-                    kind,
-                ) {
-                    Ok((joints, r)) => {
-                        q = joints;
-                        retimed = r;
-                    }
-                    Err(e) => {
-                        refused_models.push(format!("{name}: {e}"));
-                        continue;
-                    }
-                }
-            }
-            let mut aligned = q.clone();
-            align_ends(
-                &mut aligned,
-                &times,
-                &start.q[a],
-                t.q_at(a, n.saturating_sub(1)),
-            );
-            candidates[a] = Some(Candidate {
-                name,
-                aligned,
-                raw: q,
-                retimed,
-            });
         }
         t.blend_k = blending.k;
         t.law = match blending.mode {
@@ -1059,27 +1025,13 @@ pub fn prepare(
                 scale_rad: KEY_SCALE_RAD,
             },
         };
-        // A learned path (or the blend of it with the plan, which moves between the two as w
-        // changes and adds speed neither has) faster than the velocity limits on the
-        // reference's clock is run slower: the whole motion, uniformly, by up to
-        // MAX_TIME_SCALE, never clamped (the checks below roll the blend out again on the
-        // stretched clock).
         // In the tissue the reference moves at the model's pace (see `Retimed`).
         for (a, c) in candidates.iter().enumerate() {
             if let Some(r) = c.as_ref().and_then(|c| c.retimed.as_ref()) {
                 r.apply(&mut t, a, true);
             }
         }
-        let mut ratio = 0.0f64;
-        for (a, c) in candidates.iter().enumerate() {
-            let Some(c) = c else { continue };
-            ratio = ratio.max(t.speed_ratio(&c.aligned, robot));
-            t.lfd[a] = Some(c.aligned.clone());
-            if let Some((path, _)) = t.predicted_blend(a, &start.q[a]) {
-                ratio = ratio.max(t.speed_ratio(&path, robot) / BLEND_SPEED_SHARE);
-            }
-            t.lfd[a] = None;
-        }
+        time_scale = self::time_scale(&mut t, &candidates, robot, start);
         // The cell's clearance, as the control loop checks every target (a learned insert that
         // met every key pose brushed the pad and was stopped mid-motion, measured).
         let mut clearance = candidates
@@ -1087,62 +1039,14 @@ pub fn prepare(
             .any(Option::is_some)
             .then(|| clearance_for(plan))
             .flatten();
-        if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
-            time_scale = ratio * TIME_SCALE_SLACK;
-            t.stretch(time_scale);
-        }
-        for (a, candidate) in candidates.into_iter().enumerate() {
-            let Some(Candidate {
-                name,
-                aligned,
-                raw,
-                retimed,
-            }) = candidate
-            else {
-                continue;
-            };
-            // Aligned first, and when that fails a check (moving the ends onto the arm and the
-            // plan can make a model far from both too fast), the model's own output as it came.
-            // A task-space model's retargeted joints already start on the arm and end on the
-            // plan's pose: they are tried as they came first (moving their end joints onto the
-            // plan's shifts every pose in between, the tissue's too: measured, an insert entered
-            // 2.38 mm off). The first failure's reason is reported.
-            let (first, second) = if task_spaces[a] {
-                (raw, aligned)
-            } else {
-                (aligned, raw)
-            };
-            let mut checked = run_checks(
-                &mut t,
-                a,
-                first,
-                (kind, keys, plan, robot, start),
-                clearance.as_deref_mut(),
-            );
-            if checked.is_err() {
-                let again = run_checks(
-                    &mut t,
-                    a,
-                    second,
-                    (kind, keys, plan, robot, start),
-                    clearance.as_deref_mut(),
-                );
-                if again.is_ok() {
-                    checked = again;
-                }
-            }
-            match checked {
+        for (a, c) in candidates.into_iter().enumerate() {
+            let Some(c) = c else { continue };
+            match choose(&mut t, a, c, at, clearance.as_deref_mut()) {
                 Ok(w) => {
                     sources[a] = Source::Model;
                     mean_w[a] = Some(w);
                 }
-                Err(e) => {
-                    refused_models.push(format!("{name}: {e}"));
-                    t.lfd[a] = None;
-                    if let Some(r) = &retimed {
-                        r.apply(&mut t, a, false);
-                    }
-                }
+                Err(why) => refused_models.push(why),
             }
         }
     }
@@ -1164,6 +1068,157 @@ pub fn prepare(
         mean_w,
         outside_training_range,
     }
+}
+
+/// Arm `a`'s learned motion over the reference `t` (on the normalised `times`), before any
+/// check: the model's condition, refused outside its training range, generated, retargeted
+/// when the model is in task space, and a copy with its ends on the arm and the plan.
+fn candidate(
+    model: &dyn TrajectoryModel,
+    a: usize,
+    t: &Trajectory,
+    times: &[f64],
+    at: Setting<'_>,
+) -> Result<Candidate, NotRun> {
+    let arm = Arm::ALL[a];
+    let m = model.manifest();
+    let name = format!("{}/{}", at.kind.as_str(), arm.as_str());
+    let task_space = m.space == suture_lfd::Space::Task;
+    if !task_space && m.dof != t.dof {
+        return Err(NotRun::Refused(format!(
+            "{name}: the model has {} joints, the robot {}",
+            m.dof, t.dof
+        )));
+    }
+    let c = condition_for(model, at.plan, at.stitch, &at.start.q[a]);
+    if let Some(range) = &m.training_range {
+        let outside = range.outside(&c);
+        if !outside.is_empty() {
+            let fields: Vec<String> = outside
+                .iter()
+                .map(|(i, v, lo, hi)| {
+                    let field = m.condition.get(*i).map_or("?", |f| f.name.as_str());
+                    format!("{field} = {v:.4} outside [{lo:.4}, {hi:.4}]")
+                })
+                .collect();
+            return Err(NotRun::OutsideTrainingRange(format!(
+                "{name}: {}",
+                fields.join(", ")
+            )));
+        }
+    }
+    let n = t.len();
+    let mut ws = model.workspace();
+    let mut q = vec![0.0; n * m.dof];
+    model
+        .generate_into(&c, times, &mut ws, &mut q, None)
+        .map_err(|e| NotRun::Refused(format!("{name}: {e}")))?;
+    let mut retimed = None;
+    if task_space {
+        // The model said where the tip goes in its frame; the arm's IK says how.
+        let (joints, r) = retarget_task(
+            &q,
+            m,
+            times,
+            t,
+            a,
+            arm,
+            at.plan,
+            at.stitch,
+            at.robot,
+            &at.start.q[a],
+            at.keys,
+            at.kind,
+        )
+        .map_err(|e| NotRun::Refused(format!("{name}: {e}")))?;
+        q = joints;
+        retimed = r;
+    }
+    let mut aligned = q.clone();
+    align_ends(
+        &mut aligned,
+        times,
+        &at.start.q[a],
+        t.q_at(a, n.saturating_sub(1)),
+    );
+    Ok(Candidate {
+        name,
+        aligned,
+        raw: q,
+        retimed,
+        task_space,
+    })
+}
+
+/// The uniform slow-down of the whole motion, applied to `t`: a learned path (or the blend of
+/// it with the plan, which moves between the two as w changes and adds speed neither has)
+/// faster than the velocity limits on the reference's clock is run slower, by up to
+/// [`MAX_TIME_SCALE`], never clamped (the checks roll the blend out again on the stretched
+/// clock). 1 when nothing is too fast, or too fast for the largest slow-down (then the checks
+/// refuse it).
+fn time_scale(
+    t: &mut Trajectory,
+    candidates: &[Option<Candidate>; ARMS],
+    robot: &suture_kinematics::Robot,
+    start: &ArmsState,
+) -> f64 {
+    let mut ratio = 0.0f64;
+    for (a, c) in candidates.iter().enumerate() {
+        let Some(c) = c else { continue };
+        ratio = ratio.max(t.speed_ratio(&c.aligned, robot));
+        t.lfd[a] = Some(c.aligned.clone());
+        if let Some((path, _)) = t.predicted_blend(a, &start.q[a]) {
+            ratio = ratio.max(t.speed_ratio(&path, robot) / BLEND_SPEED_SHARE);
+        }
+        t.lfd[a] = None;
+    }
+    if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
+        let scale = ratio * TIME_SCALE_SLACK;
+        t.stretch(scale);
+        scale
+    } else {
+        1.0
+    }
+}
+
+/// Puts arm `a`'s learned motion into `t` if it passes [`run_checks`]: its mean `w`, or the
+/// first failure as `primitive/arm: reason` (the motion taken out again, the plan's rows put
+/// back in the tissue).
+fn choose(
+    t: &mut Trajectory,
+    a: usize,
+    c: Candidate,
+    at: Setting<'_>,
+    mut clearance: Option<&mut CellClearance>,
+) -> Result<f64, String> {
+    let Candidate {
+        name,
+        aligned,
+        raw,
+        retimed,
+        task_space,
+    } = c;
+    // Aligned first, and when that fails a check (moving the ends onto the arm and the plan
+    // can make a model far from both too fast), the model's own output as it came. A
+    // task-space model's retargeted joints already start on the arm and end on the plan's pose:
+    // they are tried as they came first (moving their end joints onto the plan's shifts every
+    // pose in between, the tissue's too: measured, an insert entered 2.38 mm off). The first
+    // failure's reason is reported.
+    let (first, second) = if task_space {
+        (raw, aligned)
+    } else {
+        (aligned, raw)
+    };
+    let setting = (at.kind, at.keys, at.plan, at.robot, at.start);
+    let checked = run_checks(t, a, first, setting, clearance.as_deref_mut())
+        .or_else(|first| run_checks(t, a, second, setting, clearance).map_err(|_| first));
+    checked.map_err(|e| {
+        t.lfd[a] = None;
+        if let Some(r) = &retimed {
+            r.apply(t, a, false);
+        }
+        format!("{name}: {e}")
+    })
 }
 
 /// A segment's condition JSON: [`condition_values`] of the stitch (the names the server fills
