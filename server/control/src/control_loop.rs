@@ -897,6 +897,7 @@ impl Loop {
                     prev,
                     t.blend_weight(a, q_now, &self.ref_target[a][..n]),
                     dt,
+                    t.w_rate_per_s,
                 );
                 self.blend_w[a] = w;
                 // Lengths match by construction; on a mismatch the reference stays.

@@ -114,14 +114,16 @@ pub const KEY_SCALE_RAD: f64 = 0.05;
 /// the measured joints, and through it the blended target moves by `dw/dt (q_LfD - q_ref)` on
 /// top of both trajectories' own speed; unlimited, that term drove a knot past the velocity
 /// limits (measured). At 2 /s a full hand-over from the plan to the model takes half a second.
+/// A trajectory slowed down by [`Trajectory::stretch`] slows its blend by as much
+/// ([`Trajectory::w_rate_per_s`]).
 pub const BLEND_W_RATE_PER_S: f64 = 2.0;
 
-/// `w` moved from `prev` towards `w` by at most [`BLEND_W_RATE_PER_S`] `dt` (`prev` NaN: `w`).
-pub fn rate_limited_w(prev: f64, w: f64, dt: f64) -> f64 {
+/// `w` moved from `prev` towards `w` by at most `rate_per_s` `dt` (`prev` NaN: `w`).
+pub fn rate_limited_w(prev: f64, w: f64, dt: f64, rate_per_s: f64) -> f64 {
     if !prev.is_finite() {
         return w;
     }
-    let step = BLEND_W_RATE_PER_S * dt.max(0.0);
+    let step = rate_per_s * dt.max(0.0);
     prev + (w - prev).clamp(-step, step)
 }
 
@@ -148,6 +150,13 @@ pub struct Trajectory {
     pub keys: [Vec<f64>; ARMS],
     /// Which contacts between the arms this motion allows (the loop's clearance check).
     pub contact: Contact,
+    /// The fastest change of the blend weight w, per second of this trajectory's clock:
+    /// [`BLEND_W_RATE_PER_S`], divided by [`Trajectory::stretch`]'s factor, so a motion slowed
+    /// down is slowed down whole, its blend's hand-overs between plan and model too (with the
+    /// rate in real time, the `dw/dt (q_LfD - q_ref)` term kept its speed however slow the
+    /// motion, and a blend too fast for the limits stayed too fast: measured, 83 of the learned
+    /// motions of 51 held-out plans were refused for it).
+    pub w_rate_per_s: f64,
 }
 
 impl Trajectory {
@@ -195,6 +204,7 @@ impl Trajectory {
             law: BlendLaw::Path,
             keys: [Vec::new(), Vec::new()],
             contact: Contact::None,
+            w_rate_per_s: BLEND_W_RATE_PER_S,
         }
     }
 
@@ -243,7 +253,12 @@ impl Trajectory {
             } else {
                 self.t_s[k] - self.t_s[k - 1]
             };
-            let w = rate_limited_w(prev, self.blend_weight(arm, &q_now, r), dt);
+            let w = rate_limited_w(
+                prev,
+                self.blend_weight(arm, &q_now, r),
+                dt,
+                self.w_rate_per_s,
+            );
             prev = w;
             w_sum += w;
             for ((q, x), y) in q_now.iter_mut().zip(l).zip(r) {
@@ -334,15 +349,18 @@ impl Trajectory {
         let mut t = Self::new(d, t_s, q, jaw);
         t.contact = self.contact;
         t.keys = self.keys.clone();
+        t.w_rate_per_s = self.w_rate_per_s;
         t
     }
 
     /// Stretches time by `factor` (> 1 slows every joint of the reference and the learned
-    /// trajectories down by that factor; the paths stay as they are).
+    /// trajectories down by that factor, and the blend weight's rate with them; the paths, and
+    /// the blend's path, stay as they are).
     pub fn stretch(&mut self, factor: f64) {
         for t in &mut self.t_s {
             *t *= factor;
         }
+        self.w_rate_per_s /= factor;
     }
 
     /// Joint angles of an arm at sample `k`.
@@ -363,6 +381,11 @@ impl Trajectory {
         if self.dof != robot.dof() || self.dof > MAX_DOF {
             return Err(TrajectoryError::Malformed {
                 what: "joint count differs from the robot's",
+            });
+        }
+        if !(self.w_rate_per_s.is_finite() && self.w_rate_per_s > 0.0) {
+            return Err(TrajectoryError::Malformed {
+                what: "the blend weight's rate is not a positive number",
             });
         }
         for a in 0..ARMS {
@@ -578,11 +601,12 @@ mod tests {
     /// w moves by at most BLEND_W_RATE_PER_S per second; the first value is taken as it is.
     #[test]
     fn the_blend_weight_changes_at_a_bounded_rate() {
-        assert_eq!(rate_limited_w(f64::NAN, 0.7, 1e-3), 0.7);
-        assert!((rate_limited_w(0.1, 0.9, 1e-3) - (0.1 + BLEND_W_RATE_PER_S * 1e-3)).abs() < 1e-15);
-        assert!((rate_limited_w(0.9, 0.1, 1e-3) - (0.9 - BLEND_W_RATE_PER_S * 1e-3)).abs() < 1e-15);
-        assert_eq!(rate_limited_w(0.5, 0.5005, 1e-3), 0.5005);
-        assert_eq!(rate_limited_w(0.5, 0.9, 0.0), 0.5);
+        let r = BLEND_W_RATE_PER_S;
+        assert_eq!(rate_limited_w(f64::NAN, 0.7, 1e-3, r), 0.7);
+        assert!((rate_limited_w(0.1, 0.9, 1e-3, r) - (0.1 + r * 1e-3)).abs() < 1e-15);
+        assert!((rate_limited_w(0.9, 0.1, 1e-3, r) - (0.9 - r * 1e-3)).abs() < 1e-15);
+        assert_eq!(rate_limited_w(0.5, 0.5005, 1e-3, r), 0.5005);
+        assert_eq!(rate_limited_w(0.5, 0.9, 0.0, r), 0.5);
     }
 
     /// The roll-out of a learned trajectory equal to the reference is the reference (whatever
@@ -610,6 +634,58 @@ mod tests {
         let (path, w) = t.predicted_blend(0, robot.home()).unwrap();
         assert_eq!(path, offset);
         assert_eq!(w, 1.0);
+    }
+
+    /// Stretching a blended motion by 2 slows it down whole: its rolled-out blend keeps its path
+    /// (the weight's rate is on the trajectory's clock) and its speed share halves, where the
+    /// rate limit shapes the blend (a motion with an unlimited rate rolls out another path).
+    #[test]
+    fn a_stretched_blend_keeps_its_path_at_half_the_speed() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut t = simple(&robot, 0.6, 1.0).densified(0.02);
+        t.blend_k = 0.1;
+        t.law = BlendLaw::Keys { scale_rad: 0.05 };
+        t.keys[0] = [t.q_at(0, 0).to_vec(), t.q_at(0, t.len() - 1).to_vec()].concat();
+        let n = t.len();
+        // The model bows away from the plan by up to 0.3 rad in the middle.
+        let bowed: Vec<f64> = (0..n)
+            .flat_map(|k| {
+                let bump = 0.3 * (std::f64::consts::PI * k as f64 / (n - 1) as f64).sin();
+                t.q_at(0, k)
+                    .iter()
+                    .map(move |v| v + bump)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        t.lfd[0] = Some(bowed);
+        let (path, _) = t.predicted_blend(0, robot.home()).unwrap();
+        let share = t.speed_ratio(&path, &robot);
+        let mut free = t.clone();
+        free.w_rate_per_s = 1e9;
+        let (unlimited, _) = free.predicted_blend(0, robot.home()).unwrap();
+        let apart = path
+            .iter()
+            .zip(&unlimited)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            apart > 1e-3,
+            "the rate limit does not shape this blend ({apart})"
+        );
+        let mut slow = t.clone();
+        slow.stretch(2.0);
+        assert!((slow.w_rate_per_s - BLEND_W_RATE_PER_S / 2.0).abs() < 1e-15);
+        let (slow_path, _) = slow.predicted_blend(0, robot.home()).unwrap();
+        for (a, b) in path.iter().zip(&slow_path) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
+        let slow_share = slow.speed_ratio(&slow_path, &robot);
+        assert!(
+            (slow_share - share / 2.0).abs() < 1e-9 * share.max(1.0),
+            "{share} -> {slow_share}"
+        );
+        slow.w_rate_per_s = f64::NAN;
+        assert!(slow.validate(&robot).is_err());
     }
 
     /// A planned motion's key configurations: its start, each named target of the arm, its end.
