@@ -636,6 +636,20 @@ impl Loop {
             if e.is_link_fault() && self.exec.is_some() {
                 // Arms that cannot be read are not followed: the trajectory is abandoned.
                 self.fail(e.fail_reason());
+            } else if e.is_link_fault() && self.teleop.iter().any(Option::is_some) {
+                // Nor teleoperated: the operator's arms are held and the session is told
+                // why, rather than streaming targets to an arm that does not follow them (and
+                // would jump to the newest one when it did again).
+                self.shared.stats.inc_refused();
+                for arm in 0..ARMS {
+                    if self.teleop[arm].take().is_some() {
+                        self.backend.hold(arm);
+                        self.emit(LoopEvent::TeleopRefused {
+                            arm,
+                            why: e.fail_reason(),
+                        });
+                    }
+                }
             } else {
                 self.shared.stats.inc_refused();
             }

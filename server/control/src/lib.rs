@@ -57,7 +57,9 @@
 //! session's IK outside the loop) for one arm. The loop checks them again (limits, velocity
 //! against the previous teleop target over the declared period) and forwards them. Watchdog: an
 //! arm that receives no teleop target for [`TELEOP_WATCHDOG_TICKS`] real ticks (200 ms) is held
-//! where it is ([`LoopEvent::TeleopHeld`]).
+//! where it is ([`LoopEvent::TeleopHeld`]). A link fault of the backend under teleoperation (a
+//! FAULT arm, a silent one, a disabled one) holds the teleoperated arms and answers
+//! [`LoopEvent::TeleopRefused`] with the robot's words.
 //!
 //! ```
 //! use suture_control::{Command, ControlConfig, LoopEvent, Trajectory, build};

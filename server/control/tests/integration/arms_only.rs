@@ -165,3 +165,51 @@ fn a_lost_link_abandons_the_running_trajectory() {
     );
     assert_eq!(lp.executing(), None);
 }
+
+/// Arms that cannot be read under teleoperation are not teleoperated: the loop holds them and
+/// answers `TeleopRefused` with the robot's words, and a later target is a fresh engagement
+/// (which the link refuses again while it is down).
+#[test]
+fn a_link_fault_under_teleoperation_holds_the_arm_with_the_reason() {
+    let mut arms = Arms::new();
+    arms.lost_after = Some(3);
+    let (h, out, mut lp) = build(Box::new(arms), ControlConfig::default());
+    let mut q = [0.0; suture_control::MAX_DOF];
+    q[..h.robot.dof()].copy_from_slice(h.robot.home());
+    let teleop = |q| Command::Teleop {
+        arm: 0,
+        q,
+        jaw: 0.0,
+        dt_s: 1e-3,
+    };
+    let mut events = Vec::new();
+    for _ in 0..3 {
+        h.send(teleop(q)).unwrap();
+        lp.tick();
+        events.extend(out.events.try_iter());
+    }
+    assert!(
+        events.contains(&LoopEvent::TeleopEngaged { arm: 0 }),
+        "{events:?}"
+    );
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, LoopEvent::TeleopRefused { .. })),
+        "{events:?}"
+    );
+    h.send(teleop(q)).unwrap();
+    lp.tick();
+    let frame = out.telemetry.try_iter().last().unwrap();
+    let refused: Vec<LoopEvent> = out.events.try_iter().collect();
+    assert_eq!(
+        refused,
+        vec![LoopEvent::TeleopRefused {
+            arm: 0,
+            why: FailReason::Robot {
+                fault: "measured_js"
+            }
+        }],
+    );
+    assert_eq!(frame.teleop, [false, false]);
+}
