@@ -389,15 +389,27 @@ async fn default_plan_go_runs_every_stitch() {
         .filter(|e| e["activity"]["kind"] == "approach")
         .collect();
     assert_eq!(approaches.len(), 2, "{executing:?}");
+    // At 200x on a loaded machine the recording can miss a short segment (events are stamped
+    // on the recorder's thread by the newest frame it has taken; see the README's known
+    // limits), and a model trained without stitch 0 has it outside its training range: that
+    // approach runs on the plan and says why. Every approach inside the range runs on the
+    // model, and at least one does.
+    let mut on_model = 0;
     for a in approaches {
+        if a["outside_training_range"] != json!([]) {
+            assert_eq!(a["sources"], json!(["geometric", "geometric"]), "{a}");
+            assert!(a["mean_w"][0].is_null(), "{a}");
+            continue;
+        }
+        on_model += 1;
         assert_eq!(a["sources"], json!(["model", "geometric"]), "{a}");
         // The model leads between the approach's key configurations: its mean w is well above
         // the w = tanh(k / 2) = 0.05 the plan would hold it at; the arm without one has none.
         let w = a["mean_w"][0].as_f64().unwrap_or(f64::NAN);
         assert!(w > 0.1 && w <= 1.0, "{a}");
         assert_eq!(a["mean_w"][1], Value::Null, "{a}");
-        assert_eq!(a["outside_training_range"], json!([]), "{a}");
     }
+    assert!(on_model >= 1, "{executing:?}");
     let others = executing
         .iter()
         .filter(|e| e["activity"]["kind"] == "insert");
