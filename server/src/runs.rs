@@ -62,11 +62,14 @@ pub enum RunsError {
         #[source]
         source: StoreError,
     },
-    /// The run's recording row was not written (the run is not recorded).
-    #[error("registering the recording of run {run}")]
+    /// The run's recording row was not written: the recording is still made, into `file`
+    /// in the recordings folder, but the store and the API do not list it.
+    #[error("registering the recording of run {run} (it is still written to {file}, unlisted)")]
     RecordingRow {
         /// The run.
         run: u64,
+        /// The recording's file name.
+        file: String,
         /// Why.
         #[source]
         source: StoreError,
@@ -395,7 +398,11 @@ impl Writer {
         let row = self
             .store
             .recording_started("run", &name, file, Some(run as i64))
-            .map_err(|source| RunsError::RecordingRow { run, source });
+            .map_err(|source| RunsError::RecordingRow {
+                run,
+                file: file.to_owned(),
+                source,
+            });
         let key = recording_key(run);
         let linked = match recording.blocking_recv() {
             Ok(Ok(())) => {
