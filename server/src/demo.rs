@@ -1173,7 +1173,7 @@ impl Session {
                     world,
                     ..
                 } if *done == id => Some(Ok((*reference_error_rad, *world))),
-                LoopEvent::Failed { id: done, why } | LoopEvent::Refused { id: done, why }
+                LoopEvent::Failed { id: done, why, .. } | LoopEvent::Refused { id: done, why }
                     if *done == id =>
                 {
                     Some(Err(Failed::Loop(*why)))

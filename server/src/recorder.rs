@@ -6,8 +6,10 @@
 //! from the telemetry bridge (a bounded channel the bridge `try_send`s into), everything else
 //! from async code through [`RecorderHandle`]. Frames are decimated to [`RECORD_HZ`] of
 //! simulated time. Every message is stamped on one clock: the wall-clock time when the server
-//! started plus the simulated time of the latest frame, so a run sped up 100x is recorded in
-//! simulated time and events line up with frames.
+//! started plus simulated time, so a run sped up 100x is recorded in simulated time and events
+//! line up with frames. Frames carry their own simulated time; a run's segment events carry the
+//! loop's time where they happened ([`RecorderHandle::primitive_at`]); everything else takes the
+//! time of the latest frame the thread has seen.
 //!
 //! Every frame also writes `/tf` (both arms, every link, [`crate::cell_model::TfFrames`]) for the
 //! cell of the recording's plan and `/suture/cost` (mu, H, force cue, [`CellFrames`]), and the
@@ -78,7 +80,11 @@ enum Msg {
         id: i64,
         reply: oneshot::Sender<Result<RecordingStats, RecorderError>>,
     },
-    Primitive(PrimitiveEvent),
+    Primitive {
+        ev: PrimitiveEvent,
+        /// The loop's simulated time of the event; `None`: the recording clock.
+        sim_time_s: Option<f64>,
+    },
     Task(TaskTransition),
     Teleop {
         input: TeleopInput,
@@ -184,11 +190,28 @@ impl RecorderHandle {
     }
 
     /// Records a primitive segment event (dropped when nothing is recording). Its `t_ns` is
-    /// replaced by the recording clock.
+    /// replaced by the recording clock: the latest frame the thread has taken. For events of
+    /// the control loop, whose simulated time is known, use [`RecorderHandle::primitive_at`].
     pub fn primitive(&self, ev: PrimitiveEvent) {
         // The thread is gone only at shutdown, when nothing records: the event is dropped as
         // when nothing records.
-        let _ = self.tx.send(Msg::Primitive(ev));
+        let _ = self.tx.send(Msg::Primitive {
+            ev,
+            sim_time_s: None,
+        });
+    }
+
+    /// Records a primitive segment event stamped at `sim_time_s`, the loop's simulated time
+    /// where it happened. The thread may be behind or ahead of the frames: at 200x a 1 s
+    /// motion is 5 ms of real time, and stamping it with the latest frame taken could give its
+    /// start and end one stamp (an empty segment, dropped by the export). An event ahead of
+    /// the frames written waits for them, so the file stays in time order.
+    pub fn primitive_at(&self, ev: PrimitiveEvent, sim_time_s: f64) {
+        // As in `primitive`.
+        let _ = self.tx.send(Msg::Primitive {
+            ev,
+            sim_time_s: Some(sim_time_s),
+        });
     }
 
     /// Records a task transition (dropped when nothing is recording).
@@ -220,6 +243,34 @@ struct Active {
     last_frame_s: Option<f64>,
     frames: u64,
     segments: u64,
+    /// Segment events stamped after the latest frame taken, in arrival order (the loop's
+    /// order, which is time order).
+    ahead: Vec<PrimitiveEvent>,
+}
+
+impl Active {
+    fn write_event(&mut self, ev: &PrimitiveEvent) {
+        if ev.kind == suture_recordings::PrimitiveEventKind::End {
+            self.segments += 1;
+        }
+        if let Err(e) = self.rec.write_primitive_event(ev) {
+            tracing::error!(id = self.id, error = %e, "writing a primitive event failed");
+        }
+    }
+
+    /// Writes the events stamped at or before `t_ns` (all of them for `u64::MAX`).
+    fn write_events_until(&mut self, t_ns: u64) {
+        let n = self.ahead.iter().take_while(|e| e.t_ns <= t_ns).count();
+        let due: Vec<PrimitiveEvent> = self.ahead.drain(..n).collect();
+        for ev in &due {
+            self.write_event(ev);
+        }
+    }
+}
+
+/// Simulated seconds as nanoseconds (negative and NaN as 0).
+fn sim_ns(s: f64) -> u64 {
+    (s.max(0.0) * 1e9) as u64
 }
 
 struct Worker {
@@ -269,7 +320,7 @@ fn pose(p: &PoseXyzw) -> Pose {
 
 impl Worker {
     fn now_ns(&self) -> u64 {
-        self.epoch_ns + (self.latest_sim_s.max(0.0) * 1e9) as u64
+        self.epoch_ns + sim_ns(self.latest_sim_s)
     }
 
     fn run(&mut self) {
@@ -326,6 +377,7 @@ impl Worker {
         if gap > 0 {
             self.counters.frames_lost.fetch_add(gap, Ordering::Relaxed);
         }
+        a.write_events_until(t_ns);
         if let Some(last) = a.last_frame_s
             && f.sim_time_s - last < 1.0 / RECORD_HZ
         {
@@ -368,6 +420,7 @@ impl Worker {
                         last_frame_s: None,
                         frames: 0,
                         segments: 0,
+                        ahead: Vec::new(),
                     });
                 });
                 // The caller stopped waiting for the answer (its request was dropped): the
@@ -385,14 +438,14 @@ impl Worker {
                 // As for a start: nobody waits, the recording is finished either way.
                 let _ = reply.send(out);
             }
-            Msg::Primitive(mut ev) => {
+            Msg::Primitive { mut ev, sim_time_s } => {
                 if let Some(a) = &mut self.active {
-                    ev.t_ns = t_ns;
-                    if ev.kind == suture_recordings::PrimitiveEventKind::End {
-                        a.segments += 1;
-                    }
-                    if let Err(e) = a.rec.write_primitive_event(&ev) {
-                        tracing::error!(id = a.id, error = %e, "writing a primitive event failed");
+                    ev.t_ns = sim_time_s.map_or(t_ns, |s| self.epoch_ns + sim_ns(s));
+                    if ev.t_ns > t_ns {
+                        // Ahead of the frames taken: written before the first frame after it.
+                        a.ahead.push(ev);
+                    } else {
+                        a.write_event(&ev);
                     }
                 }
             }
@@ -535,7 +588,9 @@ fn start(path: &Path, info: &RecordingInfo, t_ns: u64) -> Result<Recorder, Recor
     Ok(rec)
 }
 
-fn finish(a: Active) -> Result<RecordingStats, RecorderError> {
+fn finish(mut a: Active) -> Result<RecordingStats, RecorderError> {
+    // Events ahead of the last frame end the file (the frames after them never came).
+    a.write_events_until(u64::MAX);
     a.rec
         .finish()
         .map_err(|e| RecorderError::Write(e.to_string()))?;
@@ -576,5 +631,156 @@ pub fn info(robot: &str, ik_mode: &str, plan_json: Option<String>, kind: &str) -
         urdf: suture_kinematics::Robot::builtin_urdf(robot).map(str::to_owned),
         robot_description,
         extra,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use suture_control::ArmCues;
+    use suture_recordings::PrimitiveEventKind;
+
+    /// A frame of both arms at rest at `sim_time_s`.
+    fn frame(seq: u64, sim_time_s: f64, dof: usize) -> Telemetry {
+        let q = vec![0.1; dof];
+        Telemetry {
+            seq,
+            sim_time_s,
+            arms: [ArmState::new(dof, &q), ArmState::new(dof, &q)],
+            braked: false,
+            executing: Some(1),
+            progress: 0.0,
+            held: false,
+            teleop: [false; ARMS],
+            world: None,
+            cues: [ArmCues::NONE; ARMS],
+            blend_w: [f64::NAN; ARMS],
+        }
+    }
+
+    fn event(kind: PrimitiveEventKind) -> PrimitiveEvent {
+        PrimitiveEvent {
+            t_ns: 0,
+            primitive: "approach".to_owned(),
+            arm: Arm::Primary,
+            kind,
+            stitch_index: 0,
+            condition_json: "{}".to_owned(),
+        }
+    }
+
+    /// Records 1 s of frames at 1 kHz and one approach from 0.2 s to 0.6 s stamped by the
+    /// loop, with the events sent `ahead` of every frame (the thread has not taken a frame of
+    /// the motion when both arrive: a stamp from the latest frame would give start and end
+    /// one time) or after all of them. Returns the approach's exported rows.
+    fn recorded_segment_rows(ahead: bool) -> (u64, f64, f64) {
+        let dir = tempfile::tempdir().unwrap();
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let names: Vec<String> = robot.joint_names().map(str::to_owned).collect();
+        let dof = names.len();
+        let (tx, rx) = std::sync::mpsc::sync_channel(4096);
+        let (rec, thread) = spawn(rx, names).unwrap();
+        let path = dir.path().join("r.mcap");
+        let started = rec.begin(1, path.clone(), info("panda-wrist", "rmrc", None, "run"));
+        started.blocking_recv().unwrap().unwrap();
+        let events = || {
+            rec.primitive_at(event(PrimitiveEventKind::Start), 0.2);
+            rec.primitive_at(event(PrimitiveEventKind::End), 0.6);
+        };
+        // Waits until the thread has taken every message sent before: a second recording is
+        // refused in the order of the messages.
+        let barrier = || {
+            let busy = rec.begin(
+                2,
+                dir.path().join("b.mcap"),
+                info("panda-wrist", "rmrc", None, "run"),
+            );
+            assert_eq!(busy.blocking_recv().unwrap(), Err(RecorderError::Busy(1)));
+        };
+        let all_frames = || {
+            for i in 0..=1000 {
+                tx.send(frame(i, i as f64 * 1e-3, dof)).unwrap();
+            }
+            while rec.counters.snapshot().frames_in < 1001 {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        if ahead {
+            events();
+            barrier();
+            all_frames();
+        } else {
+            all_frames();
+            events();
+        }
+        barrier();
+        let stats = rec.end(1).blocking_recv().unwrap().unwrap();
+        assert_eq!(stats.segments, 1);
+        rec.shutdown();
+        drop(tx);
+        thread.join().unwrap();
+        if ahead {
+            // An event ahead of the frames waited for them: the file is in time order, so a
+            // linear read (a file without its index) sees the segment too.
+            struct Times(Vec<u64>);
+            impl suture_recordings::Visitor for Times {
+                fn message(
+                    &mut self,
+                    m: &suture_recordings::MessageRef<'_>,
+                ) -> suture_recordings::Result<()> {
+                    self.0.push(m.log_time);
+                    Ok(())
+                }
+            }
+            let mut times = Times(Vec::new());
+            let linear = suture_recordings::ReadOptions {
+                use_index: false,
+                ..Default::default()
+            };
+            suture_recordings::read_file(&path, &linear, &mut times).unwrap();
+            assert!(times.0.len() > 1000);
+            assert!(
+                times.0.windows(2).all(|w| w[0] <= w[1]),
+                "out of time order"
+            );
+        }
+        let seen = suture_recordings::inspect(&path).unwrap();
+        assert_eq!(seen.segments.len(), 1, "{:?}", seen.segments);
+        let s = &seen.segments[0];
+        let opts = suture_recordings::export::ExportOptions {
+            inputs: vec![path.clone()],
+            out_dir: dir.path().join("out"),
+            format: suture_recordings::export::Format::Csv,
+            resample: suture_recordings::export::Resample::None,
+            primitive: None,
+            arm: None,
+            stitch: None,
+            time_range: None,
+            maps: Vec::new(),
+            segments: Vec::new(),
+            software_version: "test".to_owned(),
+        };
+        let report = suture_recordings::export::export(&opts, &mut |_| {}).unwrap();
+        assert_eq!(report.episodes.len(), 1, "{:?}", report.episodes);
+        (
+            report.episodes[0].source_frames as u64,
+            s.start_ns as f64 * 1e-9,
+            s.end_ns as f64 * 1e-9,
+        )
+    }
+
+    /// The segment spans the loop's times whichever of events and frames the thread takes
+    /// first: 0.4 s at [`RECORD_HZ`] is 40 rows (reference: the times the test sent; the rows
+    /// counted by the recordings crate's exporter).
+    #[test]
+    fn segment_events_keep_the_loops_time_ahead_of_or_behind_the_frames() {
+        for ahead in [true, false] {
+            let (rows, start, end) = recorded_segment_rows(ahead);
+            assert!(
+                (end - start - 0.4).abs() < 1e-6,
+                "ahead {ahead}: {start} {end}"
+            );
+            assert!((39..=41).contains(&rows), "ahead {ahead}: {rows} rows");
+        }
     }
 }

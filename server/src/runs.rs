@@ -286,19 +286,31 @@ impl RunLog {
     /// Records a primitive's start, end or abort, one event per arm it belongs to, with the
     /// same conditions as generated demonstrations ([`crate::learned::condition_json`]), so a
     /// run's recording is training data like any demonstration. Homing is not a segment.
-    pub fn primitive(&self, plan: &Plan, activity: Activity, kind: PrimitiveEventKind) {
+    /// `sim_time_s`: the loop's simulated time of the event, when the loop reported it (else
+    /// the recording's clock stamps it).
+    pub fn primitive(
+        &self,
+        plan: &Plan,
+        activity: Activity,
+        kind: PrimitiveEventKind,
+        sim_time_s: Option<f64>,
+    ) {
         let Activity::Primitive { kind: p, stitch } = activity else {
             return;
         };
         for arm in p.arms() {
-            self.recorder.primitive(PrimitiveEvent {
+            let ev = PrimitiveEvent {
                 t_ns: 0,
                 primitive: p.as_str().to_owned(),
                 arm: crate::recorder::recording_arm(arm.index()),
                 kind,
                 stitch_index: stitch as i32,
                 condition_json: crate::learned::condition_json(plan, stitch, Some(p)),
-            });
+            };
+            match sim_time_s {
+                Some(t) => self.recorder.primitive_at(ev, t),
+                None => self.recorder.primitive(ev),
+            }
         }
     }
 }
@@ -603,8 +615,8 @@ mod tests {
             kind: suture_planner::PrimitiveKind::Approach,
             stitch: 0,
         };
-        runs.primitive(&plan, approach, PrimitiveEventKind::Start);
-        runs.primitive(&plan, approach, PrimitiveEventKind::End);
+        runs.primitive(&plan, approach, PrimitiveEventKind::Start, None);
+        runs.primitive(&plan, approach, PrimitiveEventKind::End, None);
         std::thread::sleep(std::time::Duration::from_millis(300));
         blocker.execute_batch("COMMIT").unwrap();
         runs.finished(1, "completed", 1, None);

@@ -290,9 +290,12 @@ enum Internal {
     },
 }
 
+#[derive(Clone, Copy)]
 struct Current {
     id: u64,
     activity: Activity,
+    /// The loop has started its trajectory (and the recording has its start event).
+    started: bool,
 }
 
 struct Supervisor {
@@ -643,8 +646,13 @@ impl Supervisor {
         self.runs.transition(t, self.task.status().stitch);
     }
 
-    fn record_primitive(&self, activity: Activity, kind: PrimitiveEventKind) {
-        self.runs.primitive(&self.plan, activity, kind);
+    /// Records a segment event; `sim_time_s` is the loop's time of it when the loop reported
+    /// it. An abort is recorded only for a motion whose start was.
+    fn record_primitive(&self, c: &Current, kind: PrimitiveEventKind, sim_time_s: Option<f64>) {
+        if kind == PrimitiveEventKind::Start || c.started {
+            self.runs
+                .primitive(&self.plan, c.activity, kind, sim_time_s);
+        }
     }
 
     fn dispatch(&mut self, cmd: TaskCommand) {
@@ -659,7 +667,7 @@ impl Supervisor {
             TaskCommand::Stop => {
                 self.pending = None;
                 if let Some(c) = self.current.take() {
-                    self.record_primitive(c.activity, PrimitiveEventKind::Abort);
+                    self.record_primitive(&c, PrimitiveEventKind::Abort, None);
                 }
                 self.deferred = None;
                 self.send(Command::Stop);
@@ -779,7 +787,11 @@ impl Supervisor {
                     Ok(p) => {
                         let id = self.next_exec;
                         self.next_exec += 1;
-                        self.current = Some(Current { id, activity });
+                        self.current = Some(Current {
+                            id,
+                            activity,
+                            started: false,
+                        });
                         tracing::info!(
                             ?activity,
                             sources = ?p.sources,
@@ -797,7 +809,6 @@ impl Supervisor {
                             mean_w: p.mean_w,
                             outside_training_range: p.outside_training_range,
                         });
-                        self.record_primitive(activity, PrimitiveEventKind::Start);
                         let kind = match activity {
                             Activity::Primitive { kind, .. } => Some(kind),
                             Activity::Homing => None,
@@ -839,10 +850,18 @@ impl Supervisor {
         }
         match ev {
             LoopEvent::TipImaged { image } => self.image = image,
+            LoopEvent::Started { id, sim_time_s } => {
+                if let Some(c) = self.current.as_mut().filter(|c| c.id == id) {
+                    c.started = true;
+                    let c = *c;
+                    self.record_primitive(&c, PrimitiveEventKind::Start, Some(sim_time_s));
+                }
+            }
             LoopEvent::Completed {
                 id,
                 reference_error_rad,
                 world,
+                sim_time_s,
                 ..
             } => {
                 if current_id == Some(id)
@@ -862,12 +881,12 @@ impl Supervisor {
                     if let Err(e) = checked {
                         let message = e.to_string();
                         tracing::warn!(%message, "primitive failed its success check");
-                        self.record_primitive(activity, PrimitiveEventKind::Abort);
+                        self.record_primitive(&c, PrimitiveEventKind::Abort, Some(sim_time_s));
                         self.last_error = Some(message);
                         self.feed_internal(Event::PrimitiveFailed);
                         return;
                     }
-                    self.record_primitive(activity, PrimitiveEventKind::End);
+                    self.record_primitive(&c, PrimitiveEventKind::End, Some(sim_time_s));
                     let event = match activity {
                         Activity::Homing => Event::HomeReached,
                         Activity::Primitive { .. } => Event::PrimitiveSucceeded,
@@ -879,12 +898,16 @@ impl Supervisor {
                     }
                 }
             }
-            LoopEvent::Failed { id, why } | LoopEvent::Refused { id, why } => {
+            LoopEvent::Failed { id, why, .. } | LoopEvent::Refused { id, why } => {
                 if current_id == Some(id)
                     && let Some(c) = self.current.take()
                 {
                     let activity = c.activity;
-                    self.record_primitive(activity, PrimitiveEventKind::Abort);
+                    let at = match ev {
+                        LoopEvent::Failed { sim_time_s, .. } => Some(sim_time_s),
+                        _ => None,
+                    };
+                    self.record_primitive(&c, PrimitiveEventKind::Abort, at);
                     let message = format!(
                         "{activity:?} stopped by the control loop: {}",
                         serde_json::to_string(&why).unwrap_or_default()
@@ -894,9 +917,9 @@ impl Supervisor {
                     self.feed_internal(Event::PrimitiveFailed);
                 }
             }
-            LoopEvent::EStopped { .. } => {
+            LoopEvent::EStopped { sim_time_s, .. } => {
                 if let Some(c) = self.current.take() {
-                    self.record_primitive(c.activity, PrimitiveEventKind::Abort);
+                    self.record_primitive(&c, PrimitiveEventKind::Abort, Some(sim_time_s));
                 }
             }
             LoopEvent::CellRebuilt => tracing::info!("the cell follows the loaded plan"),
@@ -908,8 +931,7 @@ impl Supervisor {
                 tracing::error!(%message);
                 self.last_error = Some(message);
             }
-            LoopEvent::Started { .. }
-            | LoopEvent::BrakesReleased
+            LoopEvent::BrakesReleased
             | LoopEvent::TeleopEngaged { .. }
             | LoopEvent::TeleopHeld { .. }
             | LoopEvent::TeleopRefused { .. } => {}

@@ -123,6 +123,8 @@ pub enum LoopEvent {
     Started {
         /// Its id.
         id: u64,
+        /// Simulated time of its first sample (s): the clock recordings stamp segments with.
+        sim_time_s: f64,
     },
     /// A trajectory ended and the arms settled at its end.
     Completed {
@@ -159,6 +161,8 @@ pub enum LoopEvent {
         id: u64,
         /// Why.
         why: FailReason,
+        /// Simulated time when it was abandoned (s).
+        sim_time_s: f64,
     },
     /// The e-stop engaged the brakes.
     EStopped {
@@ -715,7 +719,10 @@ impl Loop {
                 self.teleop = [None; ARMS];
                 self.exec = Some(exec);
                 self.held = false;
-                self.emit(LoopEvent::Started { id });
+                self.emit(LoopEvent::Started {
+                    id,
+                    sim_time_s: self.sim_time_s,
+                });
             }
             Command::Hold => {
                 self.held = true;
@@ -951,7 +958,11 @@ impl Loop {
             for a in 0..ARMS {
                 self.backend.hold(a);
             }
-            self.emit(LoopEvent::Failed { id, why });
+            self.emit(LoopEvent::Failed {
+                id,
+                why,
+                sim_time_s: self.sim_time_s,
+            });
         }
     }
 

@@ -343,9 +343,10 @@ async fn default_plan_go_runs_every_stitch() {
         )
         .await;
     assert_eq!(s, StatusCode::OK, "{ex}");
-    // At 200x a frame is recorded per real tick (0.2 s simulated): a short approach can hold
-    // no frame and is dropped by the export.
-    assert!(ex["episodes"].as_array().unwrap().len() >= 8, "{ex}");
+    // Every approach of the run is an episode: at 200x an approach is a few ms of real time,
+    // and its segment events carry the loop's simulated time, so the recording thread lagging
+    // behind (or running ahead of) the frames cannot empty it.
+    assert_eq!(ex["episodes"].as_array().unwrap().len(), 10, "{ex}");
     let data = suture_lfd::Dataset::load(
         Path::new(ex["out_dir"].as_str().unwrap()),
         "approach",
@@ -389,19 +390,9 @@ async fn default_plan_go_runs_every_stitch() {
         .filter(|e| e["activity"]["kind"] == "approach")
         .collect();
     assert_eq!(approaches.len(), 2, "{executing:?}");
-    // At 200x on a loaded machine the recording can miss a short segment (events are stamped
-    // on the recorder's thread by the newest frame it has taken; see the README's known
-    // limits), and a model trained without stitch 0 has it outside its training range: that
-    // approach runs on the plan and says why. Every approach inside the range runs on the
-    // model, and at least one does.
-    let mut on_model = 0;
+    // The model was trained on every stitch of the run: both approaches run on it.
     for a in approaches {
-        if a["outside_training_range"] != json!([]) {
-            assert_eq!(a["sources"], json!(["geometric", "geometric"]), "{a}");
-            assert!(a["mean_w"][0].is_null(), "{a}");
-            continue;
-        }
-        on_model += 1;
+        assert_eq!(a["outside_training_range"], json!([]), "{a}");
         assert_eq!(a["sources"], json!(["model", "geometric"]), "{a}");
         // The model leads between the approach's key configurations: its mean w is well above
         // the w = tanh(k / 2) = 0.05 the plan would hold it at; the arm without one has none.
@@ -409,7 +400,6 @@ async fn default_plan_go_runs_every_stitch() {
         assert!(w > 0.1 && w <= 1.0, "{a}");
         assert_eq!(a["mean_w"][1], Value::Null, "{a}");
     }
-    assert!(on_model >= 1, "{executing:?}");
     let others = executing
         .iter()
         .filter(|e| e["activity"]["kind"] == "insert");

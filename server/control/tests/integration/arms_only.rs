@@ -155,12 +155,16 @@ fn a_lost_link_abandons_the_running_trajectory() {
     }
     assert!(
         // The robot's own words reach the task (`last_error`).
-        events.contains(&LoopEvent::Failed {
-            id: 2,
-            why: FailReason::Robot {
-                fault: "measured_js"
+        events.iter().any(|e| matches!(
+            e,
+            LoopEvent::Failed {
+                id: 2,
+                why: FailReason::Robot {
+                    fault: "measured_js"
+                },
+                ..
             }
-        }),
+        )),
         "{events:?}"
     );
     assert_eq!(lp.executing(), None);

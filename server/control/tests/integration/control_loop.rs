@@ -90,7 +90,8 @@ fn a_trajectory_into_the_other_arm_is_stopped_at_the_clearance() {
             ev,
             LoopEvent::Failed {
                 id: 3,
-                why: FailReason::Clearance { .. }
+                why: FailReason::Clearance { .. },
+                ..
             }
         ),
         "{ev:?}"
@@ -129,7 +130,7 @@ fn estop_mid_trajectory_stops_motion_within_a_tick_and_refuses_new_work() {
         trajectory: Box::new(traj.clone()),
     })
     .unwrap();
-    wait_event(&out, |e| matches!(e, LoopEvent::Started { id: 1 }));
+    wait_event(&out, |e| matches!(e, LoopEvent::Started { id: 1, .. }));
     std::thread::sleep(Duration::from_millis(300));
     h.estop();
     let ev = wait_event(&out, |e| matches!(e, LoopEvent::EStopped { .. }));
