@@ -322,19 +322,27 @@ mod tests {
                 "{v}"
             );
         };
-        // Declared too large (Content-Length): refused before the handler.
-        let r = reqwest::Client::new()
-            .post(format!("http://{addr}/api/v1/plan/validate"))
-            .bearer_auth("t0k")
-            .header("content-type", "application/json")
-            .body(vec![b' '; BODY_LIMIT + 1])
-            .send()
-            .await
-            .unwrap();
-        let status = r.status().as_u16();
-        check(status, &r.text().await.unwrap());
-        // Streamed too large (chunked, no length): the handler's body read hits the limit.
+        // Declared too large (Content-Length): refused before the handler, so before the body
+        // is read. Only the head is sent: a client still writing the body when the server
+        // answers and closes gets a broken pipe (reqwest did, now and then).
         use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut tcp = tokio::net::TcpStream::connect(&addr).await.unwrap();
+        let head = format!(
+            "POST /api/v1/plan/validate HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer t0k\r\n\
+             Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+            BODY_LIMIT + 1
+        );
+        tcp.write_all(head.as_bytes()).await.unwrap();
+        let mut raw = Vec::new();
+        tokio::time::timeout(Duration::from_secs(30), tcp.read_to_end(&mut raw))
+            .await
+            .unwrap()
+            .unwrap();
+        let raw = String::from_utf8_lossy(&raw);
+        let (head, body) = raw.split_once("\r\n\r\n").unwrap();
+        let status: u16 = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+        check(status, body);
+        // Streamed too large (chunked, no length): the handler's body read hits the limit.
         let mut tcp = tokio::net::TcpStream::connect(&addr).await.unwrap();
         let head = format!(
             "POST /api/v1/plan/validate HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer t0k\r\n\
