@@ -188,11 +188,18 @@ $(SCHEMATHESIS_STAMP):
 # playwright-core (never a downloaded browser).
 NPM ?= npm
 CHROMIUM ?= /usr/bin/chromium
-WEB_SRC := $(shell find web/src -type f 2>/dev/null) web/index.html web/vite.config.ts web/tsconfig.json
+WEB_SRC := $(shell find web/src -type f 2>/dev/null) web/index.html web/vite.config.ts web/tsconfig.json web/openapi.json web/package.json
 WEB_STAMP := web/node_modules/.suture-npm-ci
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup-web web-build test-web
+.PHONY: setup-web web-build test-web openapi
+
+## openapi: writes the server's OpenAPI document (`suture openapi`, derived from the handlers and
+## their wire types) to web/openapi.json and regenerates the web's TypeScript types from it. A
+## server test and the web build (`npm run check:api`) fail while either copy is stale.
+openapi: setup-rust setup-web
+	$(CARGO) run -q -p suture-server --bin suture -- openapi > web/openapi.json
+	cd web && $(NPM) run gen:api
 
 ## setup-web: the UI's npm packages (npm ci, from web/package-lock.json) and Debian's Chromium.
 setup-web: $(WEB_STAMP)

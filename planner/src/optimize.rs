@@ -45,12 +45,16 @@ impl Default for OptimizeSettings {
 
 /// Before/after of one stitch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StitchCost {
     /// Stitch index.
     pub stitch: usize,
-    /// Summed `H` of the stitch's poses before (infinite when a pose is unreachable).
+    /// Summed `H` of the stitch's poses before (infinite when a pose is unreachable: `null`
+    /// in JSON).
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub before: f64,
     /// ... and after.
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub after: f64,
     /// Shift chosen along the incision (cm).
     pub shift_cm: f64,

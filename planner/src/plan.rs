@@ -17,6 +17,8 @@ pub const PLAN_VERSION: u32 = 1;
 
 /// One of the two arms of the dual-arm cell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = ArmName))]
 #[serde(rename_all = "snake_case")]
 pub enum Arm {
     /// Grasps and drives the needle, ties the knot.
@@ -55,6 +57,7 @@ impl std::fmt::Display for Arm {
 
 /// Which point of a stitch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PointKind {
     /// Where the needle tip enters the tissue.
@@ -75,10 +78,13 @@ impl std::fmt::Display for PointKind {
 /// A rigid pose `world_from_frame`: position in metres and roll-pitch-yaw in radians
 /// (`R = Rz(yaw) * Ry(pitch) * Rx(roll)`; Euler angles appear only here, at the file edge).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Pose {
     /// Position (m).
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub position_m: [f64; 3],
     /// Roll, pitch, yaw (rad).
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub rpy_rad: [f64; 3],
 }
 
@@ -110,6 +116,7 @@ impl Pose {
 
 /// The dual-arm cell: which robot model each arm is, and where its base stands.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Cell {
     /// Built-in robot model name of both arms (`suture_kinematics::Robot::builtin`).
     pub robot: String,
@@ -131,6 +138,7 @@ impl Cell {
 
 /// The tissue pad: a flat rectangle, shown whole by the tissue image.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Tissue {
     /// Width along image x (cm).
     pub width_cm: f64,
@@ -142,9 +150,11 @@ pub struct Tissue {
 
 /// Image pixels <-> image centimetres <-> world metres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Calibration {
     /// World position of the image's top-left corner on the tissue surface (m); its z is the
     /// fixed height of the flat tissue surface.
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub origin_m: [f64; 3],
     /// Angle from world x to image x about world z (rad).
     pub yaw_rad: f64,
@@ -194,10 +204,13 @@ impl Calibration {
 
 /// The incision line, in image centimetres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Incision {
     /// Start point `[x, y]` (cm).
+    #[cfg_attr(feature = "openapi", schema(min_items = 2, max_items = 2))]
     pub start_cm: [f64; 2],
     /// End point `[x, y]` (cm).
+    #[cfg_attr(feature = "openapi", schema(min_items = 2, max_items = 2))]
     pub end_cm: [f64; 2],
 }
 
@@ -244,6 +257,7 @@ impl Incision {
 /// `cos(tilt) * (-radial) + sin(tilt) * needle_z`: tilt 0 grips the wire from outside the circle,
 /// pointing at the needle centre.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Grasp {
     /// Body angle of the grasped point (rad), 0 at the tail, pi at the tip.
     pub angle_rad: f64,
@@ -257,6 +271,7 @@ pub struct Grasp {
 /// (tip leading for positive rotation); the wire is `radius * (cos phi, sin phi, 0)` for body
 /// angles `phi` in `[0, pi]`, the tail at 0 and the tip at pi.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Needle {
     /// Radius of the semicircle (m).
     pub radius_m: f64,
@@ -272,6 +287,7 @@ pub struct Needle {
 
 /// Which arm does which job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Assignment {
     /// Grasps and drives the needle (insert), receives it back (handover), ties the knot.
     pub driver: Arm,
@@ -281,10 +297,13 @@ pub struct Assignment {
 
 /// One stitch: where the needle enters and leaves, in image centimetres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Stitch {
     /// Insertion point `[x, y]` (cm, image frame).
+    #[cfg_attr(feature = "openapi", schema(min_items = 2, max_items = 2))]
     pub insertion_cm: [f64; 2],
     /// Exit point `[x, y]` (cm, image frame).
+    #[cfg_attr(feature = "openapi", schema(min_items = 2, max_items = 2))]
     pub exit_cm: [f64; 2],
 }
 
@@ -311,6 +330,7 @@ impl Stitch {
 
 /// A whole suture plan (the file format; `version` must be [`PLAN_VERSION`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Plan {
     /// Format version, 1.
     pub version: u32,

@@ -38,6 +38,7 @@ use serde::{Deserialize, Serialize};
 
 /// One motion primitive of a stitch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PrimitiveKind {
     /// Primary moves to a point above the needle on its stand.
@@ -125,6 +126,7 @@ impl std::fmt::Display for PrimitiveKind {
 
 /// Where the task is: not homed (`idle`), `homing`, the primitive running or next, or `done`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     /// Not homed yet.
@@ -151,6 +153,7 @@ pub enum Phase {
 
 /// CRTK-style operating state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum MetaState {
     /// Powered off or brakes on; no motion.
@@ -165,6 +168,7 @@ pub enum MetaState {
 
 /// Which arm holds the needle (`none`: on the stand, or not yet picked up).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum NeedleHolder {
     /// No arm holds it.
@@ -178,6 +182,7 @@ pub enum NeedleHolder {
 /// The closed set of inputs to the machine (JSON: `{"event": "go"}`,
 /// `{"event": "primitive", "kind": "insert", "stitch": 3}`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
     /// Disabled -> enabled.
@@ -222,6 +227,7 @@ pub enum Event {
 
 /// [`Event`] without its fields: what the UI greys out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 #[allow(missing_docs)]
 pub enum EventKind {
@@ -302,6 +308,7 @@ impl std::fmt::Display for Event {
 
 /// What is moving.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "activity", rename_all = "snake_case")]
 pub enum Activity {
     /// Moving to home.
@@ -317,6 +324,7 @@ pub enum Activity {
 
 /// What the control loop must do after a transition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "command", rename_all = "snake_case")]
 pub enum Command {
     /// Nothing.
@@ -356,12 +364,14 @@ pub struct TaskState {
 
 /// A snapshot for the API (`GET /api/v1/task`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Status {
     /// Current phase.
     pub phase: Phase,
     /// CRTK meta-state.
     pub meta_state: MetaState,
     /// Current stitch (0-based), `null` when done.
+    #[cfg_attr(feature = "openapi", schema(required = true))]
     pub stitch: Option<usize>,
     /// Stitches finished.
     pub completed_stitches: usize,
@@ -372,8 +382,10 @@ pub struct Status {
     /// Event kinds accepted now.
     pub allowed: Vec<EventKind>,
     /// The single primitive accepted now, if any.
+    #[cfg_attr(feature = "openapi", schema(required = true))]
     pub expected_primitive: Option<Activity>,
     /// What is moving, if anything.
+    #[cfg_attr(feature = "openapi", schema(required = true))]
     pub running: Option<Activity>,
     /// Whether `go` is driving the plan.
     pub auto: bool,
@@ -385,6 +397,7 @@ pub struct Status {
 
 /// An accepted event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Transition {
     /// The event.
     pub event: Event,

@@ -10,6 +10,7 @@ pub const MIN_SPACING_CM: f64 = 0.3;
 
 /// Why a plan (or one stitch of it) is not executable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 #[non_exhaustive]
 pub enum Code {
@@ -97,12 +98,15 @@ impl std::fmt::Display for Code {
 /// and a readable message; for a motion that cannot be planned or fails its checks, which
 /// primitive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Diagnostic {
     /// Stitch index, or `None` (JSON `null`) for plan-wide findings.
+    #[cfg_attr(feature = "openapi", schema(required = true))]
     pub stitch: Option<usize>,
     /// The primitive whose planned motion fails (`null` for findings about the plan's
     /// geometry or key poses).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(required = true))]
     pub primitive: Option<crate::task::PrimitiveKind>,
     /// The JSON field concerned, e.g. `insertion_cm` or `tissue.width_cm`.
     pub field: String,
@@ -144,6 +148,7 @@ impl Diagnostic {
 
 /// The outcome of validating a plan.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Report {
     /// True when there are no diagnostics.
     pub valid: bool,

@@ -371,35 +371,9 @@ impl CellModel {
         }
     }
 
-    /// The model as `GET /api/v1/robot/model` serves it.
-    pub fn to_json(&self) -> serde_json::Value {
-        let arms: Vec<serde_json::Value> = self
-            .arms
-            .iter()
-            .map(|a| {
-                let t = a.world_from_base.translation.vector;
-                let q = a.world_from_base.rotation.coords;
-                serde_json::json!({
-                    "arm": a.arm.as_str(),
-                    "prefix": a.prefix,
-                    "base_link": a.base_link,
-                    "tip_link": a.tip_link,
-                    "joint_names": a.joint_names,
-                    "world_from_base": {
-                        "position_m": [t.x, t.y, t.z],
-                        "quaternion_xyzw": [q.x, q.y, q.z, q.w],
-                    },
-                })
-            })
-            .collect();
-        serde_json::json!({
-            "robot": self.robot_name,
-            "format": "urdf",
-            "root_link": WORLD_FRAME,
-            "urdf": self.urdf,
-            "arms": arms,
-            "meshes": {},
-        })
+    /// The robot model's name.
+    pub fn robot_name(&self) -> &str {
+        &self.robot_name
     }
 }
 

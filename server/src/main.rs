@@ -63,6 +63,9 @@ enum Command {
     Eval(cli::lfd::EvalArgs),
     /// Run the orchestration server (REST + WebSocket) with the simulated dual-arm cell.
     Serve(cli::serve::Args),
+    /// Print the REST API's OpenAPI 3.1 document (what `GET /api/v1/openapi.json` serves), for
+    /// client generators; `make openapi` writes it to web/openapi.json.
+    Openapi,
 }
 
 fn main() -> ExitCode {
@@ -100,5 +103,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(args) => cli::lfd::train(args),
         Command::Eval(args) => cli::lfd::eval(args),
         Command::Serve(args) => cli::serve::run(args),
+        Command::Openapi => {
+            println!("{:#}", api::openapi_document());
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }

@@ -8,6 +8,8 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 
+use super::dto::{ErrorBody, ErrorCode, ErrorDetail};
+
 /// An API error, mapped to a status code and the error body.
 #[derive(Debug, thiserror::Error)]
 pub enum ApiError {
@@ -80,31 +82,45 @@ impl ApiError {
         Self::Internal(e.to_string())
     }
 
-    fn parts(&self) -> (StatusCode, &'static str, Value) {
+    fn parts(&self) -> (StatusCode, ErrorCode, Value) {
         match self {
-            ApiError::BadRequest { .. } => (StatusCode::BAD_REQUEST, "bad_request", Value::Null),
-            ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized", Value::Null),
-            ApiError::NotFound { .. } => (StatusCode::NOT_FOUND, "not_found", Value::Null),
+            ApiError::BadRequest { .. } => {
+                (StatusCode::BAD_REQUEST, ErrorCode::BadRequest, Value::Null)
+            }
+            ApiError::Unauthorized => (
+                StatusCode::UNAUTHORIZED,
+                ErrorCode::Unauthorized,
+                Value::Null,
+            ),
+            ApiError::NotFound { .. } => (StatusCode::NOT_FOUND, ErrorCode::NotFound, Value::Null),
             ApiError::Conflict { details, .. } => {
-                (StatusCode::CONFLICT, "conflict", details.clone())
+                (StatusCode::CONFLICT, ErrorCode::Conflict, details.clone())
             }
-            ApiError::Unprocessable { details, .. } => {
-                (StatusCode::UNPROCESSABLE_ENTITY, "invalid", details.clone())
-            }
-            ApiError::Unavailable { details, .. } => {
-                (StatusCode::SERVICE_UNAVAILABLE, "fault", details.clone())
-            }
+            ApiError::Unprocessable { details, .. } => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                ErrorCode::Invalid,
+                details.clone(),
+            ),
+            ApiError::Unavailable { details, .. } => (
+                StatusCode::SERVICE_UNAVAILABLE,
+                ErrorCode::Fault,
+                details.clone(),
+            ),
             ApiError::Timeout { seconds } => (
                 StatusCode::REQUEST_TIMEOUT,
-                "timeout",
+                ErrorCode::Timeout,
                 json!({"limit_s": seconds}),
             ),
             ApiError::PayloadTooLarge { limit_bytes } => (
                 StatusCode::PAYLOAD_TOO_LARGE,
-                "payload_too_large",
+                ErrorCode::PayloadTooLarge,
                 json!({"limit_bytes": limit_bytes}),
             ),
-            ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal", Value::Null),
+            ApiError::Internal(_) => (
+                StatusCode::INTERNAL_SERVER_ERROR,
+                ErrorCode::Internal,
+                Value::Null,
+            ),
         }
     }
 }
@@ -119,7 +135,13 @@ impl IntoResponse for ApiError {
             }
             other => other.to_string(),
         };
-        let body = json!({"error": {"code": code, "message": message, "details": details}});
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code,
+                message,
+                details,
+            },
+        };
         (status, axum::Json(body)).into_response()
     }
 }

@@ -6,11 +6,10 @@ use axum::body::{Body, Bytes};
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use serde::Deserialize;
 use serde_json::{Value, json};
-use suture_recordings::export::{ExportOptions, Format, Resample, export};
+use suture_recordings::export::{ExportOptions, Resample, export};
 
-use super::ApiError;
+use super::{ApiError, dto};
 use crate::state::AppState;
 use crate::store::{RecordingRow, Store};
 
@@ -41,31 +40,44 @@ fn parse_id(id: &str, what: &str) -> Result<i64, ApiError> {
 }
 
 /// `GET /api/v1/runs`: every run, newest first.
-pub async fn runs(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
+#[utoipa::path(get, path = "/runs", summary = "Every run, newest first",
+    responses((status = 200, body = dto::Runs)))]
+pub async fn runs(State(st): State<AppState>) -> Result<Json<dto::Runs>, ApiError> {
     let runs = db(&st, Store::runs).await?;
-    Ok(Json(json!({"runs": runs})))
+    Ok(Json(dto::Runs {
+        runs: runs.into_iter().map(dto::Run::from).collect(),
+    }))
 }
 
 /// `GET /api/v1/runs/{id}`: one run with its plan.
+#[utoipa::path(get, path = "/runs/{id}", summary = "One run with its plan",
+    params(("id" = i64, Path, description = "Run id")),
+    responses((status = 200, body = dto::RunDetail), (status = 404)))]
 pub async fn run(
     State(st): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<dto::RunDetail>, ApiError> {
     let id = parse_id(&id, "run")?;
     let Some((row, plan)) = db(&st, move |s| s.run(id)).await? else {
         return Err(ApiError::NotFound {
             message: format!("no run {id}"),
         });
     };
-    let mut v = serde_json::to_value(row).map_err(ApiError::internal)?;
-    v["plan"] = serde_json::from_str(&plan).unwrap_or(Value::Null);
-    Ok(Json(v))
+    Ok(Json(dto::RunDetail {
+        run: row.into(),
+        // A stored plan of an older format that no longer parses shows as null.
+        plan: suture_planner::Plan::from_json(&plan).ok(),
+    }))
 }
 
 /// `GET /api/v1/recordings`: every recording, newest first.
-pub async fn recordings(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
+#[utoipa::path(get, path = "/recordings", summary = "Every recording (MCAP), newest first",
+    responses((status = 200, body = dto::Recordings)))]
+pub async fn recordings(State(st): State<AppState>) -> Result<Json<dto::Recordings>, ApiError> {
     let recs = db(&st, Store::recordings).await?;
-    Ok(Json(json!({"recordings": recs})))
+    Ok(Json(dto::Recordings {
+        recordings: recs.into_iter().map(dto::Recording::from).collect(),
+    }))
 }
 
 async fn recording_row(st: &AppState, id: &str) -> Result<RecordingRow, ApiError> {
@@ -98,30 +110,30 @@ fn finished(row: &RecordingRow) -> Result<(), ApiError> {
 }
 
 /// `GET /api/v1/recordings/{id}`: the row plus what the file holds (topics, segments).
+#[utoipa::path(get, path = "/recordings/{id}", summary = "One recording with its topics and segments",
+    params(("id" = i64, Path, description = "Recording id")),
+    responses((status = 200, body = dto::RecordingDetail), (status = 404)))]
 pub async fn recording(
     State(st): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<dto::RecordingDetail>, ApiError> {
     let row = recording_row(&st, &id).await?;
-    let mut v = serde_json::to_value(&row).map_err(ApiError::internal)?;
-    if finished(&row).is_ok() {
+    let inspection = if finished(&row).is_ok() {
         let path = file_of(&st, &row);
-        let inspection = tokio::task::spawn_blocking(move || suture_recordings::inspect(&path))
+        let i = tokio::task::spawn_blocking(move || suture_recordings::inspect(&path))
             .await
             .map_err(ApiError::internal)?;
-        match inspection {
-            Ok(i) => {
-                v["duration_s"] = json!(i.duration_s);
-                v["segments_detail"] = serde_json::to_value(&i.segments).unwrap_or(Value::Null);
-                v["topics"] = serde_json::to_value(&i.topics).unwrap_or(Value::Null);
-            }
-            Err(e) => v["inspect_error"] = json!(e.to_string()),
-        }
-    }
-    Ok(Json(v))
+        Some(i.map_err(|e| e.to_string()))
+    } else {
+        None
+    };
+    Ok(Json(dto::RecordingDetail::new(row, inspection)))
 }
 
 /// `GET /api/v1/recordings/{id}/file`: the MCAP file.
+#[utoipa::path(get, path = "/recordings/{id}/file", summary = "The MCAP file",
+    params(("id" = i64, Path, description = "Recording id")),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>), (status = 404), (status = 409)))]
 pub async fn recording_file(
     State(st): State<AppState>,
     Path(id): Path<String>,
@@ -157,44 +169,33 @@ pub const MAX_EXPORT_RATE_HZ: f64 = 1_000.0;
 /// Largest `length` (samples per episode) of an export.
 pub const MAX_EXPORT_LENGTH: usize = 10_000;
 
-/// Body of `POST /api/v1/recordings/{id}/export`.
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ExportBody {
-    /// `parquet` (default), `npz`, `csv` or `lerobot`.
-    pub format: Option<String>,
-    /// Resample every episode at this rate (Hz).
-    pub rate_hz: Option<f64>,
-    /// ... or to this many samples.
-    pub length: Option<usize>,
-    /// Only this primitive.
-    pub primitive: Option<String>,
-    /// Only this arm.
-    pub arm: Option<String>,
-    /// Only this stitch.
-    pub stitch: Option<i64>,
-}
-
 /// `POST /api/v1/recordings/{id}/export`: training data (per primitive segment) into the data
 /// dir's `exports/`.
+#[utoipa::path(post, path = "/recordings/{id}/export",
+    summary = "Export training data (parquet | npz | csv | lerobot)",
+    params(("id" = i64, Path, description = "Recording id")),
+    request_body = dto::ExportBody,
+    responses((status = 200, body = dto::Exported), (status = 400), (status = 404), (status = 409), (status = 422)))]
 pub async fn export_recording(
     State(st): State<AppState>,
     Path(id): Path<String>,
     body: Bytes,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<dto::Exported>, ApiError> {
     let row = recording_row(&st, &id).await?;
     finished(&row)?;
-    let b: ExportBody = if body.iter().all(u8::is_ascii_whitespace) {
-        ExportBody::default()
+    let b: dto::ExportBody = if body.iter().all(u8::is_ascii_whitespace) {
+        dto::ExportBody::default()
     } else {
         serde_json::from_slice(&body).map_err(|e| ApiError::bad_request(e.to_string()))?
     };
     let fmt_name = b.format.clone().unwrap_or_else(|| "parquet".to_owned());
-    let format = Format::parse(&fmt_name).ok_or_else(|| {
-        ApiError::bad_request(format!(
-            "format {fmt_name:?} is not one of parquet, npz, csv, lerobot"
-        ))
-    })?;
+    let format = serde_json::from_value::<dto::ExportFormat>(Value::String(fmt_name.clone()))
+        .map(dto::ExportFormat::format)
+        .map_err(|_| {
+            ApiError::bad_request(format!(
+                "format {fmt_name:?} is not one of parquet, npz, csv, lerobot"
+            ))
+        })?;
     let resample = match (b.rate_hz, b.length) {
         (Some(_), Some(_)) => {
             return Err(ApiError::bad_request("give rate_hz or length, not both"));
@@ -238,48 +239,45 @@ pub async fn export_recording(
             message: format!("export failed: {e}"),
             details: Value::Null,
         })?;
-    let episodes: Vec<Value> = report
+    let episodes = report
         .episodes
         .iter()
-        .map(|e| {
-            json!({
-                "episode_index": e.episode_index,
-                "primitive": e.primitive,
-                "arm": e.arm,
-                "stitch_index": e.stitch_index,
-                "frames": e.frames,
-                "source_frames": e.source_frames,
-            })
+        .map(|e| dto::ExportedEpisode {
+            episode_index: e.episode_index,
+            primitive: e.primitive.clone(),
+            arm: e.arm.clone(),
+            stitch_index: e.stitch_index,
+            frames: e.frames,
+            source_frames: e.source_frames,
         })
         .collect();
-    Ok(Json(json!({
-        "recording_id": row.id,
-        "format": fmt_name,
-        "out_dir": out_dir,
-        "outputs": report.outputs,
-        "episodes": episodes,
-        "dropped_aborted": report.dropped_aborted,
-        "frames": report.frames,
-    })))
-}
-
-/// Body of `POST /api/v1/demos/start`.
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DemoBody {
-    /// A name for the demonstration (default `demo`; the file is `demo-<name>-<ms>.mcap`).
-    pub name: Option<String>,
+    Ok(Json(dto::Exported {
+        recording_id: row.id,
+        format: fmt_name,
+        out_dir: out_dir.display().to_string(),
+        outputs: report
+            .outputs
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect(),
+        episodes,
+        dropped_aborted: report.dropped_aborted,
+        frames: report.frames,
+    }))
 }
 
 /// `POST /api/v1/demos/start`: starts recording a demonstration (teleoperate through
 /// `WS /api/v1/teleop`; its primitive markers become segments). 201, or 409 while another
 /// recording is active.
+#[utoipa::path(post, path = "/demos/start", summary = "Start recording a teleoperated demonstration",
+    request_body = dto::DemoBody,
+    responses((status = 201, body = dto::DemoRecording), (status = 400), (status = 409)))]
 pub async fn demo_start(
     State(st): State<AppState>,
     body: Bytes,
 ) -> Result<impl IntoResponse, ApiError> {
-    let b: DemoBody = if body.iter().all(u8::is_ascii_whitespace) {
-        DemoBody::default()
+    let b: dto::DemoBody = if body.iter().all(u8::is_ascii_whitespace) {
+        dto::DemoBody::default()
     } else {
         serde_json::from_slice(&body).map_err(|e| ApiError::bad_request(e.to_string()))?
     };
@@ -333,12 +331,17 @@ pub async fn demo_start(
     let row = db(&st, move |s| s.recording(id)).await?;
     Ok((
         StatusCode::CREATED,
-        Json(json!({"recording_id": id, "recording": row})),
+        Json(dto::DemoRecording {
+            recording_id: id,
+            recording: row.map(dto::Recording::from),
+        }),
     ))
 }
 
 /// `POST /api/v1/demos/stop`: finishes the demonstration's recording. 409 when none records.
-pub async fn demo_stop(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
+#[utoipa::path(post, path = "/demos/stop", summary = "Stop the demonstration's recording",
+    responses((status = 200, body = dto::DemoRecording), (status = 409)))]
+pub async fn demo_stop(State(st): State<AppState>) -> Result<Json<dto::DemoRecording>, ApiError> {
     let mut demo = st.demo.lock().await;
     let Some(id) = *demo else {
         return Err(ApiError::Conflict {
@@ -368,15 +371,22 @@ pub async fn demo_stop(State(st): State<AppState>) -> Result<Json<Value>, ApiErr
             status: "complete",
         });
     let row = db(&st, move |s| s.recording(id)).await?;
-    Ok(Json(json!({"recording_id": id, "recording": row})))
+    Ok(Json(dto::DemoRecording {
+        recording_id: id,
+        recording: row.map(dto::Recording::from),
+    }))
 }
 
 /// `GET /api/v1/audit?limit=N`: the newest audit entries (every command: time, client,
 /// command, status).
+#[utoipa::path(get, path = "/audit",
+    summary = "Audit log of commands, newest first (?limit=N, default 100, at most 10000)",
+    params(("limit" = Option<u32>, Query, minimum = 0, description = "Entries (default 100, at most 10000)")),
+    responses((status = 200, body = dto::Audit), (status = 400)))]
 pub async fn audit(
     State(st): State<AppState>,
     RawQuery(q): RawQuery,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<dto::Audit>, ApiError> {
     let limit = match q
         .as_deref()
         .and_then(|q| q.split('&').find_map(|kv| kv.strip_prefix("limit=")))
@@ -388,5 +398,7 @@ pub async fn audit(
     }
     .min(10_000);
     let rows = db(&st, move |s| s.audit_log(limit)).await?;
-    Ok(Json(json!({"audit": rows})))
+    Ok(Json(dto::Audit {
+        audit: rows.into_iter().map(dto::AuditEntry::from).collect(),
+    }))
 }

@@ -8,7 +8,6 @@
 
 use axum::Json;
 use axum::extract::{RawQuery, State};
-use serde_json::Value;
 use suture_kinematics::BUILTIN_ROBOTS;
 use suture_planner::Arm;
 
@@ -17,10 +16,14 @@ use crate::cell_model::{CellModel, ModelError};
 use crate::state::AppState;
 
 /// `GET /api/v1/robot/model`.
+#[utoipa::path(get, path = "/robot/model",
+    summary = "The cell's robot model: one URDF for both arms (prefixed links under world, the plan's base poses), the frames of /tf; ?robot= picks another built-in robot",
+    params(("robot" = Option<String>, Query, description = "A built-in robot (default: the plan's)")),
+    responses((status = 200, body = super::dto::RobotModel), (status = 400)))]
 pub async fn robot_model(
     State(st): State<AppState>,
     RawQuery(q): RawQuery,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<super::dto::RobotModel>, ApiError> {
     let plan = st.supervisor.plan.borrow().clone();
     let asked = q
         .as_deref()
@@ -43,5 +46,5 @@ pub async fn robot_model(
             ModelError::UnknownRobot { .. } => ApiError::bad_request(e.to_string()),
             other => ApiError::internal(other),
         })?;
-    Ok(Json(model.to_json()))
+    Ok(Json(super::dto::RobotModel::from(&model)))
 }

@@ -195,7 +195,7 @@ async fn tokens_health_and_401s() {
     // OpenAPI describes the API.
     let (s, doc) = srv.get("/openapi.json").await;
     assert_eq!(s, StatusCode::OK);
-    assert_eq!(doc["openapi"], "3.0.3");
+    assert_eq!(doc["openapi"], "3.1.0");
     assert!(doc["paths"]["/plan/go"]["post"].is_object());
     // Without web/dist, `/` is the placeholder page.
     let r = srv.http.get(format!("{}/", srv.base)).send().await.unwrap();
@@ -847,7 +847,13 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
     // Every mode the socket accepts is what GET /robot then reports, and the OpenAPI document
     // allows that value (schemathesis never switches modes, so it cannot see a mismatch).
     let (_, doc) = srv.get("/openapi.json").await;
-    let allowed = doc["components"]["schemas"]["Arm"]["properties"]["ik_mode"]["enum"].clone();
+    // The mode's schema, behind its reference.
+    let schemas = &doc["components"]["schemas"];
+    let mode_ref = schemas["Arm"]["properties"]["ik_mode"]["$ref"]
+        .as_str()
+        .unwrap_or_default();
+    let mode_schema = mode_ref.rsplit('/').next().unwrap_or_default();
+    let allowed = schemas[mode_schema]["enum"].clone();
     for mode in ["conventional", "manipulability-max", "adaptive"] {
         ws.send(WsMessage::Text(
             json!({"type": "mode", "ik_mode": mode}).to_string().into(),

@@ -4,28 +4,14 @@
 // every robot the server knows (panda, panda-wrist, ur3-wrist) draws without a copy here.
 
 import { axisAngle, fromXyzRpy, identity, mul, type Mat4 } from "./kinematics";
-import type { ArmName, PoseXyzw, Vec3 } from "./types";
+import type { ArmName, RobotModel, Vec3 } from "./types";
 
-/** One arm of the served model. */
-export interface ArmModelJson {
-  arm: ArmName;
-  prefix: string;
-  base_link: string;
-  tip_link: string;
-  /** Moving joints in the order of the streamed `q`. */
-  joint_names: string[];
-  world_from_base: PoseXyzw;
-}
+/** One arm of the served model; its `joint_names` are the moving joints in the order of the
+ * streamed `q`. */
+export type ArmModelJson = RobotModel["arms"][number];
 
-/** The body of `GET /api/v1/robot/model`. */
-export interface RobotModelJson {
-  robot: string;
-  format: "urdf";
-  root_link: string;
-  urdf: string;
-  arms: ArmModelJson[];
-  meshes: Record<string, string>;
-}
+/** The body of `GET /api/v1/robot/model` (schema `RobotModel` of the OpenAPI document). */
+export type RobotModelJson = RobotModel;
 
 export type JointType = "fixed" | "revolute" | "continuous" | "prismatic" | "floating" | "planar";
 

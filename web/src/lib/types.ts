@@ -1,86 +1,60 @@
-// JSON shapes of the suture server (server/src/api, planner/src/plan.rs, planner/src/task.rs).
-// Fields the UI does not use are still typed where known, so that drift shows in one place.
+// JSON shapes of the suture server. Those of the REST API come from its OpenAPI document
+// (web/openapi.json, `GET /api/v1/openapi.json`) through the generated ./api.gen.ts
+// (`npm run gen:api`; `npm run check:api`, part of `npm run build`, fails on a stale copy).
+// Edit the server's document, not these aliases. Only what the document does not describe
+// (the WebSocket stream, UI-side helpers) is still written by hand below.
+
+import type { components } from "./api.gen";
+
+/** Every component schema of the OpenAPI document, by its name there. */
+export type Schemas = components["schemas"];
+
+// ---------------------------------------------------------------------------------------------
+// Geometry helpers (UI-side; the document's fixed-length arrays generate the same tuples).
 
 export type Vec2 = [number, number];
 export type Vec3 = [number, number, number];
 
-export interface Pose {
-  position_m: Vec3;
-  rpy_rad: Vec3;
-}
+/** A pose as position and quaternion (tips, flanges, robot bases). */
+export type PoseXyzw = Schemas["PoseXyzw"];
 
-export interface Grasp {
-  angle_rad: number;
-  tilt_rad: number;
-}
+// ---------------------------------------------------------------------------------------------
+// The plan file format, version 1 (planner/src/plan.rs): schema `Plan`.
 
-export interface Stitch {
-  insertion_cm: Vec2;
-  exit_cm: Vec2;
-}
+export type Plan = Schemas["Plan"];
 
-export interface Calibration {
-  /** World position of the image's top-left corner (m); z is the tissue surface height. */
-  origin_m: Vec3;
-  /** Angle from world x to image x about world z (rad). */
-  yaw_rad: number;
-  /** Image scale (pixels per centimetre). */
-  px_per_cm: number;
-}
+/** A pose as position and roll-pitch-yaw: the plan's base poses and needle stand. */
+export type Pose = Schemas["Pose"];
 
-/** The plan file format, version 1 (planner/src/plan.rs). */
-export interface Plan {
-  version: number;
-  cell: { robot: string; primary_base: Pose; secondary_base: Pose };
-  tissue: { width_cm: number; height_cm: number; thickness_mm: number };
-  calibration: Calibration;
-  incision: { start_cm: Vec2; end_cm: Vec2 };
-  needle: {
-    radius_m: number;
-    stand: Pose;
-    primary_grasp: Grasp;
-    secondary_grasp: Grasp;
-    overshoot_rad: number;
-  };
-  assignment: { driver: ArmName; receiver: ArmName };
-  grid_cm: number;
-  /** Distance of insertion and exit from the incision, each side (cm). */
-  bite_cm: number;
-  insert_on_left: boolean;
-  stitches: Stitch[];
-}
+export type Grasp = Schemas["Grasp"];
 
-export type PointKind = "insertion" | "exit";
-export type ArmName = "primary" | "secondary";
+export type Stitch = Schemas["Stitch"];
+
+/** `origin_m`: world position of the image's top-left corner (m), z the tissue surface height;
+ * `yaw_rad`: angle from world x to image x about world z; `px_per_cm`: image scale. */
+export type Calibration = Schemas["Calibration"];
+
+export type ArmName = Schemas["ArmName"];
 export const ARMS: ArmName[] = ["primary", "secondary"];
 
-/** One validation finding (planner/src/validate.rs). */
-export interface Diagnostic {
-  stitch: number | null;
-  /** The primitive whose planned motion fails (null for geometry and key-pose findings). */
-  primitive?: string | null;
-  field: string;
-  code: string;
-  message: string;
-}
+/** Which end of a stitch (UI-side, the plan editor's drag handles). */
+export type PointKind = "insertion" | "exit";
 
-export interface Report {
-  valid: boolean;
-  diagnostics: Diagnostic[];
-}
+// ---------------------------------------------------------------------------------------------
+// Validation (planner/src/validate.rs).
 
-export type Phase =
-  | "idle"
-  | "homing"
-  | "approach"
-  | "grasp"
-  | "insert"
-  | "localize_tip"
-  | "pull_out"
-  | "handover"
-  | "knot"
-  | "done";
+/** One validation finding; `primitive` is the primitive whose planned motion fails (null for
+ * geometry and key-pose findings). */
+export type Diagnostic = Schemas["Diagnostic"];
 
+export type Report = Schemas["Report"];
+
+// ---------------------------------------------------------------------------------------------
+// The task (planner/src/task.rs).
+
+export type Phase = Schemas["Phase"];
+
+/** The phases in task order (`types.test.ts` checks them against the document's enum). */
 export const PHASES: Phase[] = [
   "idle",
   "homing",
@@ -94,55 +68,75 @@ export const PHASES: Phase[] = [
   "done",
 ];
 
+/** One primitive kind, as the document lists them. */
+export type PrimitiveKind = Schemas["PrimitiveKind"];
+
 /** The task's primitives in task order: the one list in TypeScript (`tests/tests/e2e/
- * primitive_lists.rs` checks it against the Rust `suture_planner::PrimitiveKind::ALL`). */
-export const PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"] as const;
+ * primitive_lists.rs` checks it against the Rust `suture_planner::PrimitiveKind::ALL`,
+ * `types.test.ts` against the document's enum). */
+export const PRIMITIVES = ["approach", "grasp", "insert", "localize_tip", "pull_out", "handover", "knot"] as const satisfies readonly PrimitiveKind[];
 
-/** One of [`PRIMITIVES`]. */
-export type PrimitiveKind = (typeof PRIMITIVES)[number];
+export type MetaState = Schemas["MetaState"];
 
-export type MetaState = "disabled" | "enabled" | "paused" | "fault";
-
-export type Activity =
-  | { activity: "homing" }
-  | { activity: "primitive"; kind: string; stitch: number };
+/** What runs or is expected next: `{activity: "homing"}` or `{activity: "primitive", kind,
+ * stitch}`. */
+export type Activity = Schemas["Activity"];
 
 /** `GET /api/v1/task` (the machine's status plus the run). */
-export interface TaskView {
-  phase: Phase;
-  meta_state: MetaState;
-  stitch: number | null;
-  completed_stitches: number;
-  total_stitches: number;
-  needle_holder: "none" | ArmName;
-  allowed: string[];
-  expected_primitive?: Activity | null;
-  running?: Activity | null;
-  auto?: boolean;
-  homed?: boolean;
-  estop_latched?: boolean;
-  run_id?: number | null;
-  run_outcome?: string | null;
-  last_error?: string | null;
-  /** Per stitch, what the simulated world measured (entry/exit errors, imaging, knot). */
-  stitch_results?: StitchResult[];
+export type TaskView = Schemas["TaskView"];
+
+/** One of `TaskView.stitch_results`: what the simulated world measured for a stitch. */
+export type StitchResult = Schemas["StitchResult"];
+
+// ---------------------------------------------------------------------------------------------
+// The robot.
+
+/** One arm of `GET /api/v1/robot` (schema `Arm`). */
+export type RobotArm = Schemas["Arm"];
+
+/** `GET /api/v1/robot`. Narrowed from the document's `Robot`, which types `world` as a bare
+ * object: it is the stream's [`WorldFrame`]. */
+export interface RobotView extends Omit<Schemas["Robot"], "world"> {
+  world: WorldFrame | null;
 }
 
-export interface StitchResult {
-  entry_m: Vec3 | null;
-  exit_m: Vec3 | null;
-  entry_error_m: number | null;
-  exit_error_m: number | null;
-  imaged_tip_m: Vec3 | null;
-  imaging_error_m: number | null;
-  knot_loops: number | null;
-  knot_pull_m: number | null;
-}
+/** `GET /api/v1/robot/model`. */
+export type RobotModel = Schemas["RobotModel"];
 
-export interface PoseXyzw {
-  position_m: Vec3;
-  quaternion_xyzw: [number, number, number, number];
-}
+// ---------------------------------------------------------------------------------------------
+// The other REST bodies, by their schema names (the pages that read them parse defensively).
+
+export type Health = Schemas["Health"];
+export type Audit = Schemas["Audit"];
+/** `GET /api/v1/diagnostics` (not a validation [`Diagnostic`]). */
+export type ServerDiagnostics = Schemas["Diagnostics"];
+export type ControlLoop = Schemas["ControlLoop"];
+export type PlanLoaded = Schemas["PlanLoaded"];
+export type Optimized = Schemas["Optimized"];
+export type GoAccepted = Schemas["GoAccepted"];
+export type Transition = Schemas["Transition"];
+export type TaskCommand = Schemas["TaskCommand"];
+export type PrimitiveRequest = Schemas["PrimitiveRequest"];
+export type PrimitiveAccepted = Schemas["PrimitiveAccepted"];
+export type Recording = Schemas["Recording"];
+export type RecordingDetail = Schemas["RecordingDetail"];
+export type Recordings = Schemas["Recordings"];
+export type ExportRequest = Schemas["ExportRequest"];
+export type Exported = Schemas["Exported"];
+export type DemoRequest = Schemas["DemoRequest"];
+export type DemoRecording = Schemas["DemoRecording"];
+export type Run = Schemas["Run"];
+export type RunDetail = Schemas["RunDetail"];
+export type Runs = Schemas["Runs"];
+export type Model = Schemas["Model"];
+export type Models = Schemas["Models"];
+export type ModelsReloaded = Schemas["ModelsReloaded"];
+
+/** Error body of every API error (schema `Error`). */
+export type ErrorBody = Schemas["Error"];
+
+// ---------------------------------------------------------------------------------------------
+// `WS /api/v1/stream`: hand-written, the stream's messages are not in the OpenAPI document yet.
 
 /** One arm of a telemetry frame (`WS /api/v1/stream`, type `telemetry`). */
 export interface ArmFrame {
@@ -166,7 +160,8 @@ export interface ArmFrame {
   frames?: PoseXyzw[] | Vec3[];
 }
 
-/** The simulated world (server/src/api/stream.rs `world_json`); world frame, metres. */
+/** The simulated world (server/src/api/stream.rs `world_json`); world frame, metres. Also the
+ * `world` of `GET /api/v1/robot`, which the document types as a bare object. */
 export interface WorldFrame {
   /** `world_from_needle`: centre of the semicircle, wire in its xy plane, tail at +x. */
   needle: PoseXyzw;
@@ -201,18 +196,6 @@ export interface Telemetry {
   world?: WorldFrame | null;
 }
 
-/** `GET /api/v1/robot`. */
-export interface RobotView {
-  backend: string;
-  robot: string;
-  joint_names: string[];
-  sim_time_s: number;
-  seq: number;
-  braked: boolean;
-  arms: Record<ArmName, ArmFrame & { mu: number; H: number; force_cue_base: number[]; ik_mode: string }>;
-  world?: WorldFrame | null;
-}
-
 /** Messages of `WS /api/v1/stream`. */
 export type StreamMessage =
   | { type: "hello"; task: TaskView; stream_hz?: number }
@@ -223,9 +206,4 @@ export type StreamMessage =
 export interface ServerEvent {
   kind: string;
   [k: string]: unknown;
-}
-
-/** Error body of every API error. */
-export interface ErrorBody {
-  error: { code: string; message: string; details: unknown };
 }

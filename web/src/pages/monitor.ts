@@ -289,7 +289,7 @@ export class MonitorPage implements Page {
       el.classList.toggle("fault", p === t.phase && t.meta_state === "fault");
       el.classList.toggle("paused", p === t.phase && t.meta_state === "paused");
     });
-    const allowed = new Set(t.allowed ?? []);
+    const allowed = new Set<string>(t.allowed ?? []);
     this.actionBtns.forEach((b, ev) => (b.disabled = !allowed.has(ev)));
     clear(this.stitchStrip);
     for (let i = 0; i < t.total_stitches; i++) {

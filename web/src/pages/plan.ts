@@ -27,7 +27,7 @@ import {
 } from "../lib/geometry";
 import { bus, live } from "../lib/store";
 import { refreshTask } from "../lib/stream";
-import type { Diagnostic, Plan, PointKind, Report, Stitch, TaskView, Vec2 } from "../lib/types";
+import type { Diagnostic, Plan, PlanLoaded, PointKind, Report, Stitch, TaskView, Vec2 } from "../lib/types";
 import { navigate } from "../router";
 
 interface Photo {
@@ -197,7 +197,7 @@ export class PlanPage implements Page {
   private async go(): Promise<void> {
     this.setBusy(this.goButton, true);
     try {
-      const loaded = await put<{ plan: Plan; report: Report }>("/plan", editor.plan);
+      const loaded = await put<PlanLoaded>("/plan", editor.plan);
       editor.serverPlan = loaded.plan ?? editor.plan;
       if (loaded.report) {
         editor.report = loaded.report;

@@ -1,0 +1,1106 @@
+//! The REST API's wire types: what each handler returns (and the bodies it takes), converted
+//! from the internal types at the edge. They are the one description of the JSON: serde writes
+//! it from them, and `utoipa` derives the OpenAPI document's schemas from them
+//! ([`super::openapi`]), from which the web's TypeScript types are generated
+//! (`web/src/lib/api.gen.ts`). The plan file format and the task machine's snapshot are the
+//! planner's own types (its `openapi` feature derives their schemas); everything else the
+//! server says is here.
+//!
+//! Frames are named in keys: `force_cue_base` is in the arm's base axes.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use suture_planner::{Plan, Report, StitchCost, Transition};
+use utoipa::ToSchema;
+
+use crate::store::{AuditRow, RecordingRow, RunRow};
+
+/// `{"error": {code, message, details}}`: every error response.
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = Error)]
+#[serde(deny_unknown_fields)]
+pub struct ErrorBody {
+    /// The error.
+    pub error: ErrorDetail,
+}
+
+/// What went wrong.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code.
+    pub code: ErrorCode,
+    /// A readable sentence.
+    pub message: String,
+    /// More about it (the task's state for a refusal, the diagnostics of an invalid plan, the
+    /// limit of a too-large body), or `null`.
+    #[schema(value_type = Option<Object>, required = true)]
+    pub details: Value,
+}
+
+/// The error codes, one per status.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// 400.
+    BadRequest,
+    /// 401.
+    Unauthorized,
+    /// 404.
+    NotFound,
+    /// 409.
+    Conflict,
+    /// 422.
+    Invalid,
+    /// 503: the robot is in fault.
+    Fault,
+    /// 408.
+    Timeout,
+    /// 413.
+    PayloadTooLarge,
+    /// 500.
+    Internal,
+}
+
+/// `GET /health`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Health {
+    /// Always `ok`.
+    #[schema(value_type = String, example = "ok")]
+    pub status: &'static str,
+    /// The server's version.
+    pub version: &'static str,
+    /// The robot backend (`sim`, `crtk`).
+    pub backend: String,
+    /// Seconds since the server started.
+    pub uptime_s: f64,
+}
+
+/// A pose as position and unit quaternion (x, y, z, w), in the frame its key names.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PoseXyzw {
+    /// Position (m).
+    #[schema(min_items = 3, max_items = 3)]
+    pub position_m: [f64; 3],
+    /// Orientation, unit quaternion x, y, z, w.
+    #[schema(min_items = 4, max_items = 4)]
+    pub quaternion_xyzw: [f64; 4],
+}
+
+impl From<suture_control::PoseXyzw> for PoseXyzw {
+    fn from(p: suture_control::PoseXyzw) -> Self {
+        Self {
+            position_m: p.position_m,
+            quaternion_xyzw: p.quaternion_xyzw,
+        }
+    }
+}
+
+/// The teleoperation console's IK mode.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum IkModeName {
+    /// (16)-(19): the pseudo-inverse with no nullspace motion.
+    Conventional,
+    /// (27)-(28): the nullspace maximises manipulability.
+    ManipulabilityMax,
+    /// Switches between the two by manipulability.
+    Adaptive,
+}
+
+impl From<crate::teleop_ik::IkMode> for IkModeName {
+    fn from(m: crate::teleop_ik::IkMode) -> Self {
+        match m {
+            crate::teleop_ik::IkMode::Conventional => IkModeName::Conventional,
+            crate::teleop_ik::IkMode::ManipulabilityMax => IkModeName::ManipulabilityMax,
+            crate::teleop_ik::IkMode::Adaptive => IkModeName::Adaptive,
+        }
+    }
+}
+
+/// One arm in `GET /robot`: joints, poses (base frame), wrenches, cost and cue.
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = Arm)]
+#[serde(deny_unknown_fields)]
+pub struct ArmView {
+    /// Joint positions (rad, m for prismatic).
+    pub q: Vec<f64>,
+    /// Joint velocities.
+    pub dq: Vec<f64>,
+    /// Joint torques (N m).
+    pub tau: Vec<f64>,
+    /// Instrument tip (base frame).
+    pub tip: PoseXyzw,
+    /// Flange (base frame).
+    pub flange: PoseXyzw,
+    /// Jaw opening (rad).
+    pub jaw: f64,
+    /// The instrument's motor positions.
+    pub tool_motors: Vec<f64>,
+    /// Estimated tip wrench (N, N m; base frame).
+    #[schema(min_items = 6, max_items = 6)]
+    pub wrench_estimated: [f64; 6],
+    /// Sensed tip wrench (N, N m; base frame).
+    #[schema(min_items = 6, max_items = 6)]
+    pub wrench_sensor: [f64; 6],
+    /// Manipulability `sqrt(det(J J^T))` (24).
+    pub mu: f64,
+    /// Haptic cost `H = h_j + h_s` (23).
+    #[serde(rename = "H")]
+    pub h: f64,
+    /// The linear force cue `-k_f (J^+)^T dH/dq` (24), base axes (N); `null` when not
+    /// computed.
+    #[schema(min_items = 3, max_items = 3)]
+    #[schema(required = true)]
+    pub force_cue_base: Option<[f64; 3]>,
+    /// The teleoperation IK mode.
+    pub ik_mode: IkModeName,
+}
+
+/// Both arms of the cell.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Arms {
+    /// The primary arm.
+    pub primary: ArmView,
+    /// The secondary arm.
+    pub secondary: ArmView,
+}
+
+/// How a primitive's success is judged.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SuccessChecks {
+    /// The simulated world's predicates (needle held, entry and exit, knot).
+    World,
+    /// No world (real arms): the arms settled at the reference's end.
+    JointSettle,
+}
+
+/// `GET /robot`.
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = Robot)]
+#[serde(deny_unknown_fields)]
+pub struct RobotView {
+    /// The robot backend.
+    pub backend: String,
+    /// The robot model.
+    pub robot: String,
+    /// Joint names of each arm.
+    pub joint_names: Vec<String>,
+    /// Simulated time (s).
+    pub sim_time_s: f64,
+    /// Telemetry sequence number.
+    pub seq: u64,
+    /// Brakes engaged.
+    pub braked: bool,
+    /// The trajectory running, if any.
+    #[schema(required = true)]
+    pub executing: Option<u64>,
+    /// Its progress, 0 to 1.
+    pub progress: f64,
+    /// Both arms.
+    pub arms: Arms,
+    /// The simulated world (needle, holder, tissue entry/exit, thread, imaging); `null` for a
+    /// backend without one. Fields as in `WS /stream` (server/src/api/stream.rs).
+    #[schema(value_type = Option<Object>)]
+    pub world: Value,
+    /// How primitives are judged.
+    pub success_checks: SuccessChecks,
+}
+
+/// The control loop's deadline statistics (`suture_control::Snapshot`).
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ControlLoop {
+    /// Nominal period (us).
+    pub period_nominal_us: f64,
+    /// Mean measured period (us).
+    pub period_mean_us: f64,
+    /// Median |period - nominal| (us).
+    pub jitter_p50_us: f64,
+    /// 99th percentile |period - nominal| (us).
+    pub jitter_p99_us: f64,
+    /// Largest |period - nominal| (us).
+    pub jitter_max_us: f64,
+    /// Median work time of a tick (us).
+    pub exec_p50_us: f64,
+    /// 99th percentile work time of a tick (us).
+    pub exec_p99_us: f64,
+    /// Largest work time of a tick (us).
+    pub exec_max_us: f64,
+    /// Ticks that overran.
+    pub overruns: u64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Simulated control periods run.
+    pub sim_steps: u64,
+    /// Simulated time per real time.
+    pub sim_speed: f64,
+    /// Telemetry frames dropped.
+    pub telemetry_dropped: u64,
+    /// Loop events dropped.
+    pub events_dropped: u64,
+    /// Commands received.
+    pub commands_received: u64,
+    /// Joint targets refused by the limit or velocity checks.
+    pub refused_targets: u64,
+    /// The control thread's `SCHED_FIFO` priority (0: normal scheduler).
+    pub realtime_priority: u64,
+    /// The tick running when the latest e-stop was requested.
+    #[schema(required = true)]
+    pub estop_requested_tick: Option<u64>,
+    /// The tick that engaged the brakes for it.
+    #[schema(required = true)]
+    pub estop_braked_tick: Option<u64>,
+    /// Their difference (0 or 1: within one tick).
+    #[schema(required = true)]
+    pub estop_latency_ticks: Option<u64>,
+}
+
+impl From<suture_control::Snapshot> for ControlLoop {
+    fn from(s: suture_control::Snapshot) -> Self {
+        Self {
+            period_nominal_us: s.period_nominal_us,
+            period_mean_us: s.period_mean_us,
+            jitter_p50_us: s.jitter_p50_us,
+            jitter_p99_us: s.jitter_p99_us,
+            jitter_max_us: s.jitter_max_us,
+            exec_p50_us: s.exec_p50_us,
+            exec_p99_us: s.exec_p99_us,
+            exec_max_us: s.exec_max_us,
+            overruns: s.overruns,
+            ticks: s.ticks,
+            sim_steps: s.sim_steps,
+            sim_speed: s.sim_speed,
+            telemetry_dropped: s.telemetry_dropped,
+            events_dropped: s.events_dropped,
+            commands_received: s.commands_received,
+            refused_targets: s.refused_targets,
+            realtime_priority: s.realtime_priority,
+            estop_requested_tick: s.estop_requested_tick,
+            estop_braked_tick: s.estop_braked_tick,
+            estop_latency_ticks: s.estop_latency_ticks,
+        }
+    }
+}
+
+/// The recorder's frame counters.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderCounters {
+    /// Telemetry frames that reached the recorder.
+    pub frames_in: u64,
+    /// Frames missing from the sequence while a recording was active.
+    pub frames_lost: u64,
+    /// Frames written.
+    pub frames_written: u64,
+}
+
+impl From<crate::recorder::RecorderSnapshot> for RecorderCounters {
+    fn from(s: crate::recorder::RecorderSnapshot) -> Self {
+        Self {
+            frames_in: s.frames_in,
+            frames_lost: s.frames_lost,
+            frames_written: s.frames_written,
+        }
+    }
+}
+
+/// `GET /diagnostics`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Diagnostics {
+    /// The control loop.
+    pub control_loop: ControlLoop,
+    /// The recorder.
+    pub recorder: RecorderCounters,
+    /// The latest telemetry frame's sequence number.
+    pub telemetry_seq: u64,
+    /// Its simulated time (s).
+    pub sim_time_s: f64,
+    /// The loop's e-stop flag.
+    pub estop_requested: bool,
+}
+
+/// What the world measured for one stitch in the last run (or single primitives).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StitchResult {
+    /// Where the tip entered the tissue (world, m).
+    #[schema(min_items = 3, max_items = 3)]
+    #[schema(required = true)]
+    pub entry_m: Option<[f64; 3]>,
+    /// Where it left it.
+    #[schema(min_items = 3, max_items = 3)]
+    #[schema(required = true)]
+    pub exit_m: Option<[f64; 3]>,
+    /// Distance of the entry from the planned insertion point (m).
+    #[schema(required = true)]
+    pub entry_error_m: Option<f64>,
+    /// Distance of the exit from the planned exit point (m).
+    #[schema(required = true)]
+    pub exit_error_m: Option<f64>,
+    /// The imaged tip (localize_tip).
+    #[schema(min_items = 3, max_items = 3)]
+    #[schema(required = true)]
+    pub imaged_tip_m: Option<[f64; 3]>,
+    /// Distance of the imaged tip from the true tip (m).
+    #[schema(required = true)]
+    pub imaging_error_m: Option<f64>,
+    /// Loops of the knot around the other jaw.
+    #[schema(required = true)]
+    pub knot_loops: Option<f64>,
+    /// How far the knot was pulled (m).
+    #[schema(required = true)]
+    pub knot_pull_m: Option<f64>,
+}
+
+impl From<&suture_sim::StitchMeasurements> for StitchResult {
+    fn from(m: &suture_sim::StitchMeasurements) -> Self {
+        Self {
+            entry_m: m.entry_m,
+            exit_m: m.exit_m,
+            entry_error_m: m.entry_error_m,
+            exit_error_m: m.exit_error_m,
+            imaged_tip_m: m.imaged_tip_m,
+            imaging_error_m: m.imaging_error_m,
+            knot_loops: m.knot_loops,
+            knot_pull_m: m.knot_pull_m,
+        }
+    }
+}
+
+/// `GET /task`: the task machine's snapshot plus the run.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct TaskView {
+    /// The machine's snapshot.
+    #[serde(flatten)]
+    pub status: suture_planner::Status,
+    /// The current (or last) `go` run.
+    #[schema(required = true)]
+    pub run_id: Option<u64>,
+    /// How the last run ended (`completed`, `failed`, `aborted`), `null` while running.
+    #[schema(required = true)]
+    pub run_outcome: Option<String>,
+    /// The last planning or execution error, if any.
+    #[schema(required = true)]
+    pub last_error: Option<String>,
+    /// Per stitch of the current plan, what the world measured so far.
+    pub stitch_results: Vec<StitchResult>,
+}
+
+impl From<&crate::supervisor::TaskView> for TaskView {
+    fn from(v: &crate::supervisor::TaskView) -> Self {
+        Self {
+            status: v.status.clone(),
+            run_id: v.run_id,
+            run_outcome: v.run_outcome.map(str::to_owned),
+            last_error: v.last_error.clone(),
+            stitch_results: v.stitch_results.iter().map(StitchResult::from).collect(),
+        }
+    }
+}
+
+/// The answer to a task command (`/task/{action}`, `/estop`, `/estop/release`).
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = TaskCommand)]
+#[serde(deny_unknown_fields)]
+pub struct TaskCommandReply {
+    /// The transition taken.
+    pub transition: Transition,
+    /// The task after it.
+    pub task: TaskView,
+}
+
+/// `202` of `POST /primitives/{kind}`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PrimitiveAccepted {
+    /// The primitive.
+    pub primitive: suture_planner::PrimitiveKind,
+    /// For which stitch.
+    pub stitch: usize,
+    /// The transition taken.
+    pub transition: Transition,
+}
+
+/// `202` of `POST /plan/go`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GoAccepted {
+    /// The run started (`null`: the plan continues one that is running).
+    #[schema(required = true)]
+    pub run_id: Option<u64>,
+    /// The transition taken.
+    pub transition: Transition,
+}
+
+/// `PUT /plan`: the plan loaded and its report.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PlanLoaded {
+    /// The plan.
+    pub plan: Plan,
+    /// Its validation.
+    pub report: Report,
+}
+
+/// `POST /plan/optimize`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Optimized {
+    /// The optimised plan (not loaded).
+    pub plan: Plan,
+    /// Per stitch, the cost before and after.
+    pub costs: Vec<StitchCost>,
+    /// Summed cost before (`null` when a pose is unreachable).
+    #[schema(required = true)]
+    pub before_total: Option<f64>,
+    /// ... and after.
+    #[schema(required = true)]
+    pub after_total: Option<f64>,
+    /// `1 - after / before`, when both are finite.
+    #[schema(required = true)]
+    pub improvement: Option<f64>,
+}
+
+/// One entry of a model's condition vector.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ConditionField {
+    /// Field name (`insertion_x`, ...).
+    pub name: String,
+    /// Unit.
+    pub unit: String,
+}
+
+/// Who trained a model, on what.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// The program that trained it.
+    pub trainer: String,
+    /// SHA-256 of the training data.
+    pub dataset_sha256: String,
+    /// Demonstrations used.
+    pub episodes: usize,
+    /// Creation time, RFC 3339.
+    pub created: String,
+}
+
+/// What a model's output holds.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelOutput {
+    /// The mean joint angles.
+    Mean,
+    /// The mean, then the log standard deviation.
+    MeanLogstd,
+}
+
+/// The parts of a model's manifest the Models page shows.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ModelManifest {
+    /// Joints per arm.
+    pub dof: usize,
+    /// Duration of the trajectory at t = 1 (s).
+    pub duration_s: f64,
+    /// The condition vector.
+    pub condition: Vec<ConditionField>,
+    /// What its output holds.
+    pub output: ModelOutput,
+    /// Who trained it.
+    pub provenance: Provenance,
+}
+
+impl From<&suture_lfd::Manifest> for ModelManifest {
+    fn from(m: &suture_lfd::Manifest) -> Self {
+        Self {
+            dof: m.dof,
+            duration_s: m.duration_s,
+            condition: m
+                .condition
+                .iter()
+                .map(|c| ConditionField {
+                    name: c.name.clone(),
+                    unit: c.unit.clone(),
+                })
+                .collect(),
+            output: match m.output {
+                suture_lfd::OutputKind::Mean => ModelOutput::Mean,
+                suture_lfd::OutputKind::MeanLogstd => ModelOutput::MeanLogstd,
+            },
+            provenance: Provenance {
+                trainer: m.provenance.trainer.clone(),
+                dataset_sha256: m.provenance.dataset_sha256.clone(),
+                episodes: m.provenance.episodes,
+                created: m.provenance.created.clone(),
+            },
+        }
+    }
+}
+
+/// One model folder `models/<primitive>/<arm>/`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Model {
+    /// Primitive (folder name).
+    pub primitive: String,
+    /// Arm (folder name).
+    pub arm: String,
+    /// The folder.
+    pub dir: String,
+    /// `torchscript`, `promp` or `dmp`, when the manifest could be read.
+    #[schema(required = true)]
+    pub backend: Option<String>,
+    /// Whether it loaded.
+    pub available: bool,
+    /// Why not, if it did not.
+    #[schema(required = true)]
+    pub error: Option<String>,
+    /// Its manifest, when it loaded.
+    #[schema(required = true)]
+    pub manifest: Option<ModelManifest>,
+}
+
+/// `GET /models`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Models {
+    /// The model folder.
+    pub root: String,
+    /// Every model in it.
+    pub models: Vec<Model>,
+}
+
+/// What a rescan changed: `[primitive, arm]` pairs (`[primitive, arm, error]` for failures).
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Reload {
+    /// Loaded (new or changed).
+    pub loaded: Vec<Vec<String>>,
+    /// Failed to load.
+    pub failed: Vec<Vec<String>>,
+    /// Folders gone.
+    pub removed: Vec<Vec<String>>,
+}
+
+impl From<suture_lfd::RefreshReport> for Reload {
+    fn from(r: suture_lfd::RefreshReport) -> Self {
+        Self {
+            loaded: r.loaded.into_iter().map(|(p, a)| vec![p, a]).collect(),
+            failed: r
+                .failed
+                .into_iter()
+                .map(|(p, a, e)| vec![p, a, e])
+                .collect(),
+            removed: r.removed.into_iter().map(|(p, a)| vec![p, a]).collect(),
+        }
+    }
+}
+
+/// `POST /models/reload`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ModelsReloaded {
+    /// The model folder.
+    pub root: String,
+    /// Every model in it.
+    pub models: Vec<Model>,
+    /// What the rescan changed.
+    pub reload: Reload,
+}
+
+/// One run.
+// Open (no `deny_unknown_fields`): the detail view flattens it and adds fields.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Run {
+    /// Run id.
+    pub id: i64,
+    /// Start (Unix ms).
+    pub started_ms: i64,
+    /// End (Unix ms), `null` while running.
+    #[schema(required = true)]
+    pub finished_ms: Option<i64>,
+    /// `completed`, `failed`, `aborted`, `interrupted`, or `null` while running.
+    #[schema(required = true)]
+    pub outcome: Option<String>,
+    /// Stitches in the plan.
+    pub total_stitches: i64,
+    /// Stitches completed when it ended.
+    #[schema(required = true)]
+    pub completed_stitches: Option<i64>,
+    /// The recording that holds it.
+    #[schema(required = true)]
+    pub recording_id: Option<i64>,
+    /// The last error of the run, if any.
+    #[schema(required = true)]
+    pub error: Option<String>,
+}
+
+impl From<RunRow> for Run {
+    fn from(r: RunRow) -> Self {
+        Self {
+            id: r.id,
+            started_ms: r.started_ms,
+            finished_ms: r.finished_ms,
+            outcome: r.outcome,
+            total_stitches: r.total_stitches,
+            completed_stitches: r.completed_stitches,
+            recording_id: r.recording_id,
+            error: r.error,
+        }
+    }
+}
+
+/// `GET /runs`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Runs {
+    /// Newest first.
+    pub runs: Vec<Run>,
+}
+
+/// `GET /runs/{id}`: the run and its plan.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RunDetail {
+    /// The run.
+    #[serde(flatten)]
+    pub run: Run,
+    /// The plan it ran (`null` if the stored one no longer parses).
+    #[schema(required = true)]
+    pub plan: Option<Plan>,
+}
+
+/// What a recording holds.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordingKind {
+    /// A `go` run.
+    Run,
+    /// A teleoperated demonstration.
+    Demo,
+}
+
+/// One recording (an MCAP file in the data dir).
+// Open (no `deny_unknown_fields`): the detail view flattens it and adds fields.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Recording {
+    /// Recording id.
+    pub id: i64,
+    /// `run` or `demo`.
+    pub kind: RecordingKind,
+    /// A name (the demo's name, or `run-<id>`).
+    pub name: String,
+    /// File name inside the data dir's `recordings/`.
+    pub file: String,
+    /// Start (Unix ms).
+    pub started_ms: i64,
+    /// End (Unix ms), `null` while recording.
+    #[schema(required = true)]
+    pub finished_ms: Option<i64>,
+    /// `recording`, `complete`, `recovered` or `failed`.
+    pub status: String,
+    /// The run recorded in it, if any.
+    #[schema(required = true)]
+    pub run_id: Option<i64>,
+    /// File size (bytes).
+    pub bytes: i64,
+    /// Frames per arm.
+    pub frames: i64,
+    /// Completed primitive segments.
+    pub segments: i64,
+}
+
+impl From<RecordingRow> for Recording {
+    fn from(r: RecordingRow) -> Self {
+        Self {
+            id: r.id,
+            kind: if r.kind == "demo" {
+                RecordingKind::Demo
+            } else {
+                RecordingKind::Run
+            },
+            name: r.name,
+            file: r.file,
+            started_ms: r.started_ms,
+            finished_ms: r.finished_ms,
+            status: r.status,
+            run_id: r.run_id,
+            bytes: r.bytes,
+            frames: r.frames,
+            segments: r.segments,
+        }
+    }
+}
+
+/// `GET /recordings`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Recordings {
+    /// Newest first.
+    pub recordings: Vec<Recording>,
+}
+
+/// One primitive segment of a recording.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Segment {
+    /// Primitive.
+    pub primitive: String,
+    /// Arm.
+    pub arm: String,
+    /// Stitch index.
+    pub stitch: i64,
+    /// Start, seconds from the file's first message.
+    pub start_s: f64,
+    /// End, seconds from the file's first message.
+    pub end_s: f64,
+}
+
+/// One topic of a recording.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Topic {
+    /// Topic.
+    pub topic: String,
+    /// Message type.
+    #[serde(rename = "type")]
+    pub type_name: String,
+    /// Message encoding.
+    pub encoding: String,
+    /// Messages.
+    pub count: u64,
+    /// Mean rate over the topic's span (Hz).
+    #[schema(required = true)]
+    pub rate_hz: Option<f64>,
+    /// Messages that could not be decoded.
+    pub skipped: u64,
+    /// Why, when the whole channel is undecodable.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub skip_reason: Option<String>,
+}
+
+/// `GET /recordings/{id}`: the row plus what the file holds (a recording still being written,
+/// or without a file, has only the row; one whose file cannot be read has `inspect_error`).
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingDetail {
+    /// The recording.
+    #[serde(flatten)]
+    pub recording: Recording,
+    /// Its length (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
+    /// Its primitive segments.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub segments_detail: Option<Vec<Segment>>,
+    /// Its topics.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub topics: Option<Vec<Topic>>,
+    /// Why the file could not be read.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub inspect_error: Option<String>,
+}
+
+impl RecordingDetail {
+    /// The row with what the file holds.
+    pub fn new(
+        row: RecordingRow,
+        inspection: Option<Result<suture_recordings::Inspection, String>>,
+    ) -> Self {
+        let mut d = Self {
+            recording: row.into(),
+            duration_s: None,
+            segments_detail: None,
+            topics: None,
+            inspect_error: None,
+        };
+        match inspection {
+            Some(Ok(i)) => {
+                d.duration_s = Some(i.duration_s);
+                d.segments_detail = Some(
+                    i.segments
+                        .iter()
+                        .map(|s| Segment {
+                            primitive: s.primitive.clone(),
+                            arm: s.arm.clone(),
+                            stitch: s.stitch,
+                            start_s: s.start_s,
+                            end_s: s.end_s,
+                        })
+                        .collect(),
+                );
+                d.topics = Some(
+                    i.topics
+                        .iter()
+                        .map(|t| Topic {
+                            topic: t.topic.clone(),
+                            type_name: t.type_name.clone(),
+                            encoding: t.encoding.clone(),
+                            count: t.count,
+                            rate_hz: t.rate_hz.is_finite().then_some(t.rate_hz),
+                            skipped: t.skipped,
+                            skip_reason: t.skip_reason.clone(),
+                        })
+                        .collect(),
+                );
+            }
+            Some(Err(e)) => d.inspect_error = Some(e),
+            None => {}
+        }
+        d
+    }
+}
+
+/// One exported episode.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ExportedEpisode {
+    /// Its index in the export.
+    pub episode_index: u64,
+    /// Primitive.
+    pub primitive: String,
+    /// Arm.
+    pub arm: String,
+    /// Stitch.
+    pub stitch_index: i64,
+    /// Rows written.
+    pub frames: usize,
+    /// Frames of the recording it came from.
+    pub source_frames: usize,
+}
+
+/// `POST /recordings/{id}/export`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Exported {
+    /// The recording.
+    pub recording_id: i64,
+    /// `parquet`, `npz`, `csv` or `lerobot`.
+    pub format: String,
+    /// Where the files are.
+    pub out_dir: String,
+    /// The files written.
+    pub outputs: Vec<String>,
+    /// The episodes.
+    pub episodes: Vec<ExportedEpisode>,
+    /// Segments dropped (aborted, or without frames).
+    pub dropped_aborted: u64,
+    /// Rows written in all.
+    pub frames: u64,
+}
+
+/// `POST /demos/start` (201) and `POST /demos/stop`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DemoRecording {
+    /// The demonstration's recording.
+    pub recording_id: i64,
+    /// Its row.
+    #[schema(required = true)]
+    pub recording: Option<Recording>,
+}
+
+/// One audit entry.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AuditEntry {
+    /// Sequence.
+    pub id: i64,
+    /// When (Unix ms).
+    pub at_ms: i64,
+    /// Who (peer address).
+    pub client: String,
+    /// What (`POST /api/v1/plan/go`).
+    pub command: String,
+    /// HTTP status of the outcome.
+    pub status: i64,
+}
+
+impl From<AuditRow> for AuditEntry {
+    fn from(r: AuditRow) -> Self {
+        Self {
+            id: r.id,
+            at_ms: r.at_ms,
+            client: r.client,
+            command: r.command,
+            status: r.status,
+        }
+    }
+}
+
+/// `GET /audit`.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Audit {
+    /// Newest first.
+    pub audit: Vec<AuditEntry>,
+}
+
+/// One arm of the cell's URDF.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ModelArm {
+    /// Which arm.
+    pub arm: suture_planner::Arm,
+    /// Its link and joint prefix.
+    pub prefix: String,
+    /// Its base link.
+    pub base_link: String,
+    /// Its tip link.
+    pub tip_link: String,
+    /// Its joints, in order.
+    pub joint_names: Vec<String>,
+    /// Its base in the world.
+    pub world_from_base: PoseXyzw,
+}
+
+/// `GET /robot/model`: one URDF for both arms (prefixed links under `world`).
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotModel {
+    /// The robot model.
+    pub robot: String,
+    /// Always `urdf`.
+    #[schema(value_type = String, example = "urdf")]
+    pub format: &'static str,
+    /// The root link (`world`).
+    pub root_link: String,
+    /// The URDF.
+    pub urdf: String,
+    /// Both arms.
+    pub arms: Vec<ModelArm>,
+    /// File name -> base64 content; the built-in models have none.
+    pub meshes: BTreeMap<String, String>,
+}
+
+/// The commands of `POST /task/{action}` (the path is parsed by the handler, which answers
+/// 404 naming them for any other).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskAction {
+    /// Move both arms home.
+    Home,
+    /// Hold the running motion.
+    Pause,
+    /// Continue it.
+    Resume,
+    /// Stop it and end the run.
+    Abort,
+    /// Clear a fault.
+    Reset,
+    /// Enable the arms.
+    Enable,
+    /// Disable them.
+    Disable,
+}
+
+/// The export formats (the body's `format` is parsed by the handler, which names them in its
+/// 400 for any other).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ExportFormat {
+    /// One Parquet file per primitive.
+    Parquet,
+    /// One `.npz` per episode.
+    Npz,
+    /// One CSV file per primitive.
+    Csv,
+    /// A LeRobot dataset (v3.0).
+    Lerobot,
+}
+
+impl From<&crate::cell_model::CellModel> for RobotModel {
+    fn from(m: &crate::cell_model::CellModel) -> Self {
+        let arms = m
+            .arms()
+            .iter()
+            .map(|a| {
+                let t = a.world_from_base.translation.vector;
+                let q = a.world_from_base.rotation.coords;
+                ModelArm {
+                    arm: a.arm,
+                    prefix: a.prefix.clone(),
+                    base_link: a.base_link.clone(),
+                    tip_link: a.tip_link.clone(),
+                    joint_names: a.joint_names.clone(),
+                    world_from_base: PoseXyzw {
+                        position_m: [t.x, t.y, t.z],
+                        quaternion_xyzw: [q.x, q.y, q.z, q.w],
+                    },
+                }
+            })
+            .collect();
+        Self {
+            robot: m.robot_name().to_owned(),
+            format: "urdf",
+            root_link: crate::cell_model::WORLD_FRAME.to_owned(),
+            urdf: m.urdf().to_owned(),
+            arms,
+            meshes: BTreeMap::new(),
+        }
+    }
+}
+
+impl ExportFormat {
+    /// The recordings crate's format (LeRobot with its default options).
+    pub fn format(self) -> suture_recordings::export::Format {
+        use suture_recordings::export::Format;
+        match self {
+            ExportFormat::Parquet => Format::Parquet,
+            ExportFormat::Npz => Format::Npz,
+            ExportFormat::Csv => Format::Csv,
+            ExportFormat::Lerobot => Format::Lerobot(Default::default()),
+        }
+    }
+}
+
+/// Body of `POST /primitives/{kind}`.
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[schema(as = PrimitiveRequest)]
+#[serde(deny_unknown_fields)]
+pub struct PrimitiveBody {
+    /// Stitch index (default: the current stitch).
+    #[schema(minimum = 0)]
+    pub stitch: Option<usize>,
+}
+
+/// Body of `POST /recordings/{id}/export`.
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[schema(as = ExportRequest)]
+#[serde(deny_unknown_fields)]
+pub struct ExportBody {
+    /// `parquet` (default), `npz`, `csv` or `lerobot`.
+    #[schema(value_type = Option<ExportFormat>)]
+    pub format: Option<String>,
+    /// Resample every episode at this rate (Hz, at most
+    /// [`super::records::MAX_EXPORT_RATE_HZ`]).
+    #[schema(exclusive_minimum = 0.0, maximum = 1000.0)]
+    pub rate_hz: Option<f64>,
+    /// ... or to this many samples (2 to [`super::records::MAX_EXPORT_LENGTH`]).
+    #[schema(minimum = 2, maximum = 10000)]
+    pub length: Option<usize>,
+    /// Only this primitive.
+    pub primitive: Option<String>,
+    /// Only this arm.
+    pub arm: Option<String>,
+    /// Only this stitch.
+    pub stitch: Option<i64>,
+}
+
+/// Body of `POST /demos/start`.
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[schema(as = DemoRequest)]
+#[serde(deny_unknown_fields)]
+pub struct DemoBody {
+    /// A name for the demonstration (default `demo`; the file is `demo-<name>-<ms>.mcap`).
+    pub name: Option<String>,
+}
