@@ -206,9 +206,9 @@ pub struct RobotView {
     /// Both arms.
     pub arms: Arms,
     /// The simulated world (needle, holder, tissue entry/exit, thread, imaging); `null` for a
-    /// backend without one. Fields as in `WS /stream` (server/src/api/stream.rs).
-    #[schema(value_type = Option<Object>)]
-    pub world: Value,
+    /// backend without one.
+    #[schema(required = true)]
+    pub world: Option<World>,
     /// How primitives are judged.
     pub success_checks: SuccessChecks,
 }
@@ -1103,4 +1103,349 @@ pub struct ExportBody {
 pub struct DemoBody {
     /// A name for the demonstration (default `demo`; the file is `demo-<name>-<ms>.mcap`).
     pub name: Option<String>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// `WS /api/v1/stream`: not REST, but its messages are in the document's schemas
+// (`StreamMessage`) so the web's types for them are generated too.
+
+/// The simulated world: world frame, metres.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct World {
+    /// `world_from_needle`: the centre of the semicircle, the wire in its xy plane, the tail
+    /// at +x.
+    pub needle: PoseXyzw,
+    /// The needle's radius.
+    pub needle_radius_m: f64,
+    /// The needle's tip.
+    #[schema(min_items = 3, max_items = 3)]
+    pub tip_m: [f64; 3],
+    /// The arm whose grasp the needle follows, if any.
+    #[schema(required = true)]
+    pub holder: Option<suture_planner::Arm>,
+    /// Every arm whose jaw closes on the needle.
+    pub held_by: Vec<suture_planner::Arm>,
+    /// The tip is inside the tissue.
+    pub tip_in_tissue: bool,
+    /// Some of the wire is inside the tissue.
+    pub needle_in_tissue: bool,
+    /// The last entry point into the tissue.
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub entry_m: Option<[f64; 3]>,
+    /// The last exit point.
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub exit_m: Option<[f64; 3]>,
+    /// The thread: a polyline from the needle's tail to its free end (points of 3).
+    pub thread: Vec<Vec<f64>>,
+    /// The arm holding the thread's free end, if any.
+    #[schema(required = true)]
+    pub thread_end_held_by: Option<suture_planner::Arm>,
+    /// Loops of the thread around the other jaw.
+    pub thread_loops: f64,
+    /// How far the knot was pulled.
+    pub knot_pull_m: f64,
+    /// The tip as last imaged (localize_tip).
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub imaged_tip_m: Option<[f64; 3]>,
+    /// Images taken.
+    pub images: u64,
+    /// Needles loaded on the stand.
+    pub needles_loaded: u64,
+}
+
+impl From<&suture_control::WorldState> for World {
+    fn from(w: &suture_control::WorldState) -> Self {
+        let c = &w.check;
+        let arm = |a: usize| suture_planner::Arm::ALL.get(a).copied();
+        Self {
+            needle: w.needle.into(),
+            needle_radius_m: w.radius_m,
+            tip_m: w.tip_m,
+            holder: c.holder.and_then(arm),
+            held_by: (0..suture_control::ARMS)
+                .filter(|&a| c.held_by[a])
+                .filter_map(arm)
+                .collect(),
+            tip_in_tissue: c.tip_in_tissue,
+            needle_in_tissue: c.needle_in_tissue,
+            entry_m: c.entry_m,
+            exit_m: c.exit_m,
+            thread: w.thread.iter().map(|p| p.to_vec()).collect(),
+            thread_end_held_by: c.thread_end_held_by.and_then(arm),
+            thread_loops: c.thread_loops,
+            knot_pull_m: c.knot_pull_m,
+            imaged_tip_m: w.imaged_tip_m,
+            images: w.images,
+            needles_loaded: c.needles_loaded,
+        }
+    }
+}
+
+/// One arm of a telemetry frame.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ArmFrame {
+    /// Joint positions.
+    pub q: Vec<f64>,
+    /// Joint velocities.
+    pub dq: Vec<f64>,
+    /// Joint torques (N m).
+    pub tau: Vec<f64>,
+    /// Jaw opening (rad).
+    pub jaw: f64,
+    /// Instrument tip (base frame).
+    pub tip: PoseXyzw,
+    /// The instrument's motor positions.
+    pub tool_motors: Vec<f64>,
+    /// Estimated tip wrench (base frame).
+    #[schema(min_items = 6, max_items = 6)]
+    pub wrench_estimated: [f64; 6],
+    /// Sensed tip wrench (base frame).
+    #[schema(min_items = 6, max_items = 6)]
+    pub wrench_sensor: [f64; 6],
+    /// Manipulability (20), computed by the telemetry bridge at stream rate; `null` until the
+    /// first computation.
+    #[schema(required = true)]
+    pub mu: Option<f64>,
+    /// Haptic cost `H` (23); `null` until the first computation.
+    #[serde(rename = "H")]
+    #[schema(required = true)]
+    pub h: Option<f64>,
+    /// The linear force cue (24), base axes (N); `null` until the first computation.
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub force_cue_base: Option<[f64; 3]>,
+    /// The blend weight w (33) of the learned motion the arm runs; `null` on the plan.
+    #[schema(required = true)]
+    pub blend_w: Option<f64>,
+}
+
+/// Both arms of a telemetry frame.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ArmFrames {
+    /// The primary arm.
+    pub primary: ArmFrame,
+    /// The secondary arm.
+    pub secondary: ArmFrame,
+}
+
+/// A telemetry frame (`WS /stream`, 100 Hz).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TelemetryFrame {
+    /// Sequence number (one per control tick).
+    pub seq: u64,
+    /// Simulated time (s).
+    pub sim_time_s: f64,
+    /// Brakes engaged.
+    pub braked: bool,
+    /// The trajectory running, if any.
+    #[schema(required = true)]
+    pub executing: Option<u64>,
+    /// Its progress, 0 to 1.
+    pub progress: f64,
+    /// The motion is held (paused).
+    pub held: bool,
+    /// Both arms.
+    pub arms: ArmFrames,
+    /// The simulated world; `null` for a backend without one.
+    #[schema(required = true)]
+    pub world: Option<World>,
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl From<&suture_control::Telemetry> for TelemetryFrame {
+    fn from(t: &suture_control::Telemetry) -> Self {
+        let arm = |a: usize| {
+            let s = &t.arms[a];
+            let cues = &t.cues[a];
+            ArmFrame {
+                q: s.q().to_vec(),
+                dq: s.dq[..s.dof].to_vec(),
+                tau: s.tau[..s.dof].to_vec(),
+                jaw: s.jaw,
+                tip: s.tip.into(),
+                tool_motors: s.tool_motors.to_vec(),
+                wrench_estimated: s.wrench_estimated,
+                wrench_sensor: s.wrench_sensor,
+                mu: finite(cues.mu),
+                h: finite(cues.h),
+                force_cue_base: cues
+                    .force_cue
+                    .iter()
+                    .all(|v| v.is_finite())
+                    .then_some(cues.force_cue),
+                blend_w: finite(t.blend_w[a]),
+            }
+        };
+        Self {
+            seq: t.seq,
+            sim_time_s: t.sim_time_s,
+            braked: t.braked,
+            executing: t.executing,
+            progress: t.progress,
+            held: t.held,
+            arms: ArmFrames {
+                primary: arm(0),
+                secondary: arm(1),
+            },
+            world: t.world.as_ref().map(World::from),
+        }
+    }
+}
+
+/// Where an arm's motion comes from.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionSource {
+    /// The planner's geometric motion only.
+    Geometric,
+    /// A learned model blended with (or, `--lfd alone`, instead of) the geometric reference.
+    Model,
+}
+
+/// A server event (`{"type": "event", "event": ...}` on the stream).
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StreamEvent {
+    /// The state machine accepted an event.
+    Transition {
+        /// The transition.
+        transition: Transition,
+    },
+    /// The control loop reported something: `{"loop_event": "started" | "completed" |
+    /// "refused" | "failed" | "e_stopped" | ..., ...}` (the control loop's own event, fields as
+    /// in `suture_control::LoopEvent`).
+    Loop {
+        /// The loop's event.
+        #[schema(value_type = Object)]
+        event: Value,
+    },
+    /// Planning a motion failed.
+    PlanningFailed {
+        /// What was being planned.
+        activity: suture_planner::Activity,
+        /// Why.
+        message: String,
+    },
+    /// A `go` run ended.
+    RunFinished {
+        /// The run.
+        run_id: u64,
+        /// `completed`, `failed` or `aborted`.
+        outcome: String,
+    },
+    /// A new plan was loaded.
+    PlanLoaded {
+        /// Its stitches.
+        stitches: usize,
+    },
+    /// A motion was handed to the control loop.
+    Executing {
+        /// What.
+        activity: suture_planner::Activity,
+        /// Per arm (primary, secondary).
+        #[schema(min_items = 2, max_items = 2)]
+        sources: [MotionSource; 2],
+        /// Models that were available but refused (validation), with the reason.
+        refused_models: Vec<String>,
+        /// How much slower than planned the motion runs (1: as planned).
+        time_scale: f64,
+        /// Per arm, the mean blend weight w (33) the motion is expected to run with; `null`
+        /// for an arm on the plan.
+        #[schema(min_items = 2, max_items = 2)]
+        mean_w: [Option<f64>; 2],
+        /// Models whose condition lies outside their training range, with the field: those
+        /// arms run on the plan.
+        outside_training_range: Vec<String>,
+    },
+    /// A run's or demonstration's recording finished.
+    RecordingFinished {
+        /// Recording id.
+        recording_id: i64,
+        /// `complete` or `failed`.
+        status: String,
+    },
+}
+
+impl From<&crate::supervisor::ServerEvent> for StreamEvent {
+    fn from(e: &crate::supervisor::ServerEvent) -> Self {
+        use crate::supervisor::ServerEvent as E;
+        let source = |s: crate::learned::Source| match s {
+            crate::learned::Source::Geometric => MotionSource::Geometric,
+            crate::learned::Source::Model => MotionSource::Model,
+        };
+        match e {
+            E::Transition { transition } => StreamEvent::Transition {
+                transition: *transition,
+            },
+            E::Loop { event } => StreamEvent::Loop {
+                // A plain tagged enum of numbers and strings: it always serialises.
+                event: serde_json::to_value(event).unwrap_or(Value::Null),
+            },
+            E::PlanningFailed { activity, message } => StreamEvent::PlanningFailed {
+                activity: *activity,
+                message: message.clone(),
+            },
+            E::RunFinished { run_id, outcome } => StreamEvent::RunFinished {
+                run_id: *run_id,
+                outcome: (*outcome).to_owned(),
+            },
+            E::PlanLoaded { stitches } => StreamEvent::PlanLoaded {
+                stitches: *stitches,
+            },
+            E::Executing {
+                activity,
+                sources,
+                refused_models,
+                time_scale,
+                mean_w,
+                outside_training_range,
+            } => StreamEvent::Executing {
+                activity: *activity,
+                sources: sources.map(source),
+                refused_models: refused_models.clone(),
+                time_scale: *time_scale,
+                mean_w: *mean_w,
+                outside_training_range: outside_training_range.clone(),
+            },
+            E::RecordingFinished {
+                recording_id,
+                status,
+            } => StreamEvent::RecordingFinished {
+                recording_id: *recording_id,
+                status: (*status).to_owned(),
+            },
+        }
+    }
+}
+
+/// A message of `WS /api/v1/stream`, tagged by `type`.
+// Built and serialised once per message: boxing the frame would only add an allocation.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum StreamMessage {
+    /// The first message: the task now and the telemetry rate.
+    Hello {
+        /// The task.
+        task: TaskView,
+        /// Telemetry frames per second.
+        stream_hz: u64,
+    },
+    /// A telemetry frame.
+    Telemetry(TelemetryFrame),
+    /// A server event.
+    Event {
+        /// The event.
+        event: StreamEvent,
+    },
+    /// The client fell behind and missed events.
+    Lagged {
+        /// How many.
+        missed_events: u64,
+    },
 }

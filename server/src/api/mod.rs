@@ -45,7 +45,7 @@ pub async fn health(State(st): State<AppState>) -> Json<dto::Health> {
 }
 
 /// `GET /api/v1/robot`: per arm q, dq, tau, tip pose, jaw, mu, H, force cue (24), IK mode,
-/// wrenches; the simulated `world` at top level ([`stream::world_json`]).
+/// wrenches; the simulated `world` at top level ([`dto::World`]).
 #[utoipa::path(get, path = "/robot",
     summary = "Both arms: q, dq, tau, tip pose, jaw, mu, H, force cue, IK mode; the simulated world (needle pose and holder, tissue entry/exit, thread, images)",
     responses((status = 200, body = dto::RobotView)))]
@@ -91,7 +91,7 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<dto::RobotView>, A
         executing: t.executing,
         progress: t.progress,
         arms,
-        world: t.world.as_ref().map_or(Value::Null, stream::world_json),
+        world: t.world.as_ref().map(dto::World::from),
         // Without a world (real arms) a primitive succeeds on the joint-settle check alone.
         success_checks: if t.world.is_some() {
             dto::SuccessChecks::World

@@ -54,7 +54,7 @@ use super::dto;
         super::records::audit,
         openapi,
     ),
-    components(schemas(dto::ErrorBody, dto::TaskAction, suture_planner::PrimitiveKind))
+    components(schemas(dto::ErrorBody, dto::TaskAction, suture_planner::PrimitiveKind, dto::StreamMessage))
 )]
 struct ApiDoc;
 

@@ -505,6 +505,71 @@ export interface components {
                 number
             ];
         };
+        /** @description One arm of a telemetry frame. */
+        ArmFrame: {
+            /**
+             * Format: double
+             * @description Haptic cost `H` (23); `null` until the first computation.
+             */
+            H: number | null;
+            /**
+             * Format: double
+             * @description The blend weight w (33) of the learned motion the arm runs; `null` on the plan.
+             */
+            blend_w: number | null;
+            /** @description Joint velocities. */
+            dq: number[];
+            /** @description The linear force cue (24), base axes (N); `null` until the first computation. */
+            force_cue_base: [
+                number,
+                number,
+                number
+            ] | null;
+            /**
+             * Format: double
+             * @description Jaw opening (rad).
+             */
+            jaw: number;
+            /**
+             * Format: double
+             * @description Manipulability (20), computed by the telemetry bridge at stream rate; `null` until the
+             *     first computation.
+             */
+            mu: number | null;
+            /** @description Joint positions. */
+            q: number[];
+            /** @description Joint torques (N m). */
+            tau: number[];
+            /** @description Instrument tip (base frame). */
+            tip: components["schemas"]["PoseXyzw"];
+            /** @description The instrument's motor positions. */
+            tool_motors: number[];
+            /** @description Estimated tip wrench (base frame). */
+            wrench_estimated: [
+                number,
+                number,
+                number,
+                number,
+                number,
+                number
+            ];
+            /** @description Sensed tip wrench (base frame). */
+            wrench_sensor: [
+                number,
+                number,
+                number,
+                number,
+                number,
+                number
+            ];
+        };
+        /** @description Both arms of a telemetry frame. */
+        ArmFrames: {
+            /** @description The primary arm. */
+            primary: components["schemas"]["ArmFrame"];
+            /** @description The secondary arm. */
+            secondary: components["schemas"]["ArmFrame"];
+        };
         /**
          * @description One of the two arms of the dual-arm cell.
          * @enum {string}
@@ -1066,6 +1131,11 @@ export interface components {
             root: string;
         };
         /**
+         * @description Where an arm's motion comes from.
+         * @enum {string}
+         */
+        MotionSource: "geometric" | "model";
+        /**
          * @description The semicircular needle.
          *
          *     Needle frame: origin at the circle's centre, z the axis about which the needle is driven
@@ -1371,11 +1441,7 @@ export interface components {
             sim_time_s: number;
             /** @description How primitives are judged. */
             success_checks: components["schemas"]["SuccessChecks"];
-            /**
-             * @description The simulated world (needle, holder, tissue entry/exit, thread, imaging); `null` for a
-             *     backend without one. Fields as in `WS /stream` (server/src/api/stream.rs).
-             */
-            world?: Record<string, unknown> | null;
+            world: components["schemas"]["World"] | null;
         };
         /** @description `GET /robot/model`: one URDF for both arms (prefixed links under `world`). */
         RobotModel: {
@@ -1575,6 +1641,108 @@ export interface components {
              */
             knot_pull_m: number | null;
         };
+        /** @description A server event (`{"type": "event", "event": ...}` on the stream). */
+        StreamEvent: {
+            /** @enum {string} */
+            kind: "transition";
+            /** @description The transition. */
+            transition: components["schemas"]["Transition"];
+        } | {
+            /** @description The loop's event. */
+            event: Record<string, unknown>;
+            /** @enum {string} */
+            kind: "loop";
+        } | {
+            /** @description What was being planned. */
+            activity: components["schemas"]["Activity"];
+            /** @enum {string} */
+            kind: "planning_failed";
+            /** @description Why. */
+            message: string;
+        } | {
+            /** @enum {string} */
+            kind: "run_finished";
+            /** @description `completed`, `failed` or `aborted`. */
+            outcome: string;
+            /**
+             * Format: int64
+             * @description The run.
+             */
+            run_id: number;
+        } | {
+            /** @enum {string} */
+            kind: "plan_loaded";
+            /** @description Its stitches. */
+            stitches: number;
+        } | {
+            /** @description What. */
+            activity: components["schemas"]["Activity"];
+            /** @enum {string} */
+            kind: "executing";
+            /**
+             * @description Per arm, the mean blend weight w (33) the motion is expected to run with; `null`
+             *     for an arm on the plan.
+             */
+            mean_w: [
+                number | null,
+                number | null
+            ];
+            /**
+             * @description Models whose condition lies outside their training range, with the field: those
+             *     arms run on the plan.
+             */
+            outside_training_range: string[];
+            /** @description Models that were available but refused (validation), with the reason. */
+            refused_models: string[];
+            /** @description Per arm (primary, secondary). */
+            sources: [
+                components["schemas"]["MotionSource"],
+                components["schemas"]["MotionSource"]
+            ];
+            /**
+             * Format: double
+             * @description How much slower than planned the motion runs (1: as planned).
+             */
+            time_scale: number;
+        } | {
+            /** @enum {string} */
+            kind: "recording_finished";
+            /**
+             * Format: int64
+             * @description Recording id.
+             */
+            recording_id: number;
+            /** @description `complete` or `failed`. */
+            status: string;
+        };
+        /** @description A message of `WS /api/v1/stream`, tagged by `type`. */
+        StreamMessage: {
+            /**
+             * Format: int64
+             * @description Telemetry frames per second.
+             */
+            stream_hz: number;
+            /** @description The task. */
+            task: components["schemas"]["TaskView"];
+            /** @enum {string} */
+            type: "hello";
+        } | (components["schemas"]["TelemetryFrame"] & {
+            /** @enum {string} */
+            type: "telemetry";
+        }) | {
+            /** @description The event. */
+            event: components["schemas"]["StreamEvent"];
+            /** @enum {string} */
+            type: "event";
+        } | {
+            /**
+             * Format: int64
+             * @description How many.
+             */
+            missed_events: number;
+            /** @enum {string} */
+            type: "lagged";
+        };
         /**
          * @description How a primitive's success is judged.
          * @enum {string}
@@ -1606,6 +1774,36 @@ export interface components {
             run_outcome: string | null;
             /** @description Per stitch of the current plan, what the world measured so far. */
             stitch_results: components["schemas"]["StitchResult"][];
+        };
+        /** @description A telemetry frame (`WS /stream`, 100 Hz). */
+        TelemetryFrame: {
+            /** @description Both arms. */
+            arms: components["schemas"]["ArmFrames"];
+            /** @description Brakes engaged. */
+            braked: boolean;
+            /**
+             * Format: int64
+             * @description The trajectory running, if any.
+             */
+            executing: number | null;
+            /** @description The motion is held (paused). */
+            held: boolean;
+            /**
+             * Format: double
+             * @description Its progress, 0 to 1.
+             */
+            progress: number;
+            /**
+             * Format: int64
+             * @description Sequence number (one per control tick).
+             */
+            seq: number;
+            /**
+             * Format: double
+             * @description Simulated time (s).
+             */
+            sim_time_s: number;
+            world: components["schemas"]["World"] | null;
         };
         /** @description The tissue pad: a flat rectangle, shown whole by the tissue image. */
         Tissue: {
@@ -1665,6 +1863,73 @@ export interface components {
             to_meta: components["schemas"]["MetaState"];
             /** @description Phase after. */
             to_phase: components["schemas"]["Phase"];
+        };
+        /** @description The simulated world: world frame, metres. */
+        World: {
+            /** @description The last entry point into the tissue. */
+            entry_m: [
+                number,
+                number,
+                number
+            ] | null;
+            /** @description The last exit point. */
+            exit_m: [
+                number,
+                number,
+                number
+            ] | null;
+            /** @description Every arm whose jaw closes on the needle. */
+            held_by: components["schemas"]["ArmName"][];
+            holder: components["schemas"]["ArmName"] | null;
+            /** @description The tip as last imaged (localize_tip). */
+            imaged_tip_m: [
+                number,
+                number,
+                number
+            ] | null;
+            /**
+             * Format: int64
+             * @description Images taken.
+             */
+            images: number;
+            /**
+             * Format: double
+             * @description How far the knot was pulled.
+             */
+            knot_pull_m: number;
+            /**
+             * @description `world_from_needle`: the centre of the semicircle, the wire in its xy plane, the tail
+             *     at +x.
+             */
+            needle: components["schemas"]["PoseXyzw"];
+            /** @description Some of the wire is inside the tissue. */
+            needle_in_tissue: boolean;
+            /**
+             * Format: double
+             * @description The needle's radius.
+             */
+            needle_radius_m: number;
+            /**
+             * Format: int64
+             * @description Needles loaded on the stand.
+             */
+            needles_loaded: number;
+            /** @description The thread: a polyline from the needle's tail to its free end (points of 3). */
+            thread: number[][];
+            thread_end_held_by: components["schemas"]["ArmName"] | null;
+            /**
+             * Format: double
+             * @description Loops of the thread around the other jaw.
+             */
+            thread_loops: number;
+            /** @description The tip is inside the tissue. */
+            tip_in_tissue: boolean;
+            /** @description The needle's tip. */
+            tip_m: [
+                number,
+                number,
+                number
+            ];
         };
     };
     responses: never;

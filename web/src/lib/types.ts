@@ -94,11 +94,8 @@ export type StitchResult = Schemas["StitchResult"];
 /** One arm of `GET /api/v1/robot` (schema `Arm`). */
 export type RobotArm = Schemas["Arm"];
 
-/** `GET /api/v1/robot`. Narrowed from the document's `Robot`, which types `world` as a bare
- * object: it is the stream's [`WorldFrame`]. */
-export interface RobotView extends Omit<Schemas["Robot"], "world"> {
-  world: WorldFrame | null;
-}
+/** `GET /api/v1/robot`. */
+export type RobotView = Schemas["Robot"];
 
 /** `GET /api/v1/robot/model`. */
 export type RobotModel = Schemas["RobotModel"];
@@ -136,74 +133,37 @@ export type ModelsReloaded = Schemas["ModelsReloaded"];
 export type ErrorBody = Schemas["Error"];
 
 // ---------------------------------------------------------------------------------------------
-// `WS /api/v1/stream`: hand-written, the stream's messages are not in the OpenAPI document yet.
+// `WS /api/v1/stream`: the document's `StreamMessage` schemas (not REST, but described there).
 
-/** One arm of a telemetry frame (`WS /api/v1/stream`, type `telemetry`). */
-export interface ArmFrame {
-  q: number[];
-  dq: number[];
-  tau: number[];
-  jaw: number;
-  tip: PoseXyzw;
-  flange?: PoseXyzw;
-  tool_motors?: number[];
-  wrench_estimated?: number[];
-  wrench_sensor?: number[];
-  /** Manipulability (20), cost H (23) and the linear force cue (24, N, base axes), computed
-   * by the server at stream rate; `null` until the first computation. */
-  mu?: number | null;
-  H?: number | null;
-  force_cue_base?: number[] | null;
-  /** The blend weight w (33) of the learned motion the arm runs; null on the plan. */
-  blend_w?: number | null;
-  /** Optional: link frames a server may stream. */
+/** One arm of a telemetry frame: joints, tip (base frame), wrenches; `mu`, `H` (23) and the
+ * linear force cue (24, N, base axes), computed by the server at stream rate (`null` until the
+ * first computation); `blend_w`, the blend weight w (33) of the learned motion the arm runs
+ * (`null` on the plan). */
+export type ArmFrame = Schemas["ArmFrame"] & {
+  /** UI-side: link frames a viewer may be handed (not sent by this server). */
   frames?: PoseXyzw[] | Vec3[];
-}
+};
 
-/** The simulated world (server/src/api/stream.rs `world_json`); world frame, metres. Also the
- * `world` of `GET /api/v1/robot`, which the document types as a bare object. */
-export interface WorldFrame {
-  /** `world_from_needle`: centre of the semicircle, wire in its xy plane, tail at +x. */
-  needle: PoseXyzw;
-  needle_radius_m: number;
-  tip_m: Vec3;
-  holder: ArmName | null;
-  held_by: ArmName[];
-  tip_in_tissue: boolean;
-  needle_in_tissue: boolean;
-  entry_m: Vec3 | null;
-  exit_m: Vec3 | null;
-  /** Polyline from the needle's tail to the thread's free end. */
-  thread: Vec3[];
-  thread_end_held_by: ArmName | null;
-  thread_loops: number;
-  knot_pull_m: number;
-  imaged_tip_m: Vec3 | null;
-  images: number;
-  needles_loaded: number;
-}
+/** The simulated world; world frame, metres. Also the `world` of `GET /api/v1/robot`. */
+export type WorldFrame = Schemas["World"];
 
-export interface Telemetry {
-  type: "telemetry";
-  seq: number;
-  sim_time_s: number;
-  braked: boolean;
-  executing: number | null;
-  progress: number;
-  held: boolean;
+/** A telemetry frame (100 Hz). */
+export type Telemetry = Omit<Extract<Schemas["StreamMessage"], { type: "telemetry" }>, "arms"> & {
   arms: Record<ArmName, ArmFrame>;
-  /** The simulated world (absent for a backend without one). */
-  world?: WorldFrame | null;
-}
+};
 
-/** Messages of `WS /api/v1/stream`. */
+/** Messages of `WS /api/v1/stream` (the document's `StreamMessage`). */
 export type StreamMessage =
-  | { type: "hello"; task: TaskView; stream_hz?: number }
+  | Extract<Schemas["StreamMessage"], { type: "hello" | "lagged" }>
   | Telemetry
-  | { type: "event"; event: ServerEvent }
-  | { type: "lagged"; missed_events: number };
+  | { type: "event"; event: ServerEvent };
 
+/** An event of the stream (`{type: "event", event}`), tagged by `kind`: exactly one of
+ * [`StreamEvent`]. The pages read events they do not know loosely, so this is the open form. */
 export interface ServerEvent {
   kind: string;
   [k: string]: unknown;
 }
+
+/** The document's events, by `kind`. */
+export type StreamEvent = Schemas["StreamEvent"];

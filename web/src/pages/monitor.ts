@@ -206,7 +206,7 @@ export class MonitorPage implements Page {
           this.plots.mu?.push(r.sim_time_s, ARMS.map((a) => r.arms[a]?.mu ?? Number.NaN));
           this.plots.cost?.push(r.sim_time_s, ARMS.map((a) => r.arms[a]?.H ?? Number.NaN));
           // The 3D view follows the polled joints.
-          this.cell?.update({ type: "telemetry", seq: r.seq, sim_time_s: r.sim_time_s, braked: r.braked, executing: null, progress: 0, held: false, arms: r.arms, world: r.world ?? null }, live.task);
+          this.cell?.update({ type: "telemetry", seq: r.seq, sim_time_s: r.sim_time_s, braked: r.braked, executing: null, progress: 0, held: false, arms: { primary: { ...r.arms.primary, blend_w: null }, secondary: { ...r.arms.secondary, blend_w: null } }, world: r.world ?? null }, live.task);
           this.renderForce();
         }
         this.renderInfo(live.task);
