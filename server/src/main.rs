@@ -104,8 +104,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => cli::lfd::eval(args),
         Command::Serve(args) => cli::serve::run(args),
         Command::Openapi => {
-            println!("{:#}", api::openapi_document());
-            Ok(ExitCode::SUCCESS)
+            use std::io::Write;
+            let text = format!("{:#}\n", api::openapi_document());
+            match std::io::stdout().lock().write_all(text.as_bytes()) {
+                // A reader that stopped early (`| head`) wanted no more of it.
+                Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+                    Err(anyhow::Error::new(e).context("writing the document"))
+                }
+                _ => Ok(ExitCode::SUCCESS),
+            }
         }
     }
 }

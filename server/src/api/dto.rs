@@ -1316,13 +1316,10 @@ pub enum StreamEvent {
         /// The transition.
         transition: Transition,
     },
-    /// The control loop reported something: `{"loop_event": "started" | "completed" |
-    /// "refused" | "failed" | "e_stopped" | ..., ...}` (the control loop's own event, fields as
-    /// in `suture_control::LoopEvent`).
+    /// The control loop reported something.
     Loop {
         /// The loop's event.
-        #[schema(value_type = Object)]
-        event: Value,
+        event: LoopEventView,
     },
     /// Planning a motion failed.
     PlanningFailed {
@@ -1383,8 +1380,7 @@ impl From<&crate::supervisor::ServerEvent> for StreamEvent {
                 transition: *transition,
             },
             E::Loop { event } => StreamEvent::Loop {
-                // A plain tagged enum of numbers and strings: it always serialises.
-                event: serde_json::to_value(event).unwrap_or(Value::Null),
+                event: event.into(),
             },
             E::PlanningFailed { activity, message } => StreamEvent::PlanningFailed {
                 activity: *activity,
@@ -1447,5 +1443,427 @@ pub enum StreamMessage {
     Lagged {
         /// How many.
         missed_events: u64,
+    },
+}
+
+/// Why the control loop refused or abandoned a motion (arms by index: 0 primary, 1
+/// secondary).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[schema(as = FailReason)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum FailReasonView {
+    /// A target outside the joint limits.
+    JointLimit {
+        /// Arm index.
+        arm: usize,
+    },
+    /// A target step faster than the velocity limits.
+    VelocityLimit {
+        /// Arm index.
+        arm: usize,
+    },
+    /// The trajectory's first sample is too far from where the arm is.
+    StartGap {
+        /// Arm index.
+        arm: usize,
+    },
+    /// The arms did not settle at the end within the timeout.
+    SettleTimeout,
+    /// A target closer to the other arm, the table or the pad than the cell's clearance.
+    Clearance {
+        /// Arm index.
+        arm: usize,
+    },
+    /// The brakes are engaged (e-stop).
+    Braked,
+    /// Another trajectory is running.
+    Busy,
+    /// The backend refused the target.
+    Backend,
+    /// The robot faulted, went silent or was lost.
+    Robot {
+        /// What the robot reported.
+        fault: String,
+    },
+}
+
+impl From<suture_control::FailReason> for FailReasonView {
+    fn from(r: suture_control::FailReason) -> Self {
+        use suture_control::FailReason as R;
+        match r {
+            R::JointLimit { arm } => Self::JointLimit { arm },
+            R::VelocityLimit { arm } => Self::VelocityLimit { arm },
+            R::StartGap { arm } => Self::StartGap { arm },
+            R::SettleTimeout => Self::SettleTimeout,
+            R::Clearance { arm } => Self::Clearance { arm },
+            R::Braked => Self::Braked,
+            R::Busy => Self::Busy,
+            R::Backend => Self::Backend,
+            R::Robot { fault } => Self::Robot {
+                fault: fault.to_owned(),
+            },
+        }
+    }
+}
+
+/// What the success checks read of the world when a motion settled (arms by index).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct WorldCheck {
+    /// Which jaws hold the needle.
+    #[schema(min_items = 2, max_items = 2)]
+    pub held_by: [bool; 2],
+    /// The jaw the needle moves with.
+    #[schema(required = true)]
+    pub holder: Option<usize>,
+    /// Body angle of each holding jaw's grasp point on the wire (rad; 0 tail, pi tip).
+    #[schema(min_items = 2, max_items = 2)]
+    pub grasp_angle_rad: [f64; 2],
+    /// The tip is inside the tissue.
+    pub tip_in_tissue: bool,
+    /// Some of the wire is inside the tissue.
+    pub needle_in_tissue: bool,
+    /// Where the tip last entered the tissue (world, m).
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub entry_m: Option<[f64; 3]>,
+    /// Where it last left it (world, m).
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub exit_m: Option<[f64; 3]>,
+    /// Loops of the thread's head about the other jaw.
+    pub thread_loops: f64,
+    /// The jaw holding the thread's free end.
+    #[schema(required = true)]
+    pub thread_end_held_by: Option<usize>,
+    /// How far the thread ends moved apart after the free end was grasped (m).
+    pub knot_pull_m: f64,
+    /// Needles placed on the stand so far.
+    pub needles_loaded: u64,
+}
+
+impl From<&suture_control::WorldCheck> for WorldCheck {
+    fn from(c: &suture_control::WorldCheck) -> Self {
+        Self {
+            held_by: c.held_by,
+            holder: c.holder,
+            grasp_angle_rad: c.grasp_angle_rad,
+            tip_in_tissue: c.tip_in_tissue,
+            needle_in_tissue: c.needle_in_tissue,
+            entry_m: c.entry_m,
+            exit_m: c.exit_m,
+            thread_loops: c.thread_loops,
+            thread_end_held_by: c.thread_end_held_by,
+            knot_pull_m: c.knot_pull_m,
+            needles_loaded: c.needles_loaded,
+        }
+    }
+}
+
+/// One image of the needle tip.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TipImage {
+    /// The measured tip (world, m); `null` when the tip is inside the tissue.
+    #[schema(required = true, min_items = 3, max_items = 3)]
+    pub measured_m: Option<[f64; 3]>,
+    /// The true tip (world, m).
+    #[schema(min_items = 3, max_items = 3)]
+    pub true_m: [f64; 3],
+}
+
+/// What the control loop reported, tagged by `loop_event` (arms by index).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[schema(as = LoopEvent)]
+#[serde(tag = "loop_event", rename_all = "snake_case")]
+pub enum LoopEventView {
+    /// A trajectory started.
+    Started {
+        /// Its id.
+        id: u64,
+        /// Simulated time of its first sample (s).
+        sim_time_s: f64,
+    },
+    /// A trajectory ended and the arms settled at its end.
+    Completed {
+        /// Its id.
+        id: u64,
+        /// Simulated time when it settled (s).
+        sim_time_s: f64,
+        /// Per arm, `||q - q_ref(end)||` (rad) when it settled.
+        #[schema(min_items = 2, max_items = 2)]
+        reference_error_rad: [f64; 2],
+        /// The world then, when the backend has one.
+        #[schema(required = true)]
+        world: Option<WorldCheck>,
+    },
+    /// The answer to an imaging request (`null`: the backend has no imaging).
+    TipImaged {
+        /// The image.
+        #[schema(required = true)]
+        image: Option<TipImage>,
+    },
+    /// A trajectory was refused before it started.
+    Refused {
+        /// Its id.
+        id: u64,
+        /// Why.
+        why: FailReasonView,
+    },
+    /// A running trajectory was abandoned; the arms hold.
+    Failed {
+        /// Its id.
+        id: u64,
+        /// Why.
+        why: FailReasonView,
+        /// Simulated time when it was abandoned (s).
+        sim_time_s: f64,
+    },
+    /// The e-stop engaged the brakes.
+    #[serde(rename = "e_stopped")]
+    EStopped {
+        /// Simulated time (s).
+        sim_time_s: f64,
+        /// The trajectory that was running, if any.
+        #[schema(required = true)]
+        interrupted: Option<u64>,
+    },
+    /// The brakes were released.
+    BrakesReleased,
+    /// The cell now has the loaded plan's layout.
+    CellRebuilt,
+    /// The cell was not rebuilt for the loaded plan.
+    CellRefused {
+        /// Why.
+        why: FailReasonView,
+    },
+    /// Teleoperation of an arm started.
+    TeleopEngaged {
+        /// Arm index.
+        arm: usize,
+    },
+    /// The teleop watchdog (or a release) held an arm.
+    TeleopHeld {
+        /// Arm index.
+        arm: usize,
+        /// True when the watchdog fired.
+        watchdog: bool,
+    },
+    /// A teleop target was refused; the arm holds.
+    TeleopRefused {
+        /// Arm index.
+        arm: usize,
+        /// Why.
+        why: FailReasonView,
+    },
+}
+
+impl From<&suture_control::LoopEvent> for LoopEventView {
+    fn from(e: &suture_control::LoopEvent) -> Self {
+        use suture_control::LoopEvent as E;
+        match *e {
+            E::Started { id, sim_time_s } => Self::Started { id, sim_time_s },
+            E::Completed {
+                id,
+                sim_time_s,
+                reference_error_rad,
+                ref world,
+                ..
+            } => Self::Completed {
+                id,
+                sim_time_s,
+                reference_error_rad,
+                world: world.as_ref().map(WorldCheck::from),
+            },
+            E::TipImaged { ref image } => Self::TipImaged {
+                image: image.as_ref().map(|i| TipImage {
+                    measured_m: i.measured_m,
+                    true_m: i.true_m,
+                }),
+            },
+            E::Refused { id, why } => Self::Refused {
+                id,
+                why: why.into(),
+            },
+            E::Failed {
+                id,
+                why,
+                sim_time_s,
+            } => Self::Failed {
+                id,
+                why: why.into(),
+                sim_time_s,
+            },
+            E::EStopped {
+                sim_time_s,
+                interrupted,
+            } => Self::EStopped {
+                sim_time_s,
+                interrupted,
+            },
+            E::BrakesReleased => Self::BrakesReleased,
+            E::CellRebuilt => Self::CellRebuilt,
+            E::CellRefused { why } => Self::CellRefused { why: why.into() },
+            E::TeleopEngaged { arm } => Self::TeleopEngaged { arm },
+            E::TeleopHeld { arm, watchdog } => Self::TeleopHeld { arm, watchdog },
+            E::TeleopRefused { arm, why } => Self::TeleopRefused {
+                arm,
+                why: why.into(),
+            },
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// `WS /api/v1/teleop`: the virtual haptic device's replies (its commands are
+// `api::teleop::ClientMsg`, schema `TeleopCommand`).
+
+/// Why the console holds arms.
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HeldReason {
+    /// No input for the watchdog's time.
+    Watchdog,
+    /// The control loop refused a target or held an arm (its event says which).
+    ControlLoop,
+    /// The client asked (`{"type": "release"}`).
+    Release,
+}
+
+/// The cost terms (21)-(23) at the commanded joints, or why they could not be computed.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum TeleopCost {
+    /// The terms.
+    Terms {
+        /// `H = h_j + h_s` (23).
+        #[serde(rename = "H")]
+        h: f64,
+        /// The joint-limit term (21).
+        joint_limits: f64,
+        /// The singularity term (22).
+        singularity: f64,
+        /// Manipulability (20).
+        mu: f64,
+    },
+    /// Not computed.
+    Error {
+        /// Why.
+        error: String,
+    },
+}
+
+/// What the adaptive IK chose for a step (Algorithms 1 and 2).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptiveReport {
+    /// The speed case the twist called for.
+    pub decided: String,
+    /// The case whose joint set was used.
+    pub used: String,
+    /// That set's joints.
+    pub active_joints: Vec<usize>,
+    /// The manipulability it aimed for.
+    pub goal_manipulability: f64,
+}
+
+/// The clearance the commanded joints keep, and its push on the cue.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TeleopClearance {
+    /// To the other arm (m).
+    pub arms_m: f64,
+    /// To the table and the pad (m).
+    pub environment_m: f64,
+    /// The cell's clearance (m).
+    pub margin_m: f64,
+    /// Why this step was held at the clearance, if it was.
+    #[schema(required = true)]
+    pub held: Option<String>,
+    /// The push away from the clearance, world axes (N).
+    #[schema(min_items = 3, max_items = 3)]
+    pub cue_n: [f64; 3],
+}
+
+/// A message of `WS /api/v1/teleop` to the client, tagged by `type`.
+// One per input (200 Hz), built and serialised at once: boxing `State` would add an allocation.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum TeleopMessage {
+    /// The first message: the modes, the watchdog and the input limits.
+    Hello {
+        /// The IK mode now.
+        ik_mode: IkModeName,
+        /// Every mode.
+        ik_modes: Vec<IkModeName>,
+        /// Input older than this holds the arm (ms).
+        watchdog_ms: u64,
+        /// The arms, by name.
+        arms: Vec<suture_planner::Arm>,
+        /// Largest accepted linear input speed (m/s).
+        max_linear_m_s: f64,
+        /// Largest accepted angular input speed (rad/s).
+        max_angular_rad_s: f64,
+    },
+    /// A command was refused.
+    Error {
+        /// `bad_request`, `conflict`, `fault`, `unavailable`, ...
+        code: String,
+        /// Why.
+        message: String,
+    },
+    /// Arms the console no longer drives (they hold where they are).
+    Held {
+        /// Why.
+        reason: HeldReason,
+        /// Which.
+        arms: Vec<suture_planner::Arm>,
+        /// The control loop's event, for `control_loop`.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        event: Option<Box<LoopEventView>>,
+    },
+    /// The IK mode was set.
+    Mode {
+        /// The mode.
+        ik_mode: IkModeName,
+        /// The nullspace gain of manipulability-max.
+        nullspace_gain: f64,
+    },
+    /// The arm after one input.
+    State {
+        /// Input count of the session.
+        seq: u64,
+        /// The arm.
+        arm: suture_planner::Arm,
+        /// The IK mode the step used.
+        ik_mode: IkModeName,
+        /// The clutch was pressed (no motion).
+        clutch: bool,
+        /// The wrist joints were used.
+        wrist: bool,
+        /// The commanded joints.
+        q: Vec<f64>,
+        /// The commanded jaw (rad).
+        jaw: f64,
+        /// The tip target (base frame).
+        target: PoseXyzw,
+        /// The force cue (24) with the clearance push, world axes (N).
+        #[schema(min_items = 3, max_items = 3)]
+        force_cue_world: [f64; 3],
+        /// The torque cue, world axes (N m).
+        #[schema(min_items = 3, max_items = 3)]
+        torque_cue_world: [f64; 3],
+        /// The cost terms at the commanded joints.
+        cost: TeleopCost,
+        /// What the adaptive IK chose (adaptive mode only).
+        #[schema(required = true)]
+        adaptive: Option<AdaptiveReport>,
+        /// Why the IK refused the step, if it did (the arm holds where it was).
+        #[schema(required = true)]
+        ik_error: Option<String>,
+        /// The clearance, when the cell has one.
+        #[schema(required = true)]
+        clearance: Option<TeleopClearance>,
+        /// Always false: the arm is driven.
+        held: bool,
     },
 }

@@ -54,7 +54,14 @@ use super::dto;
         super::records::audit,
         openapi,
     ),
-    components(schemas(dto::ErrorBody, dto::TaskAction, suture_planner::PrimitiveKind, dto::StreamMessage))
+    components(schemas(
+        dto::ErrorBody,
+        dto::TaskAction,
+        suture_planner::PrimitiveKind,
+        dto::StreamMessage,
+        dto::TeleopMessage,
+        super::teleop::ClientMsg,
+    ))
 )]
 struct ApiDoc;
 

@@ -36,11 +36,14 @@
 
 use std::time::Duration;
 
+use super::dto::{
+    AdaptiveReport, HeldReason, IkModeName, LoopEventView, PoseXyzw, TeleopClearance, TeleopCost,
+    TeleopMessage,
+};
 use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use serde::Deserialize;
-use serde_json::{Value, json};
 use suture_control::{ARMS, Command, MAX_DOF, TELEOP_WATCHDOG_TICKS};
 use suture_planner::{Arm, MetaState};
 use suture_recordings::{PrimitiveEvent, PrimitiveEventKind};
@@ -57,44 +60,68 @@ pub const MAX_LINEAR_M_S: f64 = 0.5;
 /// Largest accepted angular input speed (rad/s).
 pub const MAX_ANGULAR_RAD_S: f64 = 3.0;
 
-#[derive(Debug, Deserialize)]
+/// A command of the client (`WS /api/v1/teleop`), tagged by `type`.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[schema(as = TeleopCommand)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
-enum ClientMsg {
+pub enum ClientMsg {
+    /// One step of the device.
     Input(Input),
+    /// Set the IK mode (for every session: the mode is the server's).
     Mode {
+        /// `conventional`, `manipulability-max` or `adaptive`.
         ik_mode: String,
+        /// The nullspace gain of manipulability-max, 0 to 10.
         #[serde(default)]
         nullspace_gain: Option<f64>,
     },
+    /// Stop teleoperating; the arms hold.
     Release,
 }
 
-#[derive(Debug, Deserialize)]
+/// One step of the device: a twist in world axes (the console's frame).
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[schema(as = TeleopInput)]
 #[serde(deny_unknown_fields)]
-struct Input {
+pub struct Input {
+    /// `primary` (default) or `secondary`.
     #[serde(default)]
     arm: Option<String>,
+    /// Linear velocity (m/s, world axes).
     #[serde(default)]
+    #[schema(min_items = 3, max_items = 3)]
     linear: [f64; 3],
+    /// Angular velocity (rad/s, world axes).
     #[serde(default)]
+    #[schema(min_items = 3, max_items = 3)]
     angular: [f64; 3],
+    /// The clutch is pressed: no motion.
     #[serde(default)]
     clutch: bool,
+    /// Use the wrist joints.
     #[serde(default)]
     wrist: bool,
+    /// Jaw target (rad).
     #[serde(default)]
     jaw: Option<f64>,
+    /// Set the IK mode with this step.
     #[serde(default)]
     ik_mode: Option<String>,
+    /// A primitive segment marker for the demonstration's recording.
     #[serde(default)]
     marker: Option<Marker>,
 }
 
-#[derive(Debug, Deserialize)]
+/// A primitive segment marker.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[schema(as = TeleopMarker)]
 #[serde(deny_unknown_fields)]
-struct Marker {
+pub struct Marker {
+    /// The primitive.
     primitive: String,
+    /// `start`, `end` or `abort`.
     event: String,
+    /// The stitch.
     #[serde(default)]
     stitch: Option<i32>,
 }
@@ -116,15 +143,38 @@ pub async fn teleop(State(st): State<AppState>, ws: WebSocketUpgrade) -> Respons
     ws.on_upgrade(move |socket| run(st, socket))
 }
 
-async fn send(socket: &mut WebSocket, v: &Value) -> bool {
-    socket
-        .send(Message::Text(v.to_string().into()))
-        .await
-        .is_ok()
+async fn send(socket: &mut WebSocket, m: &TeleopMessage) -> bool {
+    // The wire types are plain data: serialising them cannot fail.
+    let text = serde_json::to_string(m).unwrap_or_default();
+    socket.send(Message::Text(text.into())).await.is_ok()
 }
 
-fn error(code: &str, message: impl std::fmt::Display) -> Value {
-    json!({"type": "error", "code": code, "message": message.to_string()})
+/// A refused command, sent as `{"type": "error", code, message}`.
+struct Refused {
+    code: &'static str,
+    message: String,
+}
+
+impl Refused {
+    fn new(code: &'static str, message: impl std::fmt::Display) -> Self {
+        Self {
+            code,
+            message: message.to_string(),
+        }
+    }
+}
+
+impl From<Refused> for TeleopMessage {
+    fn from(r: Refused) -> Self {
+        error(r.code, r.message)
+    }
+}
+
+fn error(code: &str, message: impl std::fmt::Display) -> TeleopMessage {
+    TeleopMessage::Error {
+        code: code.to_owned(),
+        message: message.to_string(),
+    }
 }
 
 async fn run(st: AppState, mut socket: WebSocket) {
@@ -137,15 +187,14 @@ async fn run(st: AppState, mut socket: WebSocket) {
         last: [None; ARMS],
         seq: 0,
     };
-    let hello = json!({
-        "type": "hello",
-        "ik_mode": IkMode::load(&s.st.ik_mode).as_str(),
-        "ik_modes": IkMode::ALL.map(IkMode::as_str),
-        "watchdog_ms": WATCHDOG.as_millis() as u64,
-        "arms": Arm::ALL.map(|a| a.as_str()),
-        "max_linear_m_s": MAX_LINEAR_M_S,
-        "max_angular_rad_s": MAX_ANGULAR_RAD_S,
-    });
+    let hello = TeleopMessage::Hello {
+        ik_mode: IkMode::load(&s.st.ik_mode).into(),
+        ik_modes: IkMode::ALL.into_iter().map(IkModeName::from).collect(),
+        watchdog_ms: WATCHDOG.as_millis() as u64,
+        arms: Arm::ALL.to_vec(),
+        max_linear_m_s: MAX_LINEAR_M_S,
+        max_angular_rad_s: MAX_ANGULAR_RAD_S,
+    };
     if !send(&mut socket, &hello).await {
         return;
     }
@@ -179,7 +228,11 @@ async fn run(st: AppState, mut socket: WebSocket) {
             }
             () = watchdog => {
                 let held = s.release_all();
-                let msg = json!({"type": "held", "reason": "watchdog", "arms": held});
+                let msg = TeleopMessage::Held {
+                    reason: HeldReason::Watchdog,
+                    arms: held,
+                    event: None,
+                };
                 if !send(&mut socket, &msg).await {
                     break;
                 }
@@ -198,11 +251,15 @@ async fn run(st: AppState, mut socket: WebSocket) {
                     for (i, engaged) in s.engaged.iter_mut().enumerate() {
                         if *engaged && arm.is_none_or(|k| k == i) {
                             *engaged = false;
-                            names.push(Arm::ALL[i].as_str());
+                            names.push(Arm::ALL[i]);
                         }
                     }
                     if !names.is_empty() {
-                        let msg = json!({"type": "held", "reason": "control_loop", "arms": names, "event": event});
+                        let msg = TeleopMessage::Held {
+                            reason: HeldReason::ControlLoop,
+                            arms: names,
+                            event: Some(Box::new(LoopEventView::from(&event))),
+                        };
                         if !send(&mut socket, &msg).await {
                             break;
                         }
@@ -215,7 +272,7 @@ async fn run(st: AppState, mut socket: WebSocket) {
 }
 
 impl Session {
-    fn release_all(&mut self) -> Vec<&'static str> {
+    fn release_all(&mut self) -> Vec<Arm> {
         let mut held = Vec::new();
         for (i, engaged) in self.engaged.iter_mut().enumerate() {
             if *engaged {
@@ -223,44 +280,57 @@ impl Session {
                 // Refused only when the queue is full or the loop has ended: the loop's own
                 // 200 ms teleop watchdog then holds the arm without this release.
                 let _ = self.st.control.send(Command::TeleopRelease { arm: i });
-                held.push(Arm::ALL[i].as_str());
+                held.push(Arm::ALL[i]);
             }
         }
         held
     }
 
-    fn handle(&mut self, m: ClientMsg) -> Value {
+    fn handle(&mut self, m: ClientMsg) -> TeleopMessage {
         match m {
             ClientMsg::Mode {
                 ik_mode,
                 nullspace_gain,
             } => {
                 if let Err(e) = self.set_mode(&ik_mode, nullspace_gain) {
-                    return e;
+                    return e.into();
                 }
-                json!({"type": "mode", "ik_mode": ik_mode, "nullspace_gain": self.ik.nullspace_gain()})
+                TeleopMessage::Mode {
+                    ik_mode: IkMode::load(&self.st.ik_mode).into(),
+                    nullspace_gain: self.ik.nullspace_gain(),
+                }
             }
             ClientMsg::Release => {
                 let held = self.release_all();
-                json!({"type": "held", "reason": "release", "arms": held})
+                TeleopMessage::Held {
+                    reason: HeldReason::Release,
+                    arms: held,
+                    event: None,
+                }
             }
             ClientMsg::Input(input) => self.input(input),
         }
     }
 
-    fn set_mode(&mut self, name: &str, gain: Option<f64>) -> Result<(), Value> {
+    fn set_mode(&mut self, name: &str, gain: Option<f64>) -> Result<(), Refused> {
         let Some(mode) = IkMode::parse(name) else {
-            return Err(error(
+            return Err(Refused::new(
                 "bad_request",
                 format!("no IK mode {name:?} (conventional, manipulability-max, adaptive)"),
             ));
         };
         if mode == IkMode::Adaptive && !self.ik.has_adaptive() {
-            return Err(error("bad_request", "adaptive IK needs at least 6 joints"));
+            return Err(Refused::new(
+                "bad_request",
+                "adaptive IK needs at least 6 joints",
+            ));
         }
         if let Some(k) = gain {
             if !(k.is_finite() && (0.0..=10.0).contains(&k)) {
-                return Err(error("bad_request", "nullspace_gain must be in [0, 10]"));
+                return Err(Refused::new(
+                    "bad_request",
+                    "nullspace_gain must be in [0, 10]",
+                ));
             }
             self.ik.set_nullspace_gain(k);
         }
@@ -269,7 +339,7 @@ impl Session {
     }
 
     /// Whether the task lets the operator move the arms now.
-    fn refusal(&self) -> Option<Value> {
+    fn refusal(&self) -> Option<TeleopMessage> {
         let view = self.st.supervisor.status.borrow();
         let s = &view.status;
         let braked = self.st.telemetry.borrow().braked;
@@ -297,7 +367,7 @@ impl Session {
         None
     }
 
-    fn input(&mut self, input: Input) -> Value {
+    fn input(&mut self, input: Input) -> TeleopMessage {
         self.seq += 1;
         let arm_name = input.arm.as_deref().unwrap_or("primary");
         let Some(k) = Arm::ALL.iter().position(|a| a.as_str() == arm_name) else {
@@ -309,7 +379,7 @@ impl Session {
         if let Some(mode) = &input.ik_mode
             && let Err(e) = self.set_mode(mode, None)
         {
-            return e;
+            return e.into();
         }
         let finite = input
             .linear
@@ -334,7 +404,7 @@ impl Session {
         if let Some(m) = &input.marker
             && let Err(e) = self.marker(k, m)
         {
-            return e;
+            return e.into();
         }
         if let Some(r) = self.refusal() {
             if self.engaged[k] {
@@ -363,27 +433,27 @@ impl Session {
             self.ik.set_jaw(k, j);
         }
         let other = telemetry.arms[1 - k].q();
-        let mut adaptive_report = Value::Null;
-        let mut ik_error = Value::Null;
-        let mut clearance_hold = Value::Null;
+        let mut adaptive_report = None;
+        let mut ik_error = None;
+        let mut clearance_hold = None;
         if !input.clutch {
             let twist = self.ik.base_twist(k, input.linear, input.angular);
             match self.ik.step(k, mode, &twist, dt, input.wrist, other) {
                 Ok(choice) => {
                     if let Some(c) = choice {
-                        adaptive_report = json!({
-                            "decided": c.decided,
-                            "used": c.used,
-                            "active_joints": c.active_joints,
-                            "goal_manipulability": c.goal_manipulability,
+                        adaptive_report = Some(AdaptiveReport {
+                            decided: c.decided.to_owned(),
+                            used: c.used.to_owned(),
+                            active_joints: c.active_joints,
+                            goal_manipulability: c.goal_manipulability,
                         });
                     }
                 }
                 Err(e) => {
                     if let StepRefused::Clearance(why) = &e {
-                        clearance_hold = json!(why);
+                        clearance_hold = Some(why.clone());
                     }
-                    ik_error = json!(e.to_string());
+                    ik_error = Some(e.to_string());
                 }
             }
         }
@@ -402,21 +472,23 @@ impl Session {
         // Force cue (24), cost terms and clearance at the commanded joints, world axes.
         let cues = self.ik.cues(k, other);
         let cost = match &cues.cost {
-            Ok(c) => json!({
-                "H": c.total,
-                "joint_limits": c.joint_limits,
-                "singularity": c.singularity,
-                "mu": c.manipulability,
-            }),
-            Err(e) => json!({"error": e.to_string()}),
+            Ok(c) => TeleopCost::Terms {
+                h: c.total,
+                joint_limits: c.joint_limits,
+                singularity: c.singularity,
+                mu: c.manipulability,
+            },
+            Err(e) => TeleopCost::Error {
+                error: e.to_string(),
+            },
         };
-        let clearance_info = match &cues.clearance {
-            Some(c) => json!({
-                "arms_m": c.arms_m, "environment_m": c.environment_m, "margin_m": c.margin_m,
-                "held": clearance_hold, "cue_n": c.cue_n_world,
-            }),
-            None => Value::Null,
-        };
+        let clearance_info = cues.clearance.as_ref().map(|c| TeleopClearance {
+            arms_m: c.arms_m,
+            environment_m: c.environment_m,
+            margin_m: c.margin_m,
+            held: clearance_hold,
+            cue_n: c.cue_n_world,
+        });
         let f = cues.force_world;
         let t = cues.torque_world;
         let input_record = self.ik.recorded_input(k, input.clutch);
@@ -424,43 +496,42 @@ impl Session {
             .recorder
             .teleop(input_record, [f[0], f[1], f[2], t[0], t[1], t[2]]);
         let arm = self.ik.arm(k);
-        json!({
-            "type": "state",
-            "seq": self.seq,
-            "arm": arm_name,
-            "ik_mode": mode.as_str(),
-            "clutch": input.clutch,
-            "wrist": input.wrist,
-            "q": arm.q(),
-            "jaw": arm.jaw(),
-            "target": {
-                "position_m": input_record.target.position,
-                "quaternion_xyzw": input_record.target.orientation,
+        TeleopMessage::State {
+            seq: self.seq,
+            arm: Arm::ALL[k],
+            ik_mode: mode.into(),
+            clutch: input.clutch,
+            wrist: input.wrist,
+            q: arm.q().to_vec(),
+            jaw: arm.jaw(),
+            target: PoseXyzw {
+                position_m: input_record.target.position,
+                quaternion_xyzw: input_record.target.orientation,
             },
-            "force_cue_world": f,
-            "torque_cue_world": t,
-            "cost": cost,
-            "adaptive": adaptive_report,
-            "ik_error": ik_error,
-            "clearance": clearance_info,
-            "held": false,
-        })
+            force_cue_world: f,
+            torque_cue_world: t,
+            cost,
+            adaptive: adaptive_report,
+            ik_error,
+            clearance: clearance_info,
+            held: false,
+        }
     }
 
-    fn marker(&self, arm: usize, m: &Marker) -> Result<(), Value> {
+    fn marker(&self, arm: usize, m: &Marker) -> Result<(), Refused> {
         let kind = match m.event.as_str() {
             "start" => PrimitiveEventKind::Start,
             "end" => PrimitiveEventKind::End,
             "abort" => PrimitiveEventKind::Abort,
             other => {
-                return Err(error(
+                return Err(Refused::new(
                     "bad_request",
                     format!("marker event {other:?} is not start, end or abort"),
                 ));
             }
         };
         if m.primitive.is_empty() || m.primitive.len() > 64 {
-            return Err(error(
+            return Err(Refused::new(
                 "bad_request",
                 "marker primitive must be 1..=64 characters",
             ));

@@ -446,6 +446,20 @@ export interface components {
             /** @description For which stitch. */
             stitch: number;
         };
+        /** @description What the adaptive IK chose for a step (Algorithms 1 and 2). */
+        AdaptiveReport: {
+            /** @description That set's joints. */
+            active_joints: number[];
+            /** @description The speed case the twist called for. */
+            decided: string;
+            /**
+             * Format: double
+             * @description The manipulability it aimed for.
+             */
+            goal_manipulability: number;
+            /** @description The case whose joint set was used. */
+            used: string;
+        };
         /** @description One arm in `GET /robot`: joints, poses (base frame), wrenches, cost and cue. */
         Arm: {
             /**
@@ -992,6 +1006,48 @@ export interface components {
              */
             stitch_index: number;
         };
+        /**
+         * @description Why the control loop refused or abandoned a motion (arms by index: 0 primary, 1
+         *     secondary).
+         */
+        FailReason: {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            reason: "joint_limit";
+        } | {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            reason: "velocity_limit";
+        } | {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            reason: "start_gap";
+        } | {
+            /** @enum {string} */
+            reason: "settle_timeout";
+        } | {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            reason: "clearance";
+        } | {
+            /** @enum {string} */
+            reason: "braked";
+        } | {
+            /** @enum {string} */
+            reason: "busy";
+        } | {
+            /** @enum {string} */
+            reason: "backend";
+        } | {
+            /** @description What the robot reported. */
+            fault: string;
+            /** @enum {string} */
+            reason: "robot";
+        };
         /** @description `202` of `POST /plan/go`. */
         GoAccepted: {
             /**
@@ -1040,6 +1096,11 @@ export interface components {
             version: string;
         };
         /**
+         * @description Why the console holds arms.
+         * @enum {string}
+         */
+        HeldReason: "watchdog" | "control_loop" | "release";
+        /**
          * @description The teleoperation console's IK mode.
          * @enum {string}
          */
@@ -1056,6 +1117,112 @@ export interface components {
                 number,
                 number
             ];
+        };
+        /** @description What the control loop reported, tagged by `loop_event` (arms by index). */
+        LoopEvent: {
+            /**
+             * Format: int64
+             * @description Its id.
+             */
+            id: number;
+            /** @enum {string} */
+            loop_event: "started";
+            /**
+             * Format: double
+             * @description Simulated time of its first sample (s).
+             */
+            sim_time_s: number;
+        } | {
+            /**
+             * Format: int64
+             * @description Its id.
+             */
+            id: number;
+            /** @enum {string} */
+            loop_event: "completed";
+            /** @description Per arm, `||q - q_ref(end)||` (rad) when it settled. */
+            reference_error_rad: [
+                number,
+                number
+            ];
+            /**
+             * Format: double
+             * @description Simulated time when it settled (s).
+             */
+            sim_time_s: number;
+            world: components["schemas"]["WorldCheck"] | null;
+        } | {
+            image: components["schemas"]["TipImage"] | null;
+            /** @enum {string} */
+            loop_event: "tip_imaged";
+        } | {
+            /**
+             * Format: int64
+             * @description Its id.
+             */
+            id: number;
+            /** @enum {string} */
+            loop_event: "refused";
+            /** @description Why. */
+            why: components["schemas"]["FailReason"];
+        } | {
+            /**
+             * Format: int64
+             * @description Its id.
+             */
+            id: number;
+            /** @enum {string} */
+            loop_event: "failed";
+            /**
+             * Format: double
+             * @description Simulated time when it was abandoned (s).
+             */
+            sim_time_s: number;
+            /** @description Why. */
+            why: components["schemas"]["FailReason"];
+        } | {
+            /**
+             * Format: int64
+             * @description The trajectory that was running, if any.
+             */
+            interrupted: number | null;
+            /** @enum {string} */
+            loop_event: "e_stopped";
+            /**
+             * Format: double
+             * @description Simulated time (s).
+             */
+            sim_time_s: number;
+        } | {
+            /** @enum {string} */
+            loop_event: "brakes_released";
+        } | {
+            /** @enum {string} */
+            loop_event: "cell_rebuilt";
+        } | {
+            /** @enum {string} */
+            loop_event: "cell_refused";
+            /** @description Why. */
+            why: components["schemas"]["FailReason"];
+        } | {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            loop_event: "teleop_engaged";
+        } | {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            loop_event: "teleop_held";
+            /** @description True when the watchdog fired. */
+            watchdog: boolean;
+        } | {
+            /** @description Arm index. */
+            arm: number;
+            /** @enum {string} */
+            loop_event: "teleop_refused";
+            /** @description Why. */
+            why: components["schemas"]["FailReason"];
         };
         /**
          * @description CRTK-style operating state.
@@ -1649,7 +1816,7 @@ export interface components {
             transition: components["schemas"]["Transition"];
         } | {
             /** @description The loop's event. */
-            event: Record<string, unknown>;
+            event: components["schemas"]["LoopEvent"];
             /** @enum {string} */
             kind: "loop";
         } | {
@@ -1805,6 +1972,228 @@ export interface components {
             sim_time_s: number;
             world: components["schemas"]["World"] | null;
         };
+        /** @description The clearance the commanded joints keep, and its push on the cue. */
+        TeleopClearance: {
+            /**
+             * Format: double
+             * @description To the other arm (m).
+             */
+            arms_m: number;
+            /** @description The push away from the clearance, world axes (N). */
+            cue_n: [
+                number,
+                number,
+                number
+            ];
+            /**
+             * Format: double
+             * @description To the table and the pad (m).
+             */
+            environment_m: number;
+            /** @description Why this step was held at the clearance, if it was. */
+            held: string | null;
+            /**
+             * Format: double
+             * @description The cell's clearance (m).
+             */
+            margin_m: number;
+        };
+        /** @description A command of the client (`WS /api/v1/teleop`), tagged by `type`. */
+        TeleopCommand: (components["schemas"]["TeleopInput"] & {
+            /** @enum {string} */
+            type: "input";
+        }) | {
+            /** @description `conventional`, `manipulability-max` or `adaptive`. */
+            ik_mode: string;
+            /**
+             * Format: double
+             * @description The nullspace gain of manipulability-max, 0 to 10.
+             */
+            nullspace_gain?: number | null;
+            /** @enum {string} */
+            type: "mode";
+        } | {
+            /** @enum {string} */
+            type: "release";
+        };
+        /** @description The cost terms (21)-(23) at the commanded joints, or why they could not be computed. */
+        TeleopCost: {
+            /**
+             * Format: double
+             * @description `H = h_j + h_s` (23).
+             */
+            H: number;
+            /**
+             * Format: double
+             * @description The joint-limit term (21).
+             */
+            joint_limits: number;
+            /**
+             * Format: double
+             * @description Manipulability (20).
+             */
+            mu: number;
+            /**
+             * Format: double
+             * @description The singularity term (22).
+             */
+            singularity: number;
+        } | {
+            /** @description Why. */
+            error: string;
+        };
+        /** @description One step of the device: a twist in world axes (the console's frame). */
+        TeleopInput: {
+            /** @description Angular velocity (rad/s, world axes). */
+            angular?: [
+                number,
+                number,
+                number
+            ];
+            /** @description `primary` (default) or `secondary`. */
+            arm?: string | null;
+            /** @description The clutch is pressed: no motion. */
+            clutch?: boolean;
+            /** @description Set the IK mode with this step. */
+            ik_mode?: string | null;
+            /**
+             * Format: double
+             * @description Jaw target (rad).
+             */
+            jaw?: number | null;
+            /** @description Linear velocity (m/s, world axes). */
+            linear?: [
+                number,
+                number,
+                number
+            ];
+            marker?: components["schemas"]["TeleopMarker"] | null;
+            /** @description Use the wrist joints. */
+            wrist?: boolean;
+        };
+        /** @description A primitive segment marker. */
+        TeleopMarker: {
+            /** @description `start`, `end` or `abort`. */
+            event: string;
+            /** @description The primitive. */
+            primitive: string;
+            /**
+             * Format: int32
+             * @description The stitch.
+             */
+            stitch?: number | null;
+        };
+        /** @description A message of `WS /api/v1/teleop` to the client, tagged by `type`. */
+        TeleopMessage: {
+            /** @description The arms, by name. */
+            arms: components["schemas"]["ArmName"][];
+            /** @description The IK mode now. */
+            ik_mode: components["schemas"]["IkModeName"];
+            /** @description Every mode. */
+            ik_modes: components["schemas"]["IkModeName"][];
+            /**
+             * Format: double
+             * @description Largest accepted angular input speed (rad/s).
+             */
+            max_angular_rad_s: number;
+            /**
+             * Format: double
+             * @description Largest accepted linear input speed (m/s).
+             */
+            max_linear_m_s: number;
+            /** @enum {string} */
+            type: "hello";
+            /**
+             * Format: int64
+             * @description Input older than this holds the arm (ms).
+             */
+            watchdog_ms: number;
+        } | {
+            /** @description `bad_request`, `conflict`, `fault`, `unavailable`, ... */
+            code: string;
+            /** @description Why. */
+            message: string;
+            /** @enum {string} */
+            type: "error";
+        } | {
+            /** @description Which. */
+            arms: components["schemas"]["ArmName"][];
+            event?: components["schemas"]["LoopEvent"] | null;
+            /** @description Why. */
+            reason: components["schemas"]["HeldReason"];
+            /** @enum {string} */
+            type: "held";
+        } | {
+            /** @description The mode. */
+            ik_mode: components["schemas"]["IkModeName"];
+            /**
+             * Format: double
+             * @description The nullspace gain of manipulability-max.
+             */
+            nullspace_gain: number;
+            /** @enum {string} */
+            type: "mode";
+        } | {
+            adaptive: components["schemas"]["AdaptiveReport"] | null;
+            /** @description The arm. */
+            arm: components["schemas"]["ArmName"];
+            clearance: components["schemas"]["TeleopClearance"] | null;
+            /** @description The clutch was pressed (no motion). */
+            clutch: boolean;
+            /** @description The cost terms at the commanded joints. */
+            cost: components["schemas"]["TeleopCost"];
+            /** @description The force cue (24) with the clearance push, world axes (N). */
+            force_cue_world: [
+                number,
+                number,
+                number
+            ];
+            /** @description Always false: the arm is driven. */
+            held: boolean;
+            /** @description Why the IK refused the step, if it did (the arm holds where it was). */
+            ik_error: string | null;
+            /** @description The IK mode the step used. */
+            ik_mode: components["schemas"]["IkModeName"];
+            /**
+             * Format: double
+             * @description The commanded jaw (rad).
+             */
+            jaw: number;
+            /** @description The commanded joints. */
+            q: number[];
+            /**
+             * Format: int64
+             * @description Input count of the session.
+             */
+            seq: number;
+            /** @description The tip target (base frame). */
+            target: components["schemas"]["PoseXyzw"];
+            /** @description The torque cue, world axes (N m). */
+            torque_cue_world: [
+                number,
+                number,
+                number
+            ];
+            /** @enum {string} */
+            type: "state";
+            /** @description The wrist joints were used. */
+            wrist: boolean;
+        };
+        /** @description One image of the needle tip. */
+        TipImage: {
+            /** @description The measured tip (world, m); `null` when the tip is inside the tissue. */
+            measured_m: [
+                number,
+                number,
+                number
+            ] | null;
+            /** @description The true tip (world, m). */
+            true_m: [
+                number,
+                number,
+                number
+            ];
+        };
         /** @description The tissue pad: a flat rectangle, shown whole by the tissue image. */
         Tissue: {
             /**
@@ -1930,6 +2319,54 @@ export interface components {
                 number,
                 number
             ];
+        };
+        /** @description What the success checks read of the world when a motion settled (arms by index). */
+        WorldCheck: {
+            /** @description Where the tip last entered the tissue (world, m). */
+            entry_m: [
+                number,
+                number,
+                number
+            ] | null;
+            /** @description Where it last left it (world, m). */
+            exit_m: [
+                number,
+                number,
+                number
+            ] | null;
+            /** @description Body angle of each holding jaw's grasp point on the wire (rad; 0 tail, pi tip). */
+            grasp_angle_rad: [
+                number,
+                number
+            ];
+            /** @description Which jaws hold the needle. */
+            held_by: [
+                boolean,
+                boolean
+            ];
+            /** @description The jaw the needle moves with. */
+            holder: number | null;
+            /**
+             * Format: double
+             * @description How far the thread ends moved apart after the free end was grasped (m).
+             */
+            knot_pull_m: number;
+            /** @description Some of the wire is inside the tissue. */
+            needle_in_tissue: boolean;
+            /**
+             * Format: int64
+             * @description Needles placed on the stand so far.
+             */
+            needles_loaded: number;
+            /** @description The jaw holding the thread's free end. */
+            thread_end_held_by: number | null;
+            /**
+             * Format: double
+             * @description Loops of the thread's head about the other jaw.
+             */
+            thread_loops: number;
+            /** @description The tip is inside the tissue. */
+            tip_in_tissue: boolean;
         };
     };
     responses: never;

@@ -167,3 +167,10 @@ export interface ServerEvent {
 
 /** The document's events, by `kind`. */
 export type StreamEvent = Schemas["StreamEvent"];
+
+// ---------------------------------------------------------------------------------------------
+// `WS /api/v1/teleop`: the document's `TeleopMessage` (server to client) and `TeleopCommand`
+// (client to server) schemas.
+
+export type TeleopMessage = Schemas["TeleopMessage"];
+export type TeleopCommand = Schemas["TeleopCommand"];
