@@ -122,11 +122,10 @@ impl From<crate::teleop_ik::IkMode> for IkModeName {
     }
 }
 
-/// One arm in `GET /robot`: joints, poses (base frame), wrenches, cost and cue.
+/// What an arm measures, as both `GET /robot` and the stream's frames carry it: joints, tip
+/// (base frame), jaw, motors, wrenches.
 #[derive(Debug, Serialize, ToSchema)]
-#[schema(as = Arm)]
-#[serde(deny_unknown_fields)]
-pub struct ArmView {
+pub struct ArmMeasured {
     /// Joint positions (rad, m for prismatic).
     pub q: Vec<f64>,
     /// Joint velocities.
@@ -135,8 +134,6 @@ pub struct ArmView {
     pub tau: Vec<f64>,
     /// Instrument tip (base frame).
     pub tip: PoseXyzw,
-    /// Flange (base frame).
-    pub flange: PoseXyzw,
     /// Jaw opening (rad).
     pub jaw: f64,
     /// The instrument's motor positions.
@@ -147,6 +144,32 @@ pub struct ArmView {
     /// Sensed tip wrench (N, N m; base frame).
     #[schema(min_items = 6, max_items = 6)]
     pub wrench_sensor: [f64; 6],
+}
+
+impl From<&suture_control::ArmState> for ArmMeasured {
+    fn from(s: &suture_control::ArmState) -> Self {
+        Self {
+            q: s.q().to_vec(),
+            dq: s.dq[..s.dof].to_vec(),
+            tau: s.tau[..s.dof].to_vec(),
+            tip: s.tip.into(),
+            jaw: s.jaw,
+            tool_motors: s.tool_motors.to_vec(),
+            wrench_estimated: s.wrench_estimated,
+            wrench_sensor: s.wrench_sensor,
+        }
+    }
+}
+
+/// One arm in `GET /robot`: what it measures, its flange, cost and cue.
+#[derive(Debug, Serialize, ToSchema)]
+#[schema(as = Arm)]
+pub struct ArmView {
+    /// What the arm measures.
+    #[serde(flatten)]
+    pub measured: ArmMeasured,
+    /// Flange (base frame).
+    pub flange: PoseXyzw,
     /// Manipulability `sqrt(det(J J^T))` (24).
     pub mu: f64,
     /// Haptic cost `H = h_j + h_s` (23).
@@ -1182,28 +1205,12 @@ impl From<&suture_control::WorldState> for World {
     }
 }
 
-/// One arm of a telemetry frame.
+/// One arm of a telemetry frame: what it measures, and the cost and blend of the bridge.
 #[derive(Debug, Serialize, ToSchema)]
-#[serde(deny_unknown_fields)]
 pub struct ArmFrame {
-    /// Joint positions.
-    pub q: Vec<f64>,
-    /// Joint velocities.
-    pub dq: Vec<f64>,
-    /// Joint torques (N m).
-    pub tau: Vec<f64>,
-    /// Jaw opening (rad).
-    pub jaw: f64,
-    /// Instrument tip (base frame).
-    pub tip: PoseXyzw,
-    /// The instrument's motor positions.
-    pub tool_motors: Vec<f64>,
-    /// Estimated tip wrench (base frame).
-    #[schema(min_items = 6, max_items = 6)]
-    pub wrench_estimated: [f64; 6],
-    /// Sensed tip wrench (base frame).
-    #[schema(min_items = 6, max_items = 6)]
-    pub wrench_sensor: [f64; 6],
+    /// What the arm measures.
+    #[serde(flatten)]
+    pub measured: ArmMeasured,
     /// Manipulability (20), computed by the telemetry bridge at stream rate; `null` until the
     /// first computation.
     #[schema(required = true)]
@@ -1260,17 +1267,9 @@ fn finite(v: f64) -> Option<f64> {
 impl From<&suture_control::Telemetry> for TelemetryFrame {
     fn from(t: &suture_control::Telemetry) -> Self {
         let arm = |a: usize| {
-            let s = &t.arms[a];
             let cues = &t.cues[a];
             ArmFrame {
-                q: s.q().to_vec(),
-                dq: s.dq[..s.dof].to_vec(),
-                tau: s.tau[..s.dof].to_vec(),
-                jaw: s.jaw,
-                tip: s.tip.into(),
-                tool_motors: s.tool_motors.to_vec(),
-                wrench_estimated: s.wrench_estimated,
-                wrench_sensor: s.wrench_sensor,
+                measured: (&t.arms[a]).into(),
                 mu: finite(cues.mu),
                 h: finite(cues.h),
                 force_cue_base: cues

@@ -62,15 +62,8 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<dto::RobotView>, A
             .force_cue(&robot, q, &mut ws)
             .map_err(ApiError::internal)?;
         Ok(dto::ArmView {
-            q: q.to_vec(),
-            dq: s.dq[..s.dof].to_vec(),
-            tau: s.tau[..s.dof].to_vec(),
-            tip: s.tip.into(),
+            measured: s.into(),
             flange: s.flange.into(),
-            jaw: s.jaw,
-            tool_motors: s.tool_motors.to_vec(),
-            wrench_estimated: s.wrench_estimated,
-            wrench_sensor: s.wrench_sensor,
             mu: cue.cost.manipulability,
             h: cue.cost.total,
             force_cue_base: Some(cue.force()),

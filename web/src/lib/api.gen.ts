@@ -460,15 +460,13 @@ export interface components {
             /** @description The case whose joint set was used. */
             used: string;
         };
-        /** @description One arm in `GET /robot`: joints, poses (base frame), wrenches, cost and cue. */
-        Arm: {
+        /** @description One arm in `GET /robot`: what it measures, its flange, cost and cue. */
+        Arm: components["schemas"]["ArmMeasured"] & {
             /**
              * Format: double
              * @description Haptic cost `H = h_j + h_s` (23).
              */
             H: number;
-            /** @description Joint velocities. */
-            dq: number[];
             /** @description Flange (base frame). */
             flange: components["schemas"]["PoseXyzw"];
             /**
@@ -484,14 +482,54 @@ export interface components {
             ik_mode: components["schemas"]["IkModeName"];
             /**
              * Format: double
-             * @description Jaw opening (rad).
-             */
-            jaw: number;
-            /**
-             * Format: double
              * @description Manipulability `sqrt(det(J J^T))` (24).
              */
             mu: number;
+        };
+        /** @description One arm of a telemetry frame: what it measures, and the cost and blend of the bridge. */
+        ArmFrame: components["schemas"]["ArmMeasured"] & {
+            /**
+             * Format: double
+             * @description Haptic cost `H` (23); `null` until the first computation.
+             */
+            H: number | null;
+            /**
+             * Format: double
+             * @description The blend weight w (33) of the learned motion the arm runs; `null` on the plan.
+             */
+            blend_w: number | null;
+            /** @description The linear force cue (24), base axes (N); `null` until the first computation. */
+            force_cue_base: [
+                number,
+                number,
+                number
+            ] | null;
+            /**
+             * Format: double
+             * @description Manipulability (20), computed by the telemetry bridge at stream rate; `null` until the
+             *     first computation.
+             */
+            mu: number | null;
+        };
+        /** @description Both arms of a telemetry frame. */
+        ArmFrames: {
+            /** @description The primary arm. */
+            primary: components["schemas"]["ArmFrame"];
+            /** @description The secondary arm. */
+            secondary: components["schemas"]["ArmFrame"];
+        };
+        /**
+         * @description What an arm measures, as both `GET /robot` and the stream's frames carry it: joints, tip
+         *     (base frame), jaw, motors, wrenches.
+         */
+        ArmMeasured: {
+            /** @description Joint velocities. */
+            dq: number[];
+            /**
+             * Format: double
+             * @description Jaw opening (rad).
+             */
+            jaw: number;
             /** @description Joint positions (rad, m for prismatic). */
             q: number[];
             /** @description Joint torques (N m). */
@@ -518,71 +556,6 @@ export interface components {
                 number,
                 number
             ];
-        };
-        /** @description One arm of a telemetry frame. */
-        ArmFrame: {
-            /**
-             * Format: double
-             * @description Haptic cost `H` (23); `null` until the first computation.
-             */
-            H: number | null;
-            /**
-             * Format: double
-             * @description The blend weight w (33) of the learned motion the arm runs; `null` on the plan.
-             */
-            blend_w: number | null;
-            /** @description Joint velocities. */
-            dq: number[];
-            /** @description The linear force cue (24), base axes (N); `null` until the first computation. */
-            force_cue_base: [
-                number,
-                number,
-                number
-            ] | null;
-            /**
-             * Format: double
-             * @description Jaw opening (rad).
-             */
-            jaw: number;
-            /**
-             * Format: double
-             * @description Manipulability (20), computed by the telemetry bridge at stream rate; `null` until the
-             *     first computation.
-             */
-            mu: number | null;
-            /** @description Joint positions. */
-            q: number[];
-            /** @description Joint torques (N m). */
-            tau: number[];
-            /** @description Instrument tip (base frame). */
-            tip: components["schemas"]["PoseXyzw"];
-            /** @description The instrument's motor positions. */
-            tool_motors: number[];
-            /** @description Estimated tip wrench (base frame). */
-            wrench_estimated: [
-                number,
-                number,
-                number,
-                number,
-                number,
-                number
-            ];
-            /** @description Sensed tip wrench (base frame). */
-            wrench_sensor: [
-                number,
-                number,
-                number,
-                number,
-                number,
-                number
-            ];
-        };
-        /** @description Both arms of a telemetry frame. */
-        ArmFrames: {
-            /** @description The primary arm. */
-            primary: components["schemas"]["ArmFrame"];
-            /** @description The secondary arm. */
-            secondary: components["schemas"]["ArmFrame"];
         };
         /**
          * @description One of the two arms of the dual-arm cell.
