@@ -441,7 +441,14 @@ impl Worker {
             Msg::Primitive { mut ev, sim_time_s } => {
                 if let Some(a) = &mut self.active {
                     ev.t_ns = sim_time_s.map_or(t_ns, |s| self.epoch_ns + sim_ns(s));
-                    if ev.t_ns > t_ns {
+                    if sim_time_s.is_none()
+                        && let Some(last) = a.ahead.last()
+                    {
+                        // An unstamped event (an abort of the task) after one still waiting:
+                        // it happened later, so it goes after it, not before.
+                        ev.t_ns = ev.t_ns.max(last.t_ns);
+                    }
+                    if ev.t_ns > t_ns || !a.ahead.is_empty() {
                         // Ahead of the frames taken: written before the first frame after it.
                         a.ahead.push(ev);
                     } else {
@@ -767,6 +774,66 @@ mod tests {
             s.start_ns as f64 * 1e-9,
             s.end_ns as f64 * 1e-9,
         )
+    }
+
+    /// A task abort (no loop time) of a motion whose start is still waiting for its frames is
+    /// written after that start: the recording shows one aborted segment, not a segment that
+    /// never ends (reference: the recordings crate's inspection of the file).
+    #[test]
+    fn an_unstamped_abort_follows_the_start_it_aborts() {
+        let dir = tempfile::tempdir().unwrap();
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let names: Vec<String> = robot.joint_names().map(str::to_owned).collect();
+        let dof = names.len();
+        let (tx, rx) = std::sync::mpsc::sync_channel(4096);
+        let (rec, thread) = spawn(rx, names).unwrap();
+        let path = dir.path().join("r.mcap");
+        let started = rec.begin(1, path.clone(), info("panda-wrist", "rmrc", None, "run"));
+        started.blocking_recv().unwrap().unwrap();
+        tx.send(frame(0, 0.0, dof)).unwrap();
+        while rec.counters.snapshot().frames_in < 1 {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // The start is 0.5 s ahead of the frames taken; the abort comes before any frame after.
+        rec.primitive_at(event(PrimitiveEventKind::Start), 0.5);
+        rec.primitive(event(PrimitiveEventKind::Abort));
+        // Both taken (a second recording is refused in message order) before the next frame.
+        let busy = rec.begin(
+            2,
+            dir.path().join("b.mcap"),
+            info("panda-wrist", "rmrc", None, "run"),
+        );
+        assert_eq!(busy.blocking_recv().unwrap(), Err(RecorderError::Busy(1)));
+        for i in 1..=1000 {
+            tx.send(frame(i, i as f64 * 1e-3, dof)).unwrap();
+        }
+        while rec.counters.snapshot().frames_in < 1001 {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let stats = rec.end(1).blocking_recv().unwrap().unwrap();
+        rec.shutdown();
+        drop(tx);
+        thread.join().unwrap();
+        assert_eq!(stats.segments, 0);
+        // The segment events in log-time order (the index's): (event code, log time).
+        struct Events(Vec<(u64, u64)>);
+        impl suture_recordings::Visitor for Events {
+            fn message(
+                &mut self,
+                m: &suture_recordings::MessageRef<'_>,
+            ) -> suture_recordings::Result<()> {
+                if m.channel.topic == suture_recordings::topics::PRIMITIVE {
+                    let v = m.channel.decode(m.data)?.to_json();
+                    self.0.push((v["event"].as_u64().unwrap_or(99), m.log_time));
+                }
+                Ok(())
+            }
+        }
+        let mut events = Events(Vec::new());
+        suture_recordings::read_file(&path, &Default::default(), &mut events).unwrap();
+        let codes: Vec<u64> = events.0.iter().map(|e| e.0).collect();
+        // 0 start, 2 abort (suture_msgs/msg/PrimitiveEvent).
+        assert_eq!(codes, [0, 2], "{:?}", events.0);
     }
 
     /// The segment spans the loop's times whichever of events and frames the thread takes
