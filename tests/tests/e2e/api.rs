@@ -849,8 +849,12 @@ async fn teleop_demo_moves_the_tip_holds_on_the_watchdog_and_is_recorded_and_exp
     let (_, doc) = srv.get("/openapi.json").await;
     // The mode's schema, behind its reference.
     let schemas = &doc["components"]["schemas"];
-    let mode_ref = schemas["Arm"]["properties"]["ik_mode"]["$ref"]
-        .as_str()
+    // `Arm` is the measured fields (`allOf`) plus its own: `ik_mode` is in one of its parts.
+    let arm = &schemas["Arm"];
+    let parts = std::iter::once(arm).chain(arm["allOf"].as_array().into_iter().flatten());
+    let mode_ref = parts
+        .filter_map(|p| p["properties"]["ik_mode"]["$ref"].as_str())
+        .next()
         .unwrap_or_default();
     let mode_schema = mode_ref.rsplit('/').next().unwrap_or_default();
     let allowed = schemas[mode_schema]["enum"].clone();
