@@ -39,6 +39,8 @@ EXECUTING = re.compile(
     r"(?: mean_w=\[([^\]]*)\])?")
 # The supervisor's warning when a model was not used: `refused_models=[...]`, reasons quoted.
 NOT_USED = re.compile(r"refused_models=\[(.*)\] outside_training_range=\[(.*)\]")
+# A learned motion that takes the plan's joints through the plan's reconfiguration of the arm.
+RECONFIGURED = re.compile(r'through a reconfiguration primitive="?(\w+)"? arm="?(\w+)"?')
 REASONS = [("would miss its", "misses a key pose"),
            ("would take the needle", "grasps the needle off"), ("velocity limits", "blend too fast"),
            ("would leave the planned path", "leaves a fixed path"),
@@ -136,7 +138,11 @@ def run_plan(srv, plan, timeout_s):
     done = t["phase"] == "done"
     executions = []
     refusals = collections.Counter()
+    reconfigured = collections.Counter()
     for line in srv.new_log_lines():
+        r = RECONFIGURED.search(line)
+        if r:
+            reconfigured[r.group(1)] += 1
         m = EXECUTING.search(line)
         if m:
             executions.append({
@@ -170,7 +176,7 @@ def run_plan(srv, plan, timeout_s):
                 break
             time.sleep(0.1)
     return (done, t["completed_stitches"], executions, spans, t.get("last_error"), refusals,
-            errors)
+            errors, reconfigured)
 
 
 def main():
@@ -194,6 +200,7 @@ def main():
         lfd = suffix if suffix in ("alone", "off", "blend") else None
         blend_k = None if lfd else (suffix or None)
         work = tempfile.mkdtemp(prefix=f"sim-eval-{name}-")
+        geometric = not models or lfd == "off"
         models = models or os.path.join(work, "no-models")
         os.makedirs(models, exist_ok=True)
         srv = Server(args.suture, models, os.path.join(work, "data"), args.sim_speed,
@@ -204,19 +211,28 @@ def main():
         refused = collections.Counter()
         entry, exit_ = [], []
         completed = 0
+        # Plans completed with every motion of every modelled arm on the model.
+        all_model = 0
         t0 = time.time()
         try:
             for path in plans:
                 with open(path) as f:
                     plan = json.load(f)
-                done, stitches, execs, spans, err, why, errs = run_plan(srv, plan, args.timeout)
+                done, stitches, execs, spans, err, why, errs, reconf = run_plan(
+                    srv, plan, args.timeout)
                 completed += done
+                for p, k in reconf.items():
+                    if p in stats:
+                        stats[p]["reconfigured"] += k
                 refused.update(why)
                 for e_in, e_out in errs:
                     if e_in is not None:
                         entry.append(e_in * 1e3)
                     if e_out is not None:
                         exit_.append(e_out * 1e3)
+                on_model = [all(e["sources"][{"primary": 0, "secondary": 1}[a]] == "model"
+                                for (p, a) in PAIRS if p == e["kind"]) for e in execs]
+                all_model += bool(done and execs and all(on_model))
                 for i, e in enumerate(execs):
                     st = stats[e["kind"]]
                     st["attempts"] += 1
@@ -236,7 +252,8 @@ def main():
                       f"{stitches} stitches {'' if done else err}", file=sys.stderr)
         finally:
             srv.stop()
-        runs[name] = (completed, len(plans), time.time() - t0, refused, entry, exit_)
+        runs[name] = (completed, len(plans), time.time() - t0, refused, entry, exit_,
+                      None if geometric else all_model)
         rows[name] = (stats, durations, ws)
     tip = collections.defaultdict(dict)
     gen = collections.defaultdict(dict)
@@ -264,17 +281,20 @@ def main():
         xs = sorted(xs)
         return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))] if xs else float("nan")
 
-    print("| method | whole plans completed | entry error median / p95 mm | exit error median / "
-          "p95 mm | models not used, by reason | wall time s |")
-    print("|---|---|---|---|---|---|")
-    for name, (c, n, wall, refused, entry, exit_) in runs.items():
+    print("| method | whole plans completed | of them every motion on the model | entry error "
+          "median / p95 mm | exit error median / p95 mm | models not used, by reason "
+          "| wall time s |")
+    print("|---|---|---|---|---|---|---|")
+    for name, (c, n, wall, refused, entry, exit_, all_model) in runs.items():
         why = ", ".join(f"{k} {v}" for k, v in refused.most_common()) or "-"
-        print(f"| {name} | {c}/{n} | {quantile(entry, 0.5):.2f} / {quantile(entry, 0.95):.2f} "
-              f"| {quantile(exit_, 0.5):.2f} / {quantile(exit_, 0.95):.2f} | {why} | {wall:.0f} |")
+        every = "-" if all_model is None else all_model
+        print(f"| {name} | {c}/{n} | {every} | {quantile(entry, 0.5):.2f} / "
+              f"{quantile(entry, 0.95):.2f} | {quantile(exit_, 0.5):.2f} / {quantile(exit_, 0.95):.2f} | {why} | {wall:.0f} |")
     print()
-    print("| primitive | method | runs | succeeded | on the model | mean w | slowed down "
-          "| mean time in sim s | tip RMSE vs held-out demos mm | generation of 4000 steps ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| primitive | method | runs | succeeded | on the model | through the plan's "
+          "reconfiguration | mean w | slowed down | mean time in sim s | tip RMSE vs held-out "
+          "demos mm | generation of 4000 steps ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for p in PRIMITIVES:
         for name, (stats, durations, ws) in rows.items():
             st = stats[p]
@@ -288,7 +308,8 @@ def main():
             g = "/".join(f"{x:.2f}" for x in g) if g else "-"
             pct = f"{100.0 * ok / n:.0f} %" if n else "-"
             mw = f"{sum(ws[p]) / len(ws[p]):.2f}" if ws[p] else "-"
-            print(f"| {p} | {name} | {n} | {ok} ({pct}) | {st['model']} | {mw} | {st['slowed']} "
+            print(f"| {p} | {name} | {n} | {ok} ({pct}) | {st['model']} | {st['reconfigured']} "
+                  f"| {mw} | {st['slowed']} "
                   f"| {mean} | {rm} | {g} |")
 
 

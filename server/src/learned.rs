@@ -843,11 +843,13 @@ fn check_clearance(
 /// the start, the plan's key poses at their moments and its last pose at the end
 /// ([`suture_lfd::retarget::align_pose_keys`]), then
 /// the IK along the path from the arm's joints, its nullspace drawn toward the plan's joints
-/// ([`suture_lfd::retarget::Retarget`]).
+/// ([`suture_lfd::retarget::Retarget`]). Where that leaves the plan's IK branch (a tip path
+/// does not say how the plan reconfigures the arm), the plan's joints up to the next key pose,
+/// and the IK from there.
 #[allow(clippy::too_many_arguments)]
 fn retarget_task(
     features: &[f64],
-    m: &suture_lfd::Manifest,
+    frame: suture_planner::TaskFrame,
     times: &[f64],
     t: &Trajectory,
     a: usize,
@@ -862,13 +864,6 @@ fn retarget_task(
     use suture_lfd::retarget::{
         MAX_ARC_SPEEDUP, Retarget, align_pose_keys, follow_path, poses_in_base,
     };
-    let frame = m
-        .frame
-        .as_deref()
-        .and_then(suture_planner::TaskFrame::parse)
-        .ok_or_else(|| Refused::UnknownFrame {
-            frame: m.frame.clone(),
-        })?;
     let base_from_frame = frame
         .base_from_frame(plan, stitch, arm)
         .ok_or(Refused::NoFrame {
@@ -906,8 +901,10 @@ fn retarget_task(
     // and the plan's last pose.
     let base_from_world = plan.cell.base(arm).to_isometry().inverse();
     let mut pins = vec![(0.0, 0.0, start_tip)];
+    let mut pin_samples = Vec::new();
     for k in keys.iter().filter(|k| k.arm == a) {
         let from = moment(t, a, &k.q);
+        pin_samples.push(from);
         // Held for as long as the plan holds it (a jaw opens or closes there).
         let mut to = from;
         while to + 1 < n && suture_lfd::blend::joint_distance(t.q_at(a, to + 1), &k.q) < 1e-9 {
@@ -953,11 +950,84 @@ fn retarget_task(
         }
     }
     let mut out = vec![0.0; n * t.dof];
-    Retarget::default()
-        .run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out)
-        .map_err(Refused::IkCannotFollow)?;
-    Ok((out, retimed))
+    let followed =
+        Retarget::default().run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out);
+    let ends_on_plan = |out: &[f64]| {
+        suture_lfd::blend::joint_distance(&out[(n - 1) * d..], &posture[(n - 1) * d..])
+            <= 0.5 * SUCCESS_TOLERANCE_RAD
+    };
+    if followed.is_ok() && ends_on_plan(&out) {
+        return Ok((out, retimed));
+    }
+    // The IK followed the model's tip into another IK branch than the plan's (or could not
+    // follow it). Where the plan reconfigures the arm (a joint-space move from one branch to
+    // another, such as the receiver's from home to a tip grasp it only reaches leaning over),
+    // a tip path does not say how the joints go, and following it from where the arm is keeps
+    // the branch it starts in: measured, on the 4 of 51 held-out plans whose receiver works in
+    // another branch than home's, every learned pull-out and knot would have ended 3.9-4.6 rad
+    // from the plan's joints. So the motion takes the plan's joints from its start up to the
+    // first key pose at or after the sample where it left the plan's joints, and the model's
+    // tip from there (the model is at that key pose there, and the IK starts on the plan's
+    // joints for it, so the two join without a jump).
+    let failed_at = match &followed {
+        Err(suture_lfd::Error::Retarget { sample, .. }) => *sample,
+        Err(_) => {
+            return followed
+                .map(|_| (out, retimed))
+                .map_err(Refused::IkCannotFollow);
+        }
+        Ok(_) => n,
+    };
+    let left_at = (0..failed_at.min(n))
+        .find(|&k| {
+            suture_lfd::blend::joint_distance(
+                &out[k * d..(k + 1) * d],
+                &posture[k * d..(k + 1) * d],
+            ) > RECONFIGURATION_GAP_RAD
+        })
+        .unwrap_or(failed_at);
+    let Some(&join) = pin_samples
+        .iter()
+        .filter(|&&k| k >= left_at && k + 1 < n)
+        .min()
+    else {
+        return followed
+            .map(|_| (out, retimed))
+            .map_err(Refused::IkCannotFollow);
+    };
+    let mut through = vec![0.0; n * d];
+    through[..(join + 1) * d].copy_from_slice(&posture[..(join + 1) * d]);
+    let from_plan = posture[join * d..(join + 1) * d].to_vec();
+    match Retarget::default().run(
+        robot,
+        &mut ws,
+        &poses[join..],
+        &t.t_s[join..],
+        &from_plan,
+        &posture[join * d..],
+        &mut through[join * d..],
+    ) {
+        Ok(_) => {
+            tracing::info!(
+                target: "suture::supervisor",
+                primitive = kind.as_str(),
+                arm = arm.as_str(),
+                until_percent = 100.0 * t.t_s[join] / t.duration_s().max(1e-9),
+                "learned motion takes the plan's joints through a reconfiguration"
+            );
+            Ok((through, retimed))
+        }
+        // The first failure is the one to report.
+        Err(_) => followed
+            .map(|_| (out, retimed))
+            .map_err(Refused::IkCannotFollow),
+    }
 }
+
+/// Joint distance (rad) from the plan's joints at which a retargeted motion counts as having
+/// left the plan's IK branch (the posture term keeps a motion in the plan's branch within a
+/// few tenths of a radian; another branch is radians away).
+const RECONFIGURATION_GAP_RAD: f64 = 0.5;
 
 /// Adds learned trajectories to a validated reference where the registry has a model, keeping
 /// each only if the result still validates and, rolled out through the blend, passes every key
@@ -1116,9 +1186,17 @@ fn candidate(
     let mut retimed = None;
     if task_space {
         // The model said where the tip goes in its frame; the arm's IK says how.
+        let frame = m
+            .frame
+            .as_deref()
+            .and_then(suture_planner::TaskFrame::parse)
+            .ok_or_else(|| Refused::UnknownFrame {
+                frame: m.frame.clone(),
+            })
+            .map_err(|e| NotRun::Refused(format!("{name}: {e}")))?;
         let (joints, r) = retarget_task(
             &q,
-            m,
+            frame,
             times,
             t,
             a,
@@ -1402,6 +1480,132 @@ mod tests {
         }
         let (_, t, keys) = planned(PrimitiveKind::Grasp);
         assert!(fixed_path(&t, PrimitiveKind::Grasp, 0, &keys).is_none());
+    }
+
+    /// Two neighbouring stitches of plan-99-0008 (`suture demo plans --seed 99`, its stitches 3
+    /// and 4, 9 degrees apart): the receiver takes the first's needle tip in home's IK branch,
+    /// the second's leaning over (`j1` 1 rad and more from the first's). A model that learned
+    /// the first's pull-out (its receiver's tip path in its stitch frame, the model's output)
+    /// run on the second: followed by the tip IK from home it ends radians from the plan's
+    /// joints; it takes the plan's joints through the reconfiguration instead, then meets every
+    /// key pose, stays on the needle's arc and ends on the plan (all checked by the FK of the
+    /// result against the plan's poses).
+    #[test]
+    fn a_learned_pull_out_through_the_plans_reconfiguration_ends_on_the_plan() {
+        use suture_planner::{MotionPlanner, MotionSettings, TaskFrame};
+        let mut plan = Plan::default_plan();
+        plan.needle.stand.position_m = [0.07949880985291834, -0.05703115317559205, 0.15];
+        plan.needle.stand.rpy_rad = [
+            std::f64::consts::FRAC_PI_2,
+            -0.9419214012998451,
+            1.5242844665183757,
+        ];
+        plan.insert_on_left = false;
+        plan.bite_cm = 0.6136033125890267;
+        plan.incision.start_cm = [5.379503541540438, 1.2493416051074149];
+        plan.incision.end_cm = [2.062808034625042, 4.029534353914413];
+        plan.stitches.truncate(2);
+        plan.stitches[0].insertion_cm = [3.8639070778682747, 3.4678152486180136];
+        plan.stitches[0].exit_cm = [3.1400217194608913, 2.254256282489742];
+        plan.stitches[1].insertion_cm = [3.3687878405570224, 3.706352605094473];
+        plan.stitches[1].exit_cm = [2.400059787797604, 2.984417383507205];
+        let kind = PrimitiveKind::PullOut;
+        let (a, arm) = (1, Arm::Secondary);
+        let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
+        let mut state = mp.home_state();
+        let mut pull_outs = Vec::new();
+        for stitch in 0..2 {
+            for k in PrimitiveKind::ALL {
+                let m = mp.plan(k, stitch, &state).unwrap();
+                state = MotionPlanner::end_state(&m);
+                if k == kind {
+                    pull_outs.push(m);
+                }
+            }
+        }
+        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+        let mut ws = robot.workspace();
+        let mut tip = |q: &[f64]| suture_planner::to_isometry(robot.forward(q, &mut ws).unwrap());
+        let frame = TaskFrame::of(kind);
+        let seen = Trajectory::from_motion_plan(&pull_outs[0]).densified(LEARNED_SAMPLE_S);
+        let t = Trajectory::from_motion_plan(&pull_outs[1]).densified(LEARNED_SAMPLE_S);
+        let keys = key_poses(&pull_outs[1]);
+        let grasp = |m: &suture_planner::MotionPlan| {
+            key_poses(m)
+                .into_iter()
+                .find(|k| k.what == "tip_grasp")
+                .unwrap()
+                .q
+        };
+        let branches =
+            suture_lfd::blend::joint_distance(&grasp(&pull_outs[0]), &grasp(&pull_outs[1]));
+        assert!(
+            branches > 1.0,
+            "the stitches' tip grasps are {branches} rad apart"
+        );
+
+        // The model: the first stitch's receiver tip path in its stitch frame, at the second's
+        // normalised times (linear between the first's samples).
+        let seen_frame = frame.base_from_frame(&plan, 0, arm).unwrap().inverse();
+        let seen_features: Vec<[f64; 9]> = (0..seen.len())
+            .map(|k| {
+                suture_lfd::task::pose_to_features(&suture_planner::to_transform(
+                    &(seen_frame * tip(seen.q_at(a, k))),
+                ))
+            })
+            .collect();
+        let seen_times: Vec<f64> = seen.t_s.iter().map(|x| x / seen.duration_s()).collect();
+        let times: Vec<f64> = t.t_s.iter().map(|x| x / t.duration_s()).collect();
+        let features: Vec<f64> = times
+            .iter()
+            .flat_map(|&u| {
+                let j = seen_times
+                    .partition_point(|&s| s <= u)
+                    .clamp(1, seen.len() - 1);
+                let (s0, s1) = (seen_times[j - 1], seen_times[j]);
+                let w = ((u - s0) / (s1 - s0).max(1e-12)).clamp(0.0, 1.0);
+                let (f0, f1) = (seen_features[j - 1], seen_features[j]);
+                (0..9).map(move |i| f0[i] + (f1[i] - f0[i]) * w)
+            })
+            .collect();
+        let n = t.len();
+        let (out, _) = retarget_task(
+            &features,
+            frame,
+            &times,
+            &t,
+            a,
+            arm,
+            &plan,
+            1,
+            &robot,
+            t.q_at(a, 0),
+            &keys,
+            kind,
+        )
+        .unwrap();
+        let d = t.dof;
+        let row = |k: usize| &out[k * d..(k + 1) * d];
+        let gap = suture_lfd::blend::joint_distance(row(n - 1), t.q_at(a, n - 1));
+        assert!(
+            gap <= 0.5 * SUCCESS_TOLERANCE_RAD,
+            "ends {gap} rad off the plan"
+        );
+        for k in 0..n {
+            robot.check_limits(row(k)).unwrap();
+        }
+        for key in keys.iter().filter(|k| k.arm == a) {
+            let at = moment(&t, a, &key.q);
+            let world = plan.cell.base(arm).to_isometry() * tip(row(at));
+            let off = (world.translation.vector - key.pose.translation.vector).norm();
+            assert!(off < 5e-4, "{} is {off} m off", key.what);
+        }
+        let span = fixed_path(&t, kind, a, &keys).unwrap();
+        let arc: Vec<_> = span.clone().map(|k| tip(t.q_at(a, k))).collect();
+        for k in span {
+            let (_, (off, _)) = nearest_on_path(Some(&tip(row(k))), &arc, 0).unwrap();
+            assert!(off < 5e-4, "sample {k} is {off} m off the needle's arc");
+        }
     }
 
     /// The plan's own insert keeps the cell's clearance; the same motion with the primary's
