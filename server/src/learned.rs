@@ -904,7 +904,6 @@ fn retarget_task(
     let mut pin_samples = Vec::new();
     for k in keys.iter().filter(|k| k.arm == a) {
         let from = moment(t, a, &k.q);
-        pin_samples.push(from);
         // Held for as long as the plan holds it (a jaw opens or closes there).
         let mut to = from;
         while to + 1 < n && suture_lfd::blend::joint_distance(t.q_at(a, to + 1), &k.q) < 1e-9 {
@@ -913,6 +912,7 @@ fn retarget_task(
         let pose = suture_planner::to_transform(&(base_from_world * k.pose));
         let at = |i: usize| times.get(i).copied().unwrap_or(0.0);
         pins.push((at(from), at(to), pose));
+        pin_samples.push((from, to));
     }
     pins.push((1.0, 1.0, end_tip));
     align_pose_keys(&mut poses, times, &pins);
@@ -986,41 +986,75 @@ fn retarget_task(
             ) > RECONFIGURATION_GAP_RAD
         })
         .unwrap_or(failed_at);
-    let Some(&join) = pin_samples
+    let join = pin_samples
         .iter()
-        .filter(|&&k| k >= left_at && k + 1 < n)
-        .min()
-    else {
-        return followed
-            .map(|_| (out, retimed))
-            .map_err(Refused::IkCannotFollow);
-    };
-    let mut through = vec![0.0; n * d];
-    through[..(join + 1) * d].copy_from_slice(&posture[..(join + 1) * d]);
-    let from_plan = posture[join * d..(join + 1) * d].to_vec();
-    match Retarget::default().run(
-        robot,
-        &mut ws,
-        &poses[join..],
-        &t.t_s[join..],
-        &from_plan,
-        &posture[join * d..],
-        &mut through[join * d..],
-    ) {
-        Ok(_) => {
-            tracing::info!(
-                target: "suture::supervisor",
-                primitive = kind.as_str(),
-                arm = arm.as_str(),
-                until_percent = 100.0 * t.t_s[join] / t.duration_s().max(1e-9),
-                "learned motion takes the plan's joints through a reconfiguration"
-            );
-            Ok((through, retimed))
+        .map(|&(from, _)| from)
+        .filter(|&k| k >= left_at && k + 1 < n)
+        .min();
+    let mut joints = match (join, followed) {
+        (Some(join), followed) => {
+            let mut through = vec![0.0; n * d];
+            through[..(join + 1) * d].copy_from_slice(&posture[..(join + 1) * d]);
+            let from_plan = posture[join * d..(join + 1) * d].to_vec();
+            match Retarget::default().run(
+                robot,
+                &mut ws,
+                &poses[join..],
+                &t.t_s[join..],
+                &from_plan,
+                &posture[join * d..],
+                &mut through[join * d..],
+            ) {
+                Ok(_) => {
+                    tracing::info!(
+                        target: "suture::supervisor",
+                        primitive = kind.as_str(),
+                        arm = arm.as_str(),
+                        until_percent = 100.0 * t.t_s[join] / t.duration_s().max(1e-9),
+                        "learned motion takes the plan's joints through a reconfiguration"
+                    );
+                    through
+                }
+                // The first failure is the one to report.
+                Err(_) => followed.map(|_| out).map_err(Refused::IkCannotFollow)?,
+            }
         }
-        // The first failure is the one to report.
-        Err(_) => followed
-            .map(|_| (out, retimed))
-            .map_err(Refused::IkCannotFollow),
+        (None, followed) => followed.map(|_| out).map_err(Refused::IkCannotFollow)?,
+    };
+    // After its last key pose a motion only has to end where the plan does (the next motion
+    // starts there), and the plan gets there in joint space (the knot's homing): a tip path
+    // followed from elsewhere ends elsewhere (measured: 24 of 243 learned driver's knots would
+    // have ended 0.03-1.25 rad from home). There the joints are drawn onto the plan's end
+    // along a minimum-jerk ramp from the last key pose on; the checks then see the result.
+    if let Some(&(_, last)) = pin_samples.iter().max_by_key(|&&(_, to)| to)
+        && !ends_on_plan(&joints)
+    {
+        end_on(&mut joints, &t.t_s, d, last, &posture[(n - 1) * d..]);
+    }
+    Ok((joints, retimed))
+}
+
+/// Draws the rows of `joints` (`T x d`, at times `t_s`) after sample `from` onto `q_end` at the
+/// last: the last row's offset to `q_end` added along the minimum-jerk ramp over the time from
+/// `from` to the end, so rows up to `from` stay and the last is `q_end`. Nothing when `from` is
+/// the last sample or the lengths disagree.
+fn end_on(joints: &mut [f64], t_s: &[f64], d: usize, from: usize, q_end: &[f64]) {
+    let n = t_s.len();
+    if d == 0 || q_end.len() != d || joints.len() != n * d || from + 1 >= n {
+        return;
+    }
+    let offset: Vec<f64> = q_end
+        .iter()
+        .zip(&joints[(n - 1) * d..])
+        .map(|(p, q)| p - q)
+        .collect();
+    let (t0, t1) = (t_s[from], t_s[n - 1]);
+    for k in from + 1..n {
+        let x = ((t_s[k] - t0) / (t1 - t0).max(1e-9)).clamp(0.0, 1.0);
+        let m = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
+        for (q, o) in joints[k * d..(k + 1) * d].iter_mut().zip(&offset) {
+            *q += o * m;
+        }
     }
 }
 
@@ -1482,16 +1516,17 @@ mod tests {
         assert!(fixed_path(&t, PrimitiveKind::Grasp, 0, &keys).is_none());
     }
 
-    /// Two neighbouring stitches of plan-99-0008 (`suture demo plans --seed 99`, its stitches 3
-    /// and 4, 9 degrees apart): the receiver takes the first's needle tip in home's IK branch,
-    /// the second's leaning over (`j1` 1 rad and more from the first's). A model that learned
-    /// the first's pull-out (its receiver's tip path in its stitch frame, the model's output)
-    /// run on the second: followed by the tip IK from home it ends radians from the plan's
-    /// joints; it takes the plan's joints through the reconfiguration instead, then meets every
-    /// key pose, stays on the needle's arc and ends on the plan (all checked by the FK of the
-    /// result against the plan's poses).
-    #[test]
-    fn a_learned_pull_out_through_the_plans_reconfiguration_ends_on_the_plan() {
+    /// Plan-99-0008 of `suture demo plans --seed 99` with its stitches 3 and 4 (9 degrees
+    /// apart): the receiver takes the first's needle tip in home's IK branch, the second's
+    /// leaning over (`j1` 1 rad and more from the first's). Returns the plan, and `kind`'s
+    /// motion of the second stitch as Go plans it (after every primitive of the first), its
+    /// key poses, and a model's output for `arm`: what a model that learned the first stitch's
+    /// motion says, its tip path in its task frame at the second's normalised times (linear
+    /// between the first's samples), with those times.
+    fn neighbours(
+        kind: PrimitiveKind,
+        arm: Arm,
+    ) -> (Plan, Trajectory, Vec<KeyPose>, Vec<f64>, Vec<f64>) {
         use suture_planner::{MotionPlanner, MotionSettings, TaskFrame};
         let mut plan = Plan::default_plan();
         plan.needle.stand.position_m = [0.07949880985291834, -0.05703115317559205, 0.15];
@@ -1509,48 +1544,43 @@ mod tests {
         plan.stitches[0].exit_cm = [3.1400217194608913, 2.254256282489742];
         plan.stitches[1].insertion_cm = [3.3687878405570224, 3.706352605094473];
         plan.stitches[1].exit_cm = [2.400059787797604, 2.984417383507205];
-        let kind = PrimitiveKind::PullOut;
-        let (a, arm) = (1, Arm::Secondary);
+        let a = arm.index();
         let mut mp = MotionPlanner::new(&plan, MotionSettings::default()).unwrap();
         let mut state = mp.home_state();
-        let mut pull_outs = Vec::new();
+        let mut motions = Vec::new();
+        let mut grasps = Vec::new();
         for stitch in 0..2 {
             for k in PrimitiveKind::ALL {
                 let m = mp.plan(k, stitch, &state).unwrap();
                 state = MotionPlanner::end_state(&m);
+                if k == PrimitiveKind::PullOut {
+                    let keys = key_poses(&m);
+                    grasps.push(keys.into_iter().find(|k| k.what == "tip_grasp").unwrap().q);
+                }
                 if k == kind {
-                    pull_outs.push(m);
+                    motions.push(m);
                 }
             }
         }
-        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
-        let mut ws = robot.workspace();
-        let mut tip = |q: &[f64]| suture_planner::to_isometry(robot.forward(q, &mut ws).unwrap());
-        let frame = TaskFrame::of(kind);
-        let seen = Trajectory::from_motion_plan(&pull_outs[0]).densified(LEARNED_SAMPLE_S);
-        let t = Trajectory::from_motion_plan(&pull_outs[1]).densified(LEARNED_SAMPLE_S);
-        let keys = key_poses(&pull_outs[1]);
-        let grasp = |m: &suture_planner::MotionPlan| {
-            key_poses(m)
-                .into_iter()
-                .find(|k| k.what == "tip_grasp")
-                .unwrap()
-                .q
-        };
-        let branches =
-            suture_lfd::blend::joint_distance(&grasp(&pull_outs[0]), &grasp(&pull_outs[1]));
+        let branches = suture_lfd::blend::joint_distance(&grasps[0], &grasps[1]);
         assert!(
             branches > 1.0,
             "the stitches' tip grasps are {branches} rad apart"
         );
-
-        // The model: the first stitch's receiver tip path in its stitch frame, at the second's
-        // normalised times (linear between the first's samples).
-        let seen_frame = frame.base_from_frame(&plan, 0, arm).unwrap().inverse();
+        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+        let mut ws = robot.workspace();
+        let seen = Trajectory::from_motion_plan(&motions[0]).densified(LEARNED_SAMPLE_S);
+        let t = Trajectory::from_motion_plan(&motions[1]).densified(LEARNED_SAMPLE_S);
+        let seen_frame = TaskFrame::of(kind)
+            .base_from_frame(&plan, 0, arm)
+            .unwrap()
+            .inverse();
         let seen_features: Vec<[f64; 9]> = (0..seen.len())
             .map(|k| {
+                let tip =
+                    suture_planner::to_isometry(robot.forward(seen.q_at(a, k), &mut ws).unwrap());
                 suture_lfd::task::pose_to_features(&suture_planner::to_transform(
-                    &(seen_frame * tip(seen.q_at(a, k))),
+                    &(seen_frame * tip),
                 ))
             })
             .collect();
@@ -1568,7 +1598,21 @@ mod tests {
                 (0..9).map(move |i| f0[i] + (f1[i] - f0[i]) * w)
             })
             .collect();
+        let keys = key_poses(&motions[1]);
+        (plan, t, keys, features, times)
+    }
+
+    /// `kind`'s learned motion of `arm` from [`neighbours`], retargeted: inside the limits, at
+    /// every key pose of the arm, on the needle's arc where the task fixes the path, and
+    /// ending on the plan's joints (all checked by the FK of the result against the plan's).
+    fn retargeted_from_neighbour_ends_on_the_plan(kind: PrimitiveKind, arm: Arm) {
+        let (plan, t, keys, features, times) = neighbours(kind, arm);
+        let a = arm.index();
+        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+        let mut ws = robot.workspace();
+        let mut tip = |q: &[f64]| suture_planner::to_isometry(robot.forward(q, &mut ws).unwrap());
         let n = t.len();
+        let frame = suture_planner::TaskFrame::of(kind);
         let (out, _) = retarget_task(
             &features,
             frame,
@@ -1600,11 +1644,66 @@ mod tests {
             let off = (world.translation.vector - key.pose.translation.vector).norm();
             assert!(off < 5e-4, "{} is {off} m off", key.what);
         }
-        let span = fixed_path(&t, kind, a, &keys).unwrap();
-        let arc: Vec<_> = span.clone().map(|k| tip(t.q_at(a, k))).collect();
-        for k in span {
-            let (_, (off, _)) = nearest_on_path(Some(&tip(row(k))), &arc, 0).unwrap();
-            assert!(off < 5e-4, "sample {k} is {off} m off the needle's arc");
+        if let Some(span) = fixed_path(&t, kind, a, &keys) {
+            let arc: Vec<_> = span.clone().map(|k| tip(t.q_at(a, k))).collect();
+            for k in span {
+                let (_, (off, _)) = nearest_on_path(Some(&tip(row(k))), &arc, 0).unwrap();
+                assert!(off < 5e-4, "sample {k} is {off} m off the fixed path");
+            }
+        }
+    }
+
+    /// The receiver's pull-out of [`neighbours`]: followed by the tip IK from home the
+    /// first stitch's path ends 4 rad from the plan's joints (in home's branch); it takes the
+    /// plan's joints through the reconfiguration instead, then the model's tip, and ends on
+    /// the plan.
+    #[test]
+    fn a_learned_pull_out_through_the_plans_reconfiguration_ends_on_the_plan() {
+        retargeted_from_neighbour_ends_on_the_plan(PrimitiveKind::PullOut, Arm::Secondary);
+    }
+
+    /// [`end_on`]: the rows up to `from` stay, the last is the plan's end, and the offset
+    /// grows along the minimum-jerk ramp, whose fastest rate is 15/8 of the mean (reference:
+    /// `d/dx (10x^3 - 15x^4 + 6x^5)` at x = 1/2), so no step outgrows it.
+    #[test]
+    fn the_end_after_the_last_key_pose_is_drawn_onto_the_plans() {
+        let (n, d, from) = (101, 2, 60);
+        let t_s: Vec<f64> = (0..n).map(|k| 0.01 * k as f64).collect();
+        let original: Vec<f64> = (0..n).flat_map(|k| [0.1 * k as f64, -0.2]).collect();
+        let mut joints = original.clone();
+        let q_end = [9.5, 0.6];
+        end_on(&mut joints, &t_s, d, from, &q_end);
+        assert_eq!(joints[..(from + 1) * d], original[..(from + 1) * d]);
+        assert!(
+            (joints[(n - 1) * d] - 9.5).abs() < 1e-12
+                && (joints[(n - 1) * d + 1] - 0.6).abs() < 1e-12
+        );
+        let offset: [f64; 2] = [9.5 - 10.0, 0.6 + 0.2];
+        let span = t_s[n - 1] - t_s[from];
+        for k in from + 1..n {
+            for i in 0..d {
+                let step = (joints[k * d + i] - original[k * d + i])
+                    - (joints[(k - 1) * d + i] - original[(k - 1) * d + i]);
+                let most = 15.0 / 8.0 * offset[i].abs() / span * (t_s[k] - t_s[k - 1]);
+                assert!(
+                    step.abs() <= most * (1.0 + 1e-9),
+                    "sample {k} joint {i}: {step}"
+                );
+                assert!(step * offset[i] >= 0.0, "the offset grows one way");
+            }
+        }
+        let mut unchanged = original.clone();
+        end_on(&mut unchanged, &t_s, d, n - 1, &q_end);
+        assert_eq!(unchanged, original);
+    }
+
+    /// The knots of [`neighbours`], both arms: the receiver's starts leaning over and the
+    /// plan moves it back to home's branch for the post; the driver's ends with the plan's
+    /// joint-space homing.
+    #[test]
+    fn learned_knots_end_on_the_plan_after_its_reconfigurations() {
+        for arm in Arm::ALL {
+            retargeted_from_neighbour_ends_on_the_plan(PrimitiveKind::Knot, arm);
         }
     }
 
