@@ -31,7 +31,15 @@ pub struct Retarget {
     /// The slowest clock the motion may run on, as a factor on its own (the server slows a
     /// learned motion down by up to 2x): joint speeds are checked at `speed / time_slack`.
     pub time_slack: f64,
+    /// Samples `(from, to)` (of the poses given to [`Retarget::run`]) where the posture must
+    /// hold tight: the posture gain is tenfold there, ramping up over the [`TIGHT_LEAD_S`]
+    /// before. Where the task fixes the path the arm's reference is the plan's joints at the
+    /// model's progress, and the blend (32) of two postures of one tip pose is beside it.
+    pub tight: Option<(usize, usize)>,
 }
+
+/// How long before a [`Retarget::tight`] span its posture gain ramps up (s).
+pub const TIGHT_LEAD_S: f64 = 0.5;
 
 impl Default for Retarget {
     fn default() -> Self {
@@ -43,6 +51,7 @@ impl Default for Retarget {
             },
             posture_gain: 10.0,
             time_slack: 2.0,
+            tight: None,
         }
     }
 }
@@ -540,7 +549,16 @@ impl Retarget {
             // The posture term grows tenfold over the last 30 % of the motion, so the arm ends
             // in the plan's configuration (the next motion is planned from there).
             let progress = (t_s[k] - t_s[0]) / (t_s[steps - 1] - t_s[0]).max(1e-9);
-            let gain = self.posture_gain * (1.0 + 9.0 * ramp((progress - 0.7) / 0.3));
+            let tight = self.tight.map_or(0.0, |(from, to)| {
+                if k > to || from >= steps {
+                    0.0
+                } else if k >= from {
+                    1.0
+                } else {
+                    ramp(1.0 - (t_s[from] - t_s[k]) / TIGHT_LEAD_S)
+                }
+            });
+            let gain = self.posture_gain * (1.0 + 9.0 * ramp((progress - 0.7) / 0.3).max(tight));
             let dr = log_so3(&(b.rotation * a.rotation.transpose()));
             // The twist is per `dt` of the motion's own clock; the IK sees it on the slowest
             // clock allowed, so its velocity check is against that clock.
@@ -766,6 +784,63 @@ mod tests {
             assert!(p < 5e-5 && o < 1e-3, "sample {k}: {p} m, {o} rad");
         }
         assert!(report.max_position_error_m < 5e-5);
+    }
+
+    /// A posture swinging in the nullspace at 1 Hz while the tip holds still: inside a
+    /// [`Retarget::tight`] span the joints follow it several times closer than without (the
+    /// reference: the posture itself), and the tip holds either way.
+    #[test]
+    fn a_tight_span_holds_the_posture_closer() {
+        let robot = Robot::builtin("panda-wrist").unwrap();
+        let mut ws = robot.workspace();
+        let q0 = robot.home().to_vec();
+        let d = q0.len();
+        let home = *robot.forward(&q0, &mut ws).unwrap();
+        robot.jacobian(&q0, &mut ws).unwrap();
+        let j = nalgebra::DMatrix::from_fn(6, d, |r, c| ws.jacobian()[c][r]);
+        // The right singular vector of the smallest (zero) singular value: a nullspace motion.
+        let svd = nalgebra::linalg::SVD::new(j.transpose() * &j, true, true);
+        let v_t = svd.v_t.unwrap();
+        let (k_min, _) = svd
+            .singular_values
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1))
+            .unwrap();
+        let null: Vec<f64> = (0..d).map(|c| v_t[(k_min, c)]).collect();
+        let n = 201;
+        let t_s: Vec<f64> = (0..n).map(|k| 0.01 * k as f64).collect();
+        let poses = vec![home; n];
+        let posture: Vec<f64> = t_s
+            .iter()
+            .flat_map(|t| {
+                let a = 0.15 * (std::f64::consts::TAU * t).sin();
+                q0.iter().zip(&null).map(move |(q, v)| q + a * v)
+            })
+            .collect();
+        let span = (60, 130);
+        let mut lag = |tight: Option<(usize, usize)>| {
+            let mut out = vec![0.0; n * d];
+            let r = Retarget {
+                tight,
+                ..Retarget::default()
+            };
+            let report = r
+                .run(&robot, &mut ws, &poses, &t_s, &q0, &posture, &mut out)
+                .unwrap();
+            assert!(report.max_position_error_m < 1e-4, "{report:?}");
+            (span.0..=span.1)
+                .map(|k| {
+                    crate::blend::joint_distance(
+                        &out[k * d..(k + 1) * d],
+                        &posture[k * d..(k + 1) * d],
+                    )
+                })
+                .fold(0.0f64, f64::max)
+        };
+        let loose = lag(None);
+        let tight = lag(Some(span));
+        assert!(tight < loose / 3.0, "tight {tight} rad, loose {loose} rad");
     }
 
     /// A pose out of reach is an error naming the sample, not a clamped or partial motion;

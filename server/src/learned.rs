@@ -923,6 +923,7 @@ fn retarget_task(
     // same progress (at the same moment they would pull the arm toward another
     // point of the arc: measured, a wrist joint lagging 0.8 rad and then rushing at 6 rad/s).
     let mut retimed = None;
+    let tight = fixed_path(t, kind, a, keys).map(|span| (*span.start(), *span.end()));
     if let Some(span) = fixed_path(t, kind, a, keys) {
         let planned = span
             .clone()
@@ -950,8 +951,11 @@ fn retarget_task(
         }
     }
     let mut out = vec![0.0; n * t.dof];
-    let followed =
-        Retarget::default().run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out);
+    let followed = Retarget {
+        tight,
+        ..Retarget::default()
+    }
+    .run(robot, &mut ws, &poses, &t.t_s, q_start, &posture, &mut out);
     let ends_on_plan = |out: &[f64]| {
         suture_lfd::blend::joint_distance(&out[(n - 1) * d..], &posture[(n - 1) * d..])
             <= 0.5 * SUCCESS_TOLERANCE_RAD
@@ -996,7 +1000,14 @@ fn retarget_task(
             let mut through = vec![0.0; n * d];
             through[..(join + 1) * d].copy_from_slice(&posture[..(join + 1) * d]);
             let from_plan = posture[join * d..(join + 1) * d].to_vec();
-            match Retarget::default().run(
+            let tight = tight.and_then(|(from, to)| {
+                (to >= join).then(|| (from.saturating_sub(join), to - join))
+            });
+            match (Retarget {
+                tight,
+                ..Retarget::default()
+            })
+            .run(
                 robot,
                 &mut ws,
                 &poses[join..],
