@@ -70,7 +70,7 @@ pub struct RetargetReport {
 }
 
 /// Minimum-jerk ramp 0 -> 1 on [0, 1] (clamped outside).
-fn ramp(s: f64) -> f64 {
+pub fn ramp(s: f64) -> f64 {
     let s = s.clamp(0.0, 1.0);
     s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 }

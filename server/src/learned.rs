@@ -332,10 +332,7 @@ pub fn align_ends(q: &mut [f64], times: &[f64], q0: &[f64], q_end: &[f64]) {
     if n == 0 || q_end.len() != n || q.len() < n || times.is_empty() {
         return;
     }
-    let ramp = |x: f64| {
-        let x = x.clamp(0.0, 1.0);
-        x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
-    };
+    let ramp = suture_lfd::retarget::ramp;
     let start: Vec<f64> = q0.iter().zip(&q[..n]).map(|(a, b)| a - b).collect();
     let last = q.len() - n;
     let end: Vec<f64> = q_end.iter().zip(&q[last..]).map(|(a, b)| a - b).collect();
@@ -923,8 +920,9 @@ fn retarget_task(
     // same progress (at the same moment they would pull the arm toward another
     // point of the arc: measured, a wrist joint lagging 0.8 rad and then rushing at 6 rad/s).
     let mut retimed = None;
-    let tight = fixed_path(t, kind, a, keys).map(|span| (*span.start(), *span.end()));
-    if let Some(span) = fixed_path(t, kind, a, keys) {
+    let span = fixed_path(t, kind, a, keys);
+    let tight = span.as_ref().map(|span| (*span.start(), *span.end()));
+    if let Some(span) = span {
         let planned = span
             .clone()
             .map(|j| robot.forward(t.q_at(a, j), &mut ws).copied())
@@ -1061,8 +1059,7 @@ fn end_on(joints: &mut [f64], t_s: &[f64], d: usize, from: usize, q_end: &[f64])
         .collect();
     let (t0, t1) = (t_s[from], t_s[n - 1]);
     for k in from + 1..n {
-        let x = ((t_s[k] - t0) / (t1 - t0).max(1e-9)).clamp(0.0, 1.0);
-        let m = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
+        let m = suture_lfd::retarget::ramp((t_s[k] - t0) / (t1 - t0).max(1e-9));
         for (q, o) in joints[k * d..(k + 1) * d].iter_mut().zip(&offset) {
             *q += o * m;
         }
