@@ -85,4 +85,5 @@ pub use task::{
 };
 pub use validate::{
     Code, Diagnostic, MIN_SPACING_CM, Report, check_geometry, validate, validate_with,
+    widest_bite_cm,
 };

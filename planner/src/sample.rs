@@ -92,6 +92,18 @@ impl PlanDistribution {
     /// One plan drawn from the distribution with `seed` (not validated: the caller keeps
     /// those that validate).
     pub fn draw(&self, seed: u64) -> Plan {
+        self.draw_bite(seed, None)
+    }
+
+    /// The plan [`PlanDistribution::draw`] draws with `seed`, but with the bite (each side of
+    /// the incision, before the points are dragged) set to `bite_cm` instead of drawn: for a
+    /// caller that spreads the bites of a set of plans over their range itself (a stratified
+    /// draw), such as the demonstration sessions. Everything else is drawn as `draw` draws it.
+    pub fn draw_with_bite(&self, seed: u64, bite_cm: f64) -> Plan {
+        self.draw_bite(seed, Some(bite_cm))
+    }
+
+    fn draw_bite(&self, seed: u64, bite_cm: Option<f64>) -> Plan {
         let mut rng = SplitMix::new(seed);
         let mut plan = Plan::default_plan();
         let (w, h) = (plan.tissue.width_cm, plan.tissue.height_cm);
@@ -111,7 +123,9 @@ impl PlanDistribution {
             }
         }
         plan.insert_on_left = rng.uniform() < 0.5;
-        plan.bite_cm = rng.range(self.bite_cm.0, self.bite_cm.1);
+        // Drawn even when it is given, so the rest of the draw is the same.
+        let drawn = rng.range(self.bite_cm.0, self.bite_cm.1);
+        plan.bite_cm = bite_cm.unwrap_or(drawn);
         let n = rng.int(
             self.stitches.0.max(1),
             self.stitches.1.max(self.stitches.0.max(1)),
@@ -159,5 +173,29 @@ mod tests {
         // Every count is drawn.
         assert!(counts[1..].iter().all(|c| *c > 0), "{counts:?}");
         assert_ne!(d.draw(1), d.draw(2));
+    }
+
+    /// A given bite changes the bite and nothing else of the draw.
+    #[test]
+    fn a_given_bite_changes_only_the_bite() {
+        let d = PlanDistribution::default();
+        for seed in 0..50 {
+            let (a, b) = (d.draw(seed), d.draw_with_bite(seed, 0.37));
+            assert!((b.bite_cm - 0.37).abs() < 1e-15);
+            assert_eq!(a.incision, b.incision);
+            assert_eq!(a.needle, b.needle);
+            assert_eq!(a.stitches.len(), b.stitches.len());
+            // Each stitch point is its own point moved by the same drag: the bite moved it by
+            // the difference of the bites along the stitch's normal.
+            let shift = (b.bite_cm - a.bite_cm).abs();
+            for (sa, sb) in a.stitches.iter().zip(&b.stitches) {
+                let moved = (sa.insertion_cm[0] - sb.insertion_cm[0])
+                    .hypot(sa.insertion_cm[1] - sb.insertion_cm[1]);
+                assert!(
+                    (moved - shift).abs() < 1e-9,
+                    "seed {seed}: {moved} vs {shift}"
+                );
+            }
+        }
     }
 }

@@ -519,8 +519,9 @@ pub fn driver_depth_m(plan: &Plan, insertion_cm: [f64; 2], exit_cm: [f64; 2]) ->
 }
 
 /// The widest bite (cm) whose insert keeps the driver's jaw above the tissue (bisection on
-/// [`driver_depth_m`], which grows with the bite), for the plan's needle, grasp and overshoot.
-fn widest_bite_cm(plan: &Plan) -> f64 {
+/// [`driver_depth_m`], which grows with the bite), for the plan's needle, grasp and overshoot:
+/// the widest stitch (insertion to exit) a plan of this needle can have.
+pub fn widest_bite_cm(plan: &Plan) -> f64 {
     // The depth depends on the bite's length only, not on where or which way it lies.
     let at = |d: f64| driver_depth_m(plan, [0.0, 0.0], [d, 0.0]);
     let (mut lo, mut hi) = (0.0, 2.0 * plan.needle.radius_m * 100.0);

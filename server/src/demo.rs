@@ -311,10 +311,10 @@ pub fn generate(opts: &DemoOptions) -> Result<Vec<SessionReport>, DemoError> {
     Ok(reports.into_iter().map(|(_, r)| r).collect())
 }
 
-/// `count` perturbed default plans drawn as the sessions' are (stitch points and needle stand
-/// moved, each validated; plan i is the one session i of `seed` draws first), written as
+/// `count` plans of `space` that validate, each drawn independently (on the page: its bite drawn
+/// too, where the sessions spread theirs, [`session_bite_cm`]), written as
 /// `plan-<seed>-<i>.json` into `out`: held-out plans for evaluating models learned from
-/// demonstrations of another seed. Returns the files.
+/// demonstrations of another seed, drawn as a user draws plans. Returns the files.
 ///
 /// # Errors
 /// I/O, or no valid perturbed plan in 20 draws.
@@ -331,10 +331,10 @@ pub fn write_plans(
     })?;
     let mut files = Vec::with_capacity(count);
     for i in 0..count {
-        // The plan session i of this seed draws first.
+        // Drawn with the seed of session i's first draw (its bite drawn, not spread).
         let mut rng = SplitMix::new(draw_seed(seed, i * MAX_ATTEMPTS));
-        let plan =
-            drawn_plan(&mut rng, stitches, space).map_err(|e| DemoError::Setup(e.to_string()))?;
+        let plan = drawn_plan(&mut rng, stitches, space, None)
+            .map_err(|e| DemoError::Setup(e.to_string()))?;
         let path = out.join(format!("plan-{seed}-{i:04}.json"));
         let json = serde_json::to_string_pretty(&plan)
             .map_err(|e| DemoError::Setup(format!("serialising a plan: {e}")))?;
@@ -369,6 +369,7 @@ fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError>
             draw_seed(opts.seed, i * MAX_ATTEMPTS + attempt),
             opts.stitches,
             opts.plans,
+            session_bite_cm(opts.seed, i),
         )? {
             Ok(mut r) => {
                 std::fs::rename(&part, &path).map_err(|source| DemoError::Io {
@@ -396,24 +397,62 @@ fn one_session(opts: &DemoOptions, i: usize) -> Result<SessionReport, DemoError>
     })
 }
 
-/// A plan of `space` that validates, with at most `stitches` stitches.
+/// A plan of `space` that validates, with at most `stitches` stitches (and, for a page plan, the
+/// bite `bite_cm` each side when given).
 fn drawn_plan(
     rng: &mut SplitMix,
     stitches: Option<usize>,
     space: PlanSpace,
+    bite_cm: Option<f64>,
 ) -> Result<Plan, Discarded> {
     match space {
         PlanSpace::Default => perturbed_plan(rng, stitches),
-        PlanSpace::Page => page_plan(rng, stitches),
+        PlanSpace::Page => page_plan(rng, stitches, bite_cm),
     }
 }
 
-/// A plan from the plan page's distribution that validates (with its first `stitches`).
-fn page_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, Discarded> {
+/// 1 / the golden ratio: the step of the sessions' bite sequence ([`session_bite_cm`]).
+const GOLDEN_STEP: f64 = 0.618_033_988_749_894_8;
+
+/// The bite (each side of the incision) of session `i`'s page plan: spread evenly over the bites
+/// the needle can make, from the page's narrowest (0.1 cm) to half the widest stitch the plan's
+/// needle spans with the jaw above the tissue ([`suture_planner::widest_bite_cm`]; the page
+/// allows wider, but those plans do not validate). The sessions' quantiles follow the golden
+/// ratio's additive sequence from a start drawn from `seed`, so every first `n` sessions (the
+/// data-efficiency subsets as much as the whole set) lie spread over the range with no gap
+/// wider than 2 / n of it (the ends included), and each one's bite is still uniform over it. Drawn
+/// independently, 40 sessions left the narrowest and widest stitches of 3 of 51 held-out plans
+/// outside the models' training range; a lab demonstrates the extremes of what it will run.
+/// The rest of the plan (incision, count, drags, stand) is drawn as the page draws it.
+fn session_bite_cm(seed: u64, i: usize) -> Option<f64> {
+    let dist = PlanDistribution::default();
+    let lo = dist.bite_cm.0;
+    let hi = dist
+        .bite_cm
+        .1
+        .min(suture_planner::widest_bite_cm(&Plan::default_plan()) / 2.0);
+    (hi > lo).then(|| {
+        let start = SplitMix::new(seed ^ 0xB17E_B17E_B17E_B17E).uniform();
+        let u = (start + i as f64 * GOLDEN_STEP).fract();
+        lo + (hi - lo) * u
+    })
+}
+
+/// A plan from the plan page's distribution that validates (with its first `stitches`, and the
+/// bite `bite_cm` each side when given).
+fn page_plan(
+    rng: &mut SplitMix,
+    stitches: Option<usize>,
+    bite_cm: Option<f64>,
+) -> Result<Plan, Discarded> {
     let dist = PlanDistribution::default();
     for _ in 0..PAGE_DRAWS {
         // 53 random bits are plenty for a plan's seed.
-        let mut plan = dist.draw((rng.uniform() * (1u64 << 53) as f64) as u64);
+        let seed = (rng.uniform() * (1u64 << 53) as f64) as u64;
+        let mut plan = match bite_cm {
+            Some(b) => dist.draw_with_bite(seed, b),
+            None => dist.draw(seed),
+        };
         if let Some(n) = stitches {
             plan.stitches.truncate(n.max(1));
         }
@@ -599,9 +638,10 @@ fn session(
     seed: u64,
     stitches: Option<usize>,
     space: PlanSpace,
+    bite_cm: Option<f64>,
 ) -> Result<Result<SessionReport, Discarded>, DemoError> {
     let mut rng = SplitMix::new(seed);
-    let plan = match drawn_plan(&mut rng, stitches, space) {
+    let plan = match drawn_plan(&mut rng, stitches, space, bite_cm) {
         Ok(p) => p,
         Err(why) => return Ok(Err(why)),
     };
@@ -1237,6 +1277,51 @@ mod tests {
     /// and no way lies where the task fixes the path (the insert's descent and arc, the
     /// pull-out's arc, the knot's loops) or where the two tips (forward kinematics of the plan
     /// in the world, computed here) come closer than [`WAY_APART_M`].
+    /// Every first n sessions' bites spread over the range, the ends included, for any seed;
+    /// and a session at either end of the range still finds a plan that validates.
+    #[test]
+    fn the_sessions_bites_spread_over_the_range_the_needle_can_make() {
+        let lo = PlanDistribution::default().bite_cm.0;
+        let hi = suture_planner::widest_bite_cm(&Plan::default_plan()) / 2.0;
+        assert!(
+            hi > lo && hi < PlanDistribution::default().bite_cm.1,
+            "{hi}"
+        );
+        for seed in 0..30 {
+            let bites: Vec<f64> = (0..100)
+                .map(|i| session_bite_cm(seed, i).unwrap())
+                .collect();
+            for n in 1..=bites.len() {
+                let mut u: Vec<f64> = bites[..n].iter().map(|b| (b - lo) / (hi - lo)).collect();
+                u.sort_by(f64::total_cmp);
+                assert!(u.iter().all(|u| (0.0..1.0).contains(u)));
+                let widest = u
+                    .windows(2)
+                    .map(|w| w[1] - w[0])
+                    .chain([u[0], 1.0 - u[n - 1]])
+                    .fold(0.0, f64::max);
+                assert!(
+                    widest <= 2.0 / n as f64,
+                    "seed {seed}, {n} sessions: gap {widest}"
+                );
+            }
+        }
+        // The ends: plans with those bites validate, within the draws a session has.
+        for bite in [lo, hi * 0.999] {
+            for seed in 0..2 {
+                let mut rng = SplitMix::new(seed);
+                let plan = page_plan(&mut rng, None, Some(bite)).unwrap();
+                assert!((plan.bite_cm - bite).abs() < 1e-12);
+                let widest = plan
+                    .stitches
+                    .iter()
+                    .map(suture_planner::Stitch::bite_cm)
+                    .fold(0.0, f64::max);
+                assert!(widest <= 2.0 * hi + 1e-9, "{widest}");
+            }
+        }
+    }
+
     #[test]
     fn the_operator_takes_its_own_way_between_key_poses_but_not_where_the_path_is_fixed() {
         let dir = std::env::temp_dir().join(format!("suture-way-test-{}", std::process::id()));

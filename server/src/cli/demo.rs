@@ -3,7 +3,8 @@
 //! the reports instead. Exit 0 when every session was written, 2 on an error.
 //!
 //! `suture demo plans --count N --seed S --out DIR`: the plans alone, as JSON, one path printed
-//! per line (held-out plans for `scripts/sim-eval.py`), drawn as the sessions' are.
+//! per line (held-out plans for `scripts/sim-eval.py`), drawn as the sessions' are but
+//! independently (the sessions spread their bites over the range, [`crate::demo`]).
 //!
 //! `--plans page` (the default) draws every plan from the plan page's distribution and keeps
 //! it when it validates; `--plans default` perturbs the default plan by a few millimetres.
