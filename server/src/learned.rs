@@ -589,14 +589,54 @@ fn turns_about(
 /// How many fewer turns than the plan's a learned knot may wind the thread about the post.
 pub const WINDING_TOLERANCE_TURNS: f64 = 0.1;
 
-/// The point of a planned tip path (`planned`, from sample `from` on) nearest to `here`: the
-/// sample it lies closest to, and the distance (m, to the path's segments on either side of that
-/// sample) and angle (rad, to that sample's orientation). `None` for an empty path; an unknown
-/// pose (`here` `None`) is infinitely far.
+/// The first of a learned motion's tip poses (`tips`, one per sample of a fixed span; `None`
+/// where the FK failed) that lies farther than `lin` (m) / `ang` (rad) from the planned tip path
+/// of the span (`planned`), with its distance and angle; `None` when every one is on it. The
+/// walk goes along the path at the motion's own pace and never backs up: each pose is compared
+/// with the part of the path from the last match on, as far along it as the tip can have come
+/// since ([`PATH_REACH`] times the tip's own step plus twice the tolerance). A path that
+/// comes back onto itself, such as the knot's loops (two turns of one circle), is then matched
+/// turn by turn (searched to its end, a pose of the first turn matched a point of the second,
+/// and the motion's second turn was measured against the lift after it: 3 to 5 learned knots
+/// of 240 per method were refused 1.5-2.0 mm "off the planned path" at the second turn's start).
+fn first_off_path(
+    tips: &[Option<nalgebra::Isometry3<f64>>],
+    planned: &[nalgebra::Isometry3<f64>],
+    lin: f64,
+    ang: f64,
+) -> Option<(usize, (f64, f64))> {
+    let mut from = 0usize;
+    let mut previous: Option<nalgebra::Vector3<f64>> = None;
+    for (i, here) in tips.iter().enumerate() {
+        let step = match (previous, here) {
+            (Some(p), Some(h)) => (h.translation.vector - p).norm(),
+            _ => 0.0,
+        };
+        let reach = PATH_REACH * (step + 2.0 * lin);
+        let (j, off) = nearest_on_path(here.as_ref(), planned, from, reach)?;
+        if !(off.0 <= lin && off.1 <= ang) {
+            return Some((i, off));
+        }
+        from = j;
+        previous = here.map(|h| h.translation.vector);
+    }
+    None
+}
+
+/// How much longer than the straight line between two poses the path between their nearest
+/// points may be ([`first_off_path`]): an arc is at most pi/2 times its chord up to a half
+/// circle.
+const PATH_REACH: f64 = 2.0;
+
+/// The point of a planned tip path (`planned`, from sample `from` on, at most `reach` m along
+/// it) nearest to `here`: the sample it lies closest to, and the distance (m, to the path's
+/// segments on either side of that sample) and angle (rad, to that sample's orientation).
+/// `None` for an empty path; an unknown pose (`here` `None`) is infinitely far.
 fn nearest_on_path(
     here: Option<&nalgebra::Isometry3<f64>>,
     planned: &[nalgebra::Isometry3<f64>],
     from: usize,
+    reach: f64,
 ) -> Option<(usize, (f64, f64))> {
     let last = planned.len().checked_sub(1)?;
     let from = from.min(last);
@@ -615,8 +655,15 @@ fn nearest_on_path(
         };
         (a + ab * u - p).norm()
     };
-    let j =
-        (from..=last).min_by(|&x, &y| (point(x) - p).norm().total_cmp(&(point(y) - p).norm()))?;
+    // The samples within `reach` along the path (the first always).
+    let mut along = 0.0;
+    let within = (from..=last).take_while(|&j| {
+        if j > from {
+            along += (point(j) - point(j - 1)).norm();
+        }
+        along <= reach
+    });
+    let j = within.min_by(|&x, &y| (point(x) - p).norm().total_cmp(&(point(y) - p).norm()))?;
     let mut lin = (point(j) - p).norm();
     if j > from {
         lin = lin.min(to_segment(point(j - 1), point(j)));
@@ -697,25 +744,19 @@ fn check_key_poses(
         let planned: Vec<nalgebra::Isometry3<f64>> =
             span.clone().filter_map(|k| tip(t.q_at(arm, k))).collect();
         let (lin, ang) = fixed_path_tolerance(kind);
-        let mut from = 0usize;
-        for k in span {
-            let Some(q) = path.get(k * d..(k + 1) * d) else {
-                continue;
-            };
-            let here = tip(q);
-            let Some((j, off)) = nearest_on_path(here.as_ref(), &planned, from) else {
-                continue;
-            };
-            if !(off.0 <= lin && off.1 <= ang) {
-                return Err(Refused::LeavesPath {
-                    off_m: off.0,
-                    off_rad: off.1,
-                    at_percent: 100.0 * t.t_s[k] / t.duration_s().max(1e-9),
-                    tolerance_m: lin,
-                    tolerance_rad: ang,
-                });
-            }
-            from = j;
+        let tips: Vec<_> = span
+            .clone()
+            .map(|k| path.get(k * d..(k + 1) * d).and_then(&mut tip))
+            .collect();
+        if let Some((i, off)) = first_off_path(&tips, &planned, lin, ang) {
+            let k = span.start() + i;
+            return Err(Refused::LeavesPath {
+                off_m: off.0,
+                off_rad: off.1,
+                at_percent: 100.0 * t.t_s[k] / t.duration_s().max(1e-9),
+                tolerance_m: lin,
+                tolerance_rad: ang,
+            });
         }
     }
     // The knot's loops, rolled out, must wind the thread about the post (the receiver's jaw at
@@ -1466,15 +1507,80 @@ mod tests {
             .map(|i| nalgebra::Isometry3::translation(0.001 * f64::from(i), 0.0, 0.0))
             .collect();
         let at = |x: f64, y: f64| nalgebra::Isometry3::translation(x, y, 0.0);
-        let (j, (lin, ang)) = nearest_on_path(Some(&at(0.0045, 0.0003)), &planned, 0).unwrap();
+        let (j, (lin, ang)) =
+            nearest_on_path(Some(&at(0.0045, 0.0003)), &planned, 0, f64::INFINITY).unwrap();
         assert!(j == 4 || j == 5, "{j}");
         assert!((lin - 0.0003).abs() < 1e-12 && ang.abs() < 1e-12, "{lin}");
-        let (j, (lin, _)) = nearest_on_path(Some(&at(0.002, 0.0)), &planned, 7).unwrap();
+        let (j, (lin, _)) =
+            nearest_on_path(Some(&at(0.002, 0.0)), &planned, 7, f64::INFINITY).unwrap();
         assert_eq!(j, 7);
         assert!((lin - 0.005).abs() < 1e-9, "backing up is far: {lin}");
-        let (_, (lin, _)) = nearest_on_path(None, &planned, 0).unwrap();
+        let (_, (lin, _)) = nearest_on_path(None, &planned, 0, f64::INFINITY).unwrap();
         assert!(lin.is_infinite());
-        assert!(nearest_on_path(Some(&at(0.0, 0.0)), &[], 0).is_none());
+        assert!(nearest_on_path(Some(&at(0.0, 0.0)), &[], 0, f64::INFINITY).is_none());
+        // Only as far along as `reach`: 3.5 mm from the start ends at the sample at 3 mm, and
+        // the point 9 mm along is 5 mm from the segment after it.
+        let (j, (lin, _)) = nearest_on_path(Some(&at(0.009, 0.0)), &planned, 0, 0.0035).unwrap();
+        assert_eq!(j, 3);
+        assert!((lin - 0.005).abs() < 1e-9, "{lin}");
+    }
+
+    /// Two turns of one circle (the knot's loops) and a lift after them: a motion that goes
+    /// round twice at its own pace is on the path, though its samples fall between the plan's
+    /// and the plan's second turn's samples between its first's; one that goes round once and
+    /// lifts is not, nor one that leaves the circle. Searched to the path's end (unbounded
+    /// reach, as before), the first was refused at its second turn. Reference: the geometry
+    /// by hand (every pose of the first motion lies on the circle or the lift line).
+    #[test]
+    fn a_motion_round_the_loops_twice_is_on_them_turn_by_turn() {
+        use std::f64::consts::TAU;
+        let r = 0.005;
+        let on = |theta: f64, z: f64| {
+            nalgebra::Isometry3::translation(r * theta.cos(), r * theta.sin(), z)
+        };
+        // The plan: 36.5 samples per turn, 2 turns, then 20 mm up in 20 samples.
+        let mut planned: Vec<_> = (0..=73)
+            .map(|i| on(TAU * f64::from(i) / 36.5, 0.0))
+            .collect();
+        planned.extend((1..=20).map(|i| on(2.0 * TAU, 0.001 * f64::from(i))));
+        // The motion: 45 samples per turn, `turns` turns, then the lift in 15 samples.
+        let motion = |turns: u32, radius: f64| -> Vec<Option<nalgebra::Isometry3<f64>>> {
+            let n = 45 * turns;
+            let end = TAU * f64::from(turns);
+            let round = (0..=n).map(|k| {
+                let th = TAU * f64::from(k) / 45.0;
+                nalgebra::Isometry3::translation(radius * th.cos(), radius * th.sin(), 0.0)
+            });
+            let lift = (1..=15).map(|k| {
+                nalgebra::Isometry3::translation(
+                    radius * end.cos(),
+                    radius * end.sin(),
+                    0.02 * f64::from(k) / 15.0,
+                )
+            });
+            round.chain(lift).map(Some).collect()
+        };
+        let (lin, ang) = (KEY_POSE_TOLERANCE_M, KEY_POSE_TOLERANCE_RAD);
+        assert_eq!(first_off_path(&motion(2, r), &planned, lin, ang), None);
+        // Once round, then up: off where the lift leaves the second turn's start behind.
+        let (i, (off, _)) = first_off_path(&motion(1, r), &planned, lin, ang).unwrap();
+        assert!(i > 45 && off > lin, "{i}: {off}");
+        // On a circle 2 mm wider: off from the first sample after the start.
+        let (i, (off, _)) = first_off_path(&motion(2, r + 0.002), &planned, lin, ang).unwrap();
+        assert!(i <= 1 && (off - 0.002).abs() < 2e-4, "{i}: {off}");
+        // The search as it was (to the path's end): the twice-round motion was refused.
+        let mut from = 0;
+        let mut refused = None;
+        for (k, here) in motion(2, r).iter().enumerate() {
+            let (j, (off, _)) =
+                nearest_on_path(here.as_ref(), &planned, from, f64::INFINITY).unwrap();
+            if off > lin {
+                refused = Some(k);
+                break;
+            }
+            from = j;
+        }
+        assert!(refused.is_some_and(|k| k > 45), "{refused:?}");
     }
 
     /// The default plan's first insert and pull-out as Go plans them (home, approach, grasp,
@@ -1655,7 +1761,8 @@ mod tests {
         if let Some(span) = fixed_path(&t, kind, a, &keys) {
             let arc: Vec<_> = span.clone().map(|k| tip(t.q_at(a, k))).collect();
             for k in span {
-                let (_, (off, _)) = nearest_on_path(Some(&tip(row(k))), &arc, 0).unwrap();
+                let (_, (off, _)) =
+                    nearest_on_path(Some(&tip(row(k))), &arc, 0, f64::INFINITY).unwrap();
                 assert!(off < 5e-4, "sample {k} is {off} m off the fixed path");
             }
         }
