@@ -8,8 +8,9 @@
 //! times, turns a task-space model's poses into joints ([`retarget_task`]: the task frame of
 //! this stitch, pinned to the arm, the plan's key poses and its end, on the plan's path where
 //! the task fixes it, [`FIXED_PATHS`], then the velocity IK), moves a joint-space model's ends
-//! onto the arm and the plan ([`align_ends`]), slows the whole motion down uniformly (at most
-//! [`MAX_TIME_SCALE`]) when the learned path or its blend is too fast, and checks the blend the
+//! onto the arm and the plan ([`align_ends`]), slows the motion down where the learned path or
+//! its blend is too fast ([`time_scale`]: by up to [`MAX_LOCAL_TIME_SCALE`] there, the whole
+//! motion by up to [`MAX_TIME_SCALE`]), and checks the blend the
 //! loop will command, rolled out ([`run_checks`]: limits and velocity, the speed share, the key
 //! poses, the fixed paths, the knot's winding, the end, the cell's clearance). A model that
 //! fails is reported in [`Prepared::refused_models`] with a [`Refused`] reason, and its arm runs
@@ -306,8 +307,9 @@ fn condition_for(model: &dyn TrajectoryModel, plan: &Plan, stitch: usize, q0: &[
         .collect()
 }
 
-/// The most a learned motion is slowed down to keep it inside the velocity limits; a model that
-/// needs more is refused (its output is far from what it was trained on).
+/// The most a learned motion as a whole is slowed down (its duration) to keep it inside the
+/// velocity limits; a model that needs more is refused (its output is far from what it was
+/// trained on). One part of it may be slowed more, [`MAX_LOCAL_TIME_SCALE`].
 pub const MAX_TIME_SCALE: f64 = 2.0;
 
 /// Longest interval between the samples a learned trajectory is generated at (s): the
@@ -1118,7 +1120,7 @@ const RECONFIGURATION_GAP_RAD: f64 = 0.5;
 /// not run (the plan is).
 ///
 /// The steps: each arm's [`candidate`] (condition, range, generation, retargeting, ends), the
-/// blend law, the uniform [`time_scale`] that keeps the learned paths and their blends inside
+/// blend law, the local slow-down ([`time_scale`]) that keeps the learned paths and their blends inside
 /// the velocity limits, then per arm [`choose`] (the checks of the rolled-out blend, with a
 /// second form of the motion when the first fails).
 #[allow(clippy::too_many_arguments)]
@@ -1311,35 +1313,100 @@ fn candidate(
     })
 }
 
-/// The uniform slow-down of the whole motion, applied to `t`: a learned path (or the blend of
-/// it with the plan, which moves between the two as w changes and adds speed neither has)
-/// faster than the velocity limits on the reference's clock is run slower, by up to
-/// [`MAX_TIME_SCALE`], never clamped (the checks roll the blend out again on the stretched
-/// clock). 1 when nothing is too fast, or too fast for the largest slow-down (then the checks
-/// refuse it).
+/// The slow-down of the motion, applied to `t`: a learned path (or the blend of it with the
+/// plan, which moves between the two as w changes and adds speed neither has) faster than the
+/// velocity limits on the reference's clock is run slower where it is too fast, never clamped
+/// (the checks roll the blend out again on the stretched clock). Each segment is stretched by
+/// what it needs ([`local_time_factors`]: the margin included, the factor fading in and out
+/// at [`TIME_SCALE_RATE_PER_S`], so the speed changes smoothly), by up to
+/// [`MAX_LOCAL_TIME_SCALE`], and the whole motion by up to [`MAX_TIME_SCALE`]. Returns how much
+/// longer the motion now takes: 1 when nothing is too fast, or too fast for those limits (then
+/// the checks refuse it). A uniform slow-down by the worst segment's need (as before) slowed
+/// every motion whose start was fast by the same factor to its end, and refused those that
+/// needed more than 2x at one place: the retiming onto the plan's key moments compresses a
+/// model's own timing up to 3x ([`suture_lfd::retarget::MAX_RETIME_RATE`]), measured on the
+/// receiver's pull-outs of a held-out plan, 2.0x needed over their first 0.1 s.
 fn time_scale(
     t: &mut Trajectory,
     candidates: &[Option<Candidate>; ARMS],
     robot: &suture_kinematics::Robot,
     start: &ArmsState,
 ) -> f64 {
-    let mut ratio = 0.0f64;
+    let n = t.len();
+    if n < 2 {
+        return 1.0;
+    }
+    let mut need = vec![0.0f64; n - 1];
+    let worst = |need: &mut [f64], ratios: Vec<f64>, share: f64| {
+        for (x, r) in need.iter_mut().zip(ratios) {
+            *x = x.max(r / share);
+        }
+    };
     for (a, c) in candidates.iter().enumerate() {
         let Some(c) = c else { continue };
-        ratio = ratio.max(t.speed_ratio(&c.aligned, robot));
+        worst(&mut need, t.segment_speed_ratios(&c.aligned, robot), 1.0);
         t.lfd[a] = Some(c.aligned.clone());
         if let Some((path, _)) = t.predicted_blend(a, &start.q[a]) {
-            ratio = ratio.max(t.speed_ratio(&path, robot) / BLEND_SPEED_SHARE);
+            worst(
+                &mut need,
+                t.segment_speed_ratios(&path, robot),
+                BLEND_SPEED_SHARE,
+            );
         }
         t.lfd[a] = None;
     }
-    if ratio > 1.0 && ratio * TIME_SCALE_SLACK <= MAX_TIME_SCALE {
-        let scale = ratio * TIME_SCALE_SLACK;
-        t.stretch(scale);
-        scale
-    } else {
-        1.0
+    if need.iter().all(|r| *r <= 1.0) {
+        return 1.0;
     }
+    let factors = local_time_factors(&t.t_s, &need);
+    let before = t.duration_s() - t.t_s[0];
+    let after: f64 = t
+        .t_s
+        .windows(2)
+        .zip(&factors)
+        .map(|(w, f)| (w[1] - w[0]) * f)
+        .sum();
+    let peak = factors.iter().copied().fold(1.0, f64::max);
+    // Stretched only when both limits hold (`&&` stops at the first that does not).
+    if !(peak <= MAX_LOCAL_TIME_SCALE
+        && after <= MAX_TIME_SCALE * before
+        && t.stretch_segments(&factors))
+    {
+        return 1.0;
+    }
+    after / before.max(1e-12)
+}
+
+/// The most one part of a learned motion is slowed down ([`time_scale`]): as much as retiming
+/// onto the plan's key moments may compress the model's own timing
+/// ([`suture_lfd::retarget::MAX_RETIME_RATE`]).
+pub const MAX_LOCAL_TIME_SCALE: f64 = suture_lfd::retarget::MAX_RETIME_RATE;
+
+/// How fast the slow-down may change along the motion (factor per second of the reference's
+/// clock): a factor of 2 fades to 1 over 0.5 s on either side of where it is needed, so the
+/// joints' speed changes smoothly instead of in a step.
+pub const TIME_SCALE_RATE_PER_S: f64 = 2.0;
+
+/// Per segment of the clock `t_s`, the stretch [`time_scale`] applies: each segment's need
+/// (`need[k]`, the speed over the limit, 1 = at it) times [`TIME_SCALE_SLACK`], at least 1,
+/// and no more than [`TIME_SCALE_RATE_PER_S`] times the time to a segment that needs more
+/// below that one's (a forward and a backward pass: the factor falls off linearly around each
+/// peak). Infinite needs stay infinite.
+fn local_time_factors(t_s: &[f64], need: &[f64]) -> Vec<f64> {
+    let mut f: Vec<f64> = need
+        .iter()
+        .map(|r| (r * TIME_SCALE_SLACK).max(1.0))
+        .collect();
+    let mid = |k: usize| 0.5 * (t_s[k] + t_s[k + 1]);
+    for k in 1..f.len() {
+        let fall = TIME_SCALE_RATE_PER_S * (mid(k) - mid(k - 1));
+        f[k] = f[k].max(f[k - 1] - fall);
+    }
+    for k in (0..f.len().saturating_sub(1)).rev() {
+        let fall = TIME_SCALE_RATE_PER_S * (mid(k + 1) - mid(k));
+        f[k] = f[k].max(f[k + 1] - fall);
+    }
+    f
 }
 
 /// Puts arm `a`'s learned motion into `t` if it passes [`run_checks`]: its mean `w`, or the
@@ -1523,6 +1590,73 @@ mod tests {
         let (j, (lin, _)) = nearest_on_path(Some(&at(0.009, 0.0)), &planned, 0, 0.0035).unwrap();
         assert_eq!(j, 3);
         assert!((lin - 0.005).abs() < 1e-9, "{lin}");
+    }
+
+    /// The local slow-down's factors: the need times the margin where it is needed, falling off
+    /// linearly at the rate on both sides, 1 far from it; infinite stays infinite. Reference:
+    /// the tent by hand.
+    #[test]
+    fn the_slow_down_fades_in_and_out_around_where_it_is_needed() {
+        let t_s: Vec<f64> = (0..=200).map(|k| 0.01 * f64::from(k)).collect();
+        let mut need = vec![0.5; 200];
+        need[100] = 2.0;
+        let f = local_time_factors(&t_s, &need);
+        let peak = 2.0 * TIME_SCALE_SLACK;
+        for (k, x) in f.iter().enumerate() {
+            let away = 0.01 * (k as f64 - 100.0).abs();
+            let want = (peak - TIME_SCALE_RATE_PER_S * away).max(1.0);
+            assert!((x - want).abs() < 1e-9, "segment {k}: {x} vs {want}");
+        }
+        need[3] = f64::INFINITY;
+        assert!(
+            local_time_factors(&t_s, &need)
+                .iter()
+                .all(|x| x.is_infinite())
+        );
+    }
+
+    /// A learned approach too fast over its first 0.15 s only is slowed down there: afterwards
+    /// no segment is over the limits, the motion takes a fraction of the time the uniform
+    /// slow-down by the worst segment would add, and its path is the same. Reference: the
+    /// velocity limits, by `speed_ratio` on the new clock; the uniform stretch's duration.
+    #[test]
+    fn a_motion_too_fast_at_its_start_is_slowed_down_there_only() {
+        let (plan, t, _) = planned(PrimitiveKind::Approach);
+        let mut t = t.densified(LEARNED_SAMPLE_S);
+        let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
+        let d = t.dof;
+        let n = t.len();
+        // The plan's rows with joint 0 swung 0.15 rad out and back over the first 0.15 s.
+        let mut fast: Vec<f64> = (0..n).flat_map(|k| t.q_at(0, k).to_vec()).collect();
+        for k in 0..n {
+            let u = t.t_s[k] / 0.15;
+            if u < 1.0 {
+                fast[k * d] += 0.15 * (std::f64::consts::PI * u).sin().powi(2);
+            }
+        }
+        let before = t.speed_ratio(&fast, &robot);
+        assert!(before > 1.2 && before < 2.0, "{before}");
+        let duration = t.duration_s();
+        let start = ArmsState {
+            q: [t.q_at(0, 0).to_vec(), t.q_at(1, 0).to_vec()],
+            jaw: [0.0; 2],
+        };
+        let c = Candidate {
+            name: "approach/primary".to_owned(),
+            aligned: fast.clone(),
+            raw: fast.clone(),
+            retimed: None,
+            task_space: true,
+        };
+        let scale = time_scale(&mut t, &[Some(c), None], &robot, &start);
+        let after = t.speed_ratio(&fast, &robot);
+        assert!(after <= 1.0, "still {after} of the limits");
+        assert!((scale - t.duration_s() / duration).abs() < 1e-9);
+        let uniform = before * TIME_SCALE_SLACK;
+        assert!(
+            scale > 1.0 && scale - 1.0 < 0.5 * (uniform - 1.0),
+            "{scale} against {uniform}"
+        );
     }
 
     /// Two turns of one circle (the knot's loops) and a lift after them: a motion that goes

@@ -295,21 +295,30 @@ impl Trajectory {
     /// this trajectory's sample times: above 1, `q` is faster than the velocity limits allow.
     /// Non-finite values give infinity.
     pub fn speed_ratio(&self, q: &[f64], robot: &Robot) -> f64 {
+        (0..self.len().saturating_sub(1))
+            .map(|k| self.segment_speed_ratio(q, robot, k))
+            .fold(0.0, f64::max)
+    }
+
+    /// [`Trajectory::speed_ratio`] of segment `k` alone (sample k to k + 1); infinity where the
+    /// rows are missing or a value is not finite.
+    fn segment_speed_ratio(&self, q: &[f64], robot: &Robot, k: usize) -> f64 {
         let d = self.dof;
+        let (Some(a), Some(b), Some(w)) = (
+            q.get(k * d..(k + 1) * d),
+            q.get((k + 1) * d..(k + 2) * d),
+            self.t_s.get(k..k + 2),
+        ) else {
+            return f64::INFINITY;
+        };
+        let dt = w[1] - w[0];
         let mut worst = 0.0f64;
-        for (k, w) in self.t_s.windows(2).enumerate() {
-            let dt = w[1] - w[0];
-            let (Some(a), Some(b)) = (q.get(k * d..(k + 1) * d), q.get((k + 1) * d..(k + 2) * d))
-            else {
+        for ((x, y), l) in a.iter().zip(b).zip(robot.limits()) {
+            let r = (y - x).abs() / (dt * l.velocity);
+            if !r.is_finite() {
                 return f64::INFINITY;
-            };
-            for ((x, y), l) in a.iter().zip(b).zip(robot.limits()) {
-                let r = (y - x).abs() / (dt * l.velocity);
-                if !r.is_finite() {
-                    return f64::INFINITY;
-                }
-                worst = worst.max(r);
             }
+            worst = worst.max(r);
         }
         worst
     }
@@ -351,6 +360,44 @@ impl Trajectory {
         t.keys = self.keys.clone();
         t.w_rate_per_s = self.w_rate_per_s;
         t
+    }
+
+    /// Per segment (sample k to k + 1), the largest `|dq_i / dt| / dq_max_i` of joint rows `q`
+    /// (this trajectory's layout) on this trajectory's clock: [`Trajectory::speed_ratio`]
+    /// segment by segment (its largest value). Infinity for a segment whose rows are missing
+    /// or whose value is not finite.
+    pub fn segment_speed_ratios(&self, q: &[f64], robot: &Robot) -> Vec<f64> {
+        (0..self.len().saturating_sub(1))
+            .map(|k| self.segment_speed_ratio(q, robot, k))
+            .collect()
+    }
+
+    /// Stretches segment k (sample k to k + 1) by `factors[k]` (> 1 slows every joint of the
+    /// reference and the learned trajectories down there by that factor; the paths stay as
+    /// they are). The blend weight's rate is divided by the stretch of the whole duration, so
+    /// the blend's path stays exactly only where the factor is that mean ([`Trajectory::stretch`]
+    /// keeps it everywhere): roll it out again. Returns `false`, changing nothing, unless there
+    /// is one finite factor of at least 1 per segment.
+    pub fn stretch_segments(&mut self, factors: &[f64]) -> bool {
+        if factors.len() + 1 != self.t_s.len()
+            || !factors.iter().all(|f| f.is_finite() && *f >= 1.0)
+        {
+            return false;
+        }
+        let before = self.duration_s() - self.t_s.first().copied().unwrap_or(0.0);
+        let mut at = self.t_s[0];
+        let mut stretched = Vec::with_capacity(self.t_s.len());
+        stretched.push(at);
+        for (w, f) in self.t_s.windows(2).zip(factors) {
+            at += (w[1] - w[0]) * f;
+            stretched.push(at);
+        }
+        let after = at - self.t_s[0];
+        self.t_s = stretched;
+        if before > 0.0 {
+            self.w_rate_per_s /= after / before;
+        }
+        true
     }
 
     /// Stretches time by `factor` (> 1 slows every joint of the reference and the learned
@@ -672,8 +719,33 @@ mod tests {
             apart > 1e-3,
             "the rate limit does not shape this blend ({apart})"
         );
+        // Segment by segment: each by its factor; all by one factor is `stretch`.
+        let mut by_segment = t.clone();
+        let factors: Vec<f64> = (1..t.len()).map(|k| 1.0 + (k % 3) as f64).collect();
+        assert!(by_segment.stretch_segments(&factors));
+        for (k, f) in factors.iter().enumerate() {
+            let (was, now) = (
+                t.t_s[k + 1] - t.t_s[k],
+                by_segment.t_s[k + 1] - by_segment.t_s[k],
+            );
+            assert!((now - was * f).abs() < 1e-12, "segment {k}");
+        }
+        let mean = by_segment.duration_s() / t.duration_s();
+        assert!((by_segment.w_rate_per_s - BLEND_W_RATE_PER_S / mean).abs() < 1e-12);
+        let mut uniform = t.clone();
+        assert!(uniform.stretch_segments(&vec![2.0; t.len() - 1]));
         let mut slow = t.clone();
         slow.stretch(2.0);
+        for (a, b) in uniform.t_s.iter().zip(&slow.t_s) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        assert!((uniform.w_rate_per_s - slow.w_rate_per_s).abs() < 1e-15);
+        // One factor short, or below 1, or not a number: nothing changes.
+        let mut same = t.clone();
+        assert!(!same.stretch_segments(&factors[1..]));
+        assert!(!same.stretch_segments(&vec![0.5; t.len() - 1]));
+        assert!(!same.stretch_segments(&vec![f64::NAN; t.len() - 1]));
+        assert_eq!(same.t_s, t.t_s);
         assert!((slow.w_rate_per_s - BLEND_W_RATE_PER_S / 2.0).abs() < 1e-15);
         let (slow_path, _) = slow.predicted_blend(0, robot.home()).unwrap();
         for (a, b) in path.iter().zip(&slow_path) {
