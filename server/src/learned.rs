@@ -1315,9 +1315,10 @@ fn candidate(
 
 /// The slow-down of the motion, applied to `t`: a learned path (or the blend of it with the
 /// plan, which moves between the two as w changes and adds speed neither has) faster than the
-/// velocity limits on the reference's clock is run slower where it is too fast, never clamped
-/// (the checks roll the blend out again on the stretched clock). Each segment is stretched by
-/// what it needs ([`local_time_factors`]: the margin included, the factor fading in and out
+/// velocity limits on the reference's clock is run slower, never clamped (the checks roll the
+/// blend out again on the stretched clock). Blended, the whole motion is slowed uniformly by
+/// its worst segment's need (so the blend's path stays as it was rolled out); alone (`--lfd
+/// alone`, w = 1) each segment is stretched by what it needs ([`local_time_factors`]: the margin included, the factor fading in and out
 /// at [`TIME_SCALE_RATE_PER_S`], so the speed changes smoothly), by up to
 /// [`MAX_LOCAL_TIME_SCALE`], and the whole motion by up to [`MAX_TIME_SCALE`]. Returns how much
 /// longer the motion now takes: 1 when nothing is too fast, or too fast for those limits (then
@@ -1358,7 +1359,16 @@ fn time_scale(
     if need.iter().all(|r| *r <= 1.0) {
         return 1.0;
     }
-    let factors = local_time_factors(&t.t_s, &need);
+    // With the blend the whole motion is slowed by its worst segment's need: w is rate-limited
+    // on the trajectory's clock, and only a uniform stretch keeps the blend's rolled-out path
+    // (stretched locally, 161-197 blended motions per method of seed 4242's plans were then
+    // refused as too fast, against none uniformly). Alone (w = 1) only the path counts.
+    let factors = if t.law == BlendLaw::Alone {
+        local_time_factors(&t.t_s, &need)
+    } else {
+        let worst = need.iter().copied().fold(0.0, f64::max) * TIME_SCALE_SLACK;
+        vec![worst.max(1.0); need.len()]
+    };
     let before = t.duration_s() - t.t_s[0];
     let after: f64 = t
         .t_s
@@ -1615,13 +1625,14 @@ mod tests {
         );
     }
 
-    /// A learned approach too fast over its first 0.15 s only is slowed down there: afterwards
-    /// no segment is over the limits, the motion takes a fraction of the time the uniform
-    /// slow-down by the worst segment would add, and its path is the same. Reference: the
-    /// velocity limits, by `speed_ratio` on the new clock; the uniform stretch's duration.
+    /// A learned insert too fast over its first 0.15 s only is slowed down there when it runs
+    /// alone: afterwards no segment is over the limits, and the motion takes a fraction of the
+    /// time the uniform slow-down by the worst segment would add. Blended, it is that uniform
+    /// slow-down, exactly `stretch`. Reference: the velocity limits, by `speed_ratio` on the
+    /// new clock; the uniform stretch's duration and blend rate.
     #[test]
     fn a_motion_too_fast_at_its_start_is_slowed_down_there_only() {
-        let (plan, t, _) = planned(PrimitiveKind::Approach);
+        let (plan, t, _) = planned(PrimitiveKind::Insert);
         let mut t = t.densified(LEARNED_SAMPLE_S);
         let robot = suture_kinematics::Robot::builtin(&plan.cell.robot).unwrap();
         let d = t.dof;
@@ -1641,22 +1652,38 @@ mod tests {
             q: [t.q_at(0, 0).to_vec(), t.q_at(1, 0).to_vec()],
             jaw: [0.0; 2],
         };
-        let c = Candidate {
+        let c = || Candidate {
             name: "approach/primary".to_owned(),
             aligned: fast.clone(),
             raw: fast.clone(),
             retimed: None,
             task_space: true,
         };
-        let scale = time_scale(&mut t, &[Some(c), None], &robot, &start);
+        let mut blended = t.clone();
+        t.law = BlendLaw::Alone;
+        let scale = time_scale(&mut t, &[Some(c()), None], &robot, &start);
         let after = t.speed_ratio(&fast, &robot);
         assert!(after <= 1.0, "still {after} of the limits");
         assert!((scale - t.duration_s() / duration).abs() < 1e-9);
-        let uniform = before * TIME_SCALE_SLACK;
+        // Alone, the blend is the learned path, held to the blend's share of the limits.
+        let uniform = before / BLEND_SPEED_SHARE * TIME_SCALE_SLACK;
         assert!(
-            scale > 1.0 && scale - 1.0 < 0.5 * (uniform - 1.0),
+            scale > 1.0 && scale - 1.0 < 0.2 * (uniform - 1.0),
             "{scale} against {uniform}"
         );
+        // Blended, the whole motion by the worst segment's need, as `stretch` does it.
+        blended.law = BlendLaw::Keys {
+            scale_rad: KEY_SCALE_RAD,
+        };
+        let duration = blended.duration_s();
+        let mut whole = blended.clone();
+        let scale = time_scale(&mut blended, &[Some(c()), None], &robot, &start);
+        assert!(scale > 1.0 && scale <= uniform, "{scale} against {uniform}");
+        whole.stretch(scale);
+        for (x, y) in blended.t_s.iter().zip(&whole.t_s) {
+            assert!((x - y).abs() < 1e-9 * duration, "{x} vs {y}");
+        }
+        assert!((blended.w_rate_per_s - whole.w_rate_per_s).abs() < 1e-12);
     }
 
     /// Two turns of one circle (the knot's loops) and a lift after them: a motion that goes
