@@ -1120,8 +1120,8 @@ const RECONFIGURATION_GAP_RAD: f64 = 0.5;
 /// not run (the plan is).
 ///
 /// The steps: each arm's [`candidate`] (condition, range, generation, retargeting, ends), the
-/// blend law, the local slow-down ([`time_scale`]) that keeps the learned paths and their blends inside
-/// the velocity limits, then per arm [`choose`] (the checks of the rolled-out blend, with a
+/// blend law, the slow-down ([`time_scale`]) that keeps the learned paths and their blends
+/// inside the velocity limits, then per arm [`choose`] (the checks of the rolled-out blend, with a
 /// second form of the motion when the first fails).
 #[allow(clippy::too_many_arguments)]
 pub fn prepare(
@@ -1318,9 +1318,10 @@ fn candidate(
 /// velocity limits on the reference's clock is run slower, never clamped (the checks roll the
 /// blend out again on the stretched clock). Blended, the whole motion is slowed uniformly by
 /// its worst segment's need (so the blend's path stays as it was rolled out); alone (`--lfd
-/// alone`, w = 1) each segment is stretched by what it needs ([`local_time_factors`]: the margin included, the factor fading in and out
-/// at [`TIME_SCALE_RATE_PER_S`], so the speed changes smoothly), by up to
-/// [`MAX_LOCAL_TIME_SCALE`], and the whole motion by up to [`MAX_TIME_SCALE`]. Returns how much
+/// alone`, w = 1) each segment is stretched by what it needs ([`local_time_factors`]: the
+/// margin included, fading in and out at [`TIME_SCALE_RATE_PER_S`], so the speed changes
+/// smoothly). Either way at most [`MAX_LOCAL_TIME_SCALE`] anywhere and [`MAX_TIME_SCALE`] for
+/// the whole duration. Returns how much
 /// longer the motion now takes: 1 when nothing is too fast, or too fast for those limits (then
 /// the checks refuse it). A uniform slow-down by the worst segment's need (as before) slowed
 /// every motion whose start was fast by the same factor to its end, and refused those that
@@ -1397,11 +1398,11 @@ pub const MAX_LOCAL_TIME_SCALE: f64 = suture_lfd::retarget::MAX_RETIME_RATE;
 /// joints' speed changes smoothly instead of in a step.
 pub const TIME_SCALE_RATE_PER_S: f64 = 2.0;
 
-/// Per segment of the clock `t_s`, the stretch [`time_scale`] applies: each segment's need
-/// (`need[k]`, the speed over the limit, 1 = at it) times [`TIME_SCALE_SLACK`], at least 1,
-/// and no more than [`TIME_SCALE_RATE_PER_S`] times the time to a segment that needs more
-/// below that one's (a forward and a backward pass: the factor falls off linearly around each
-/// peak). Infinite needs stay infinite.
+/// Per segment of the clock `t_s`, the stretch [`time_scale`] applies alone: at least 1, at
+/// least the segment's own need (`need[k]`, its speed over the limit, 1 = at it) times
+/// [`TIME_SCALE_SLACK`], and at least any other segment's factor less
+/// [`TIME_SCALE_RATE_PER_S`] per second between them: a tent around each peak, built by a
+/// forward and a backward pass. Infinite needs stay infinite.
 fn local_time_factors(t_s: &[f64], need: &[f64]) -> Vec<f64> {
     let mut f: Vec<f64> = need
         .iter()
@@ -1653,7 +1654,7 @@ mod tests {
             jaw: [0.0; 2],
         };
         let c = || Candidate {
-            name: "approach/primary".to_owned(),
+            name: "insert/primary".to_owned(),
             aligned: fast.clone(),
             raw: fast.clone(),
             retimed: None,
