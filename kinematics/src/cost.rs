@@ -21,8 +21,9 @@ use crate::workspace::Workspace;
 pub struct HapticCost {
     /// `alpha_j` of (21).
     pub alpha_j: f64,
-    /// `beta_j` of (21), negative (1/rad^2; per m^2 for a prismatic joint, whose distance to
-    /// its limits is in m).
+    /// `beta_j` of (21), negative (1/rad^2). A prismatic joint's distance to its limits counts
+    /// in radian-equivalents, metres over [`crate::PRISMATIC_M_PER_RAD`]: a PSM's insertion
+    /// 1 cm from its end costs what a revolute joint 0.1 rad from its limit costs.
     pub beta_j: f64,
     /// `alpha_s` of (22).
     pub alpha_s: f64,
@@ -124,9 +125,10 @@ impl HapticCost {
         let hj: f64 = q
             .iter()
             .zip(robot.limits())
-            .map(|(&qi, l)| {
-                (self.beta_j * (qi - l.lower).powi(2)).exp()
-                    + (self.beta_j * (l.upper - qi).powi(2)).exp()
+            .zip(robot.joint_kinds())
+            .map(|((&qi, l), k)| {
+                let (a, b) = ((qi - l.lower) / k.per_rad(), (l.upper - qi) / k.per_rad());
+                (self.beta_j * a * a).exp() + (self.beta_j * b * b).exp()
             })
             .sum::<f64>()
             * self.alpha_j;
@@ -155,12 +157,16 @@ impl HapticCost {
         let mu = robot.manipulability_gradient(q, ActiveSet::all(robot.dof()), ws, out)?;
         let terms = self.terms_with_mu(robot, q, mu);
         let ks = 2.0 * self.alpha_s * self.beta_s * mu * (self.beta_s * mu * mu).exp();
-        for ((o, &qi), l) in out.iter_mut().zip(q).zip(robot.limits()) {
-            let a = qi - l.lower;
-            let b = l.upper - qi;
+        let joints = robot.limits().iter().zip(robot.joint_kinds());
+        for ((o, &qi), (l, k)) in out.iter_mut().zip(q).zip(joints) {
+            // In radian-equivalents a = (q - lower) / s; d/dq = (1/s) d/da.
+            let s = k.per_rad();
+            let a = (qi - l.lower) / s;
+            let b = (l.upper - qi) / s;
             let dhj = 2.0
                 * self.beta_j
-                * (a * (self.beta_j * a * a).exp() - b * (self.beta_j * b * b).exp());
+                * (a * (self.beta_j * a * a).exp() - b * (self.beta_j * b * b).exp())
+                / s;
             *o = self.alpha_j * dhj + ks * *o;
         }
         Ok(terms)

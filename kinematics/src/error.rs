@@ -110,7 +110,7 @@ pub enum Error {
     NoWrist,
     /// No built-in robot has this name.
     #[error(
-        "unknown robot {name:?} (built-ins: panda, panda-wrist, ur3-wrist; or pass a URDF path)"
+        "unknown robot {name:?} (built-ins: panda, panda-wrist, ur3-wrist, dvrk-psm; or pass a URDF path)"
     )]
     UnknownRobot {
         /// The name asked for.

@@ -79,6 +79,6 @@ pub use ik::{
 };
 pub use instrument::InstrumentCoupling;
 pub use manipulability::ActiveSet;
-pub use robot::{BUILTIN_ARM_MODELS, BUILTIN_ROBOTS, JointKind, JointLimits, Robot};
+pub use robot::{BUILTIN_ROBOTS, JointKind, JointLimits, PRISMATIC_M_PER_RAD, Robot};
 pub use transform::{Transform, exp_so3, log_so3, pose_error, rot_x, rot_y, rot_z};
 pub use workspace::Workspace;

@@ -41,6 +41,28 @@ pub enum JointKind {
     Prismatic,
 }
 
+/// Metres of a prismatic joint's travel that count as one radian of a revolute joint's turn,
+/// wherever one joint-space number covers both kinds: a limit margin, a joint tolerance, a
+/// joint-space distance, the joint-limit cost's `beta_j`.
+///
+/// 0.1 m is about the lever of an instrument's tip about its remote centre (a dVRK PSM works
+/// 0.10-0.16 m deep), so 0.01 rad of a PSM's yaw and 0.01 rad-equivalent (1 mm) of its
+/// insertion move the tip about as far. Without it a tolerance of 0.05 rad would let the
+/// insertion sit 5 cm off.
+pub const PRISMATIC_M_PER_RAD: f64 = 0.1;
+
+impl JointKind {
+    /// The joint's units per radian-equivalent: 1 for a revolute joint, [`PRISMATIC_M_PER_RAD`]
+    /// for a prismatic one. A joint-space tolerance `tol` written in rad is
+    /// `tol * kind.per_rad()` in the joint's own unit.
+    pub fn per_rad(self) -> f64 {
+        match self {
+            JointKind::Revolute => 1.0,
+            JointKind::Prismatic => PRISMATIC_M_PER_RAD,
+        }
+    }
+}
+
 /// The joint axis in the joint frame. Coordinate axes get a faster rotation update.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum Axis {
@@ -92,15 +114,10 @@ pub struct Robot {
 }
 
 /// The built-in robot models of the dual-arm cell, shipped as URDF files (see
-/// `kinematics/urdf/`). [`Robot::builtin`] also knows the single-arm models of
-/// [`BUILTIN_ARM_MODELS`], which are not listed here: the cell's consumers of this list (the
-/// server's cell model, the API's `?robot=` enum) draw revolute chains only.
-pub const BUILTIN_ROBOTS: [&str; 3] = ["panda", "panda-wrist", "ur3-wrist"];
-
-/// Built-in models that [`Robot::builtin`] and [`Robot::builtin_urdf`] know beside
-/// [`BUILTIN_ROBOTS`]: `dvrk-psm`, the da Vinci Research Kit's patient side manipulator
-/// (6-DOF, its third joint `outer_insertion` prismatic).
-pub const BUILTIN_ARM_MODELS: [&str; 1] = ["dvrk-psm"];
+/// `kinematics/urdf/`): the Panda alone and with an instrument wrist, a UR3 with the wrist, and
+/// `dvrk-psm`, the da Vinci Research Kit's patient side manipulator (6-DOF, its third joint
+/// `outer_insertion` prismatic).
+pub const BUILTIN_ROBOTS: [&str; 4] = ["panda", "panda-wrist", "ur3-wrist", "dvrk-psm"];
 
 const PANDA_URDF: &str = include_str!("../urdf/panda.urdf");
 const PANDA_WRIST_URDF: &str = include_str!("../urdf/panda-wrist.urdf");
@@ -381,6 +398,22 @@ impl Robot {
         &self.kinds
     }
 
+    /// The Euclidean distance of two joint vectors in radian-equivalents: each prismatic
+    /// joint's difference divided by [`PRISMATIC_M_PER_RAD`] (see [`JointKind::per_rad`]), so a
+    /// tolerance in rad means the same for every robot. Extra entries of longer slices are
+    /// ignored.
+    pub fn joint_distance(&self, a: &[f64], b: &[f64]) -> f64 {
+        a.iter()
+            .zip(b)
+            .zip(&self.kinds)
+            .map(|((x, y), k)| {
+                let d = (x - y) / k.per_rad();
+                d * d
+            })
+            .sum::<f64>()
+            .sqrt()
+    }
+
     /// `true` when some joint is prismatic (a joint vector then mixes rad and m).
     pub fn has_prismatic(&self) -> bool {
         self.kinds.contains(&JointKind::Prismatic)
@@ -508,7 +541,7 @@ mod tests {
         for r in [&p, &pw, &ur, &psm] {
             r.check_limits(r.home()).unwrap();
         }
-        for name in BUILTIN_ROBOTS.iter().chain(&BUILTIN_ARM_MODELS) {
+        for name in BUILTIN_ROBOTS {
             let urdf = Robot::builtin_urdf(name).unwrap();
             let from_text =
                 Robot::from_urdf_str(urdf, Some(Robot::builtin(name).unwrap().tip_name()));

@@ -36,7 +36,8 @@ pub struct MotionSettings {
     pub velocity_scale: f64,
     /// Largest tip translation between Cartesian samples (m).
     pub max_step_m: f64,
-    /// Largest tip rotation between Cartesian samples (rad).
+    /// Largest tip rotation between Cartesian samples, and largest change of one joint between
+    /// joint-space samples (rad; a prismatic joint in radian-equivalents).
     pub max_step_rad: f64,
     /// Clearance of approach and retreat moves (m).
     pub clearance_m: f64,
@@ -232,13 +233,23 @@ pub struct MotionPlanner {
     homing_clearance: Option<Option<Box<CellClearance>>>,
 }
 
+/// The largest change of one joint between two joint vectors (rad; a prismatic joint's in
+/// radian-equivalents, `suture_kinematics::JointKind::per_rad`): what
+/// [`MotionSettings::max_step_rad`] divides into steps.
+fn largest_joint_change(robot: &suture_kinematics::Robot, a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .zip(robot.joint_kinds())
+        .fold(0.0f64, |m, ((x, y), k)| m.max((x - y).abs() / k.per_rad()))
+}
+
 impl MotionPlanner {
     /// A planner for `plan`.
     ///
     /// # Errors
     /// [`Error::Kinematics`] for an unknown robot.
     pub fn new(plan: &Plan, settings: MotionSettings) -> Result<Self> {
-        let cell = CellKinematics::new(plan, ReachSettings::default())?;
+        let cell = CellKinematics::new(plan, ReachSettings::for_robot(&plan.cell.robot))?;
         let local_ik = PositionIk {
             restarts: 0,
             max_iterations: 100,
@@ -350,10 +361,7 @@ impl MotionPlanner {
                 waypoint: b.len(),
             });
         }
-        let max_dq = from
-            .iter()
-            .zip(&rep.q)
-            .fold(0.0f64, |m, (a, c)| m.max((a - c).abs()));
+        let max_dq = largest_joint_change(self.cell.robot(), &from, &rep.q);
         let n = ((max_dq / self.settings.max_step_rad).ceil() as usize).max(1);
         let jaw0 = b.last_jaw(arm);
         let mut q = vec![0.0; from.len()];
@@ -636,10 +644,7 @@ impl MotionPlanner {
     fn move_home(&self, b: &mut Builder, arm: Arm) {
         let home = self.cell.robot().home();
         let from = b.last(arm).to_vec();
-        let max_dq = from
-            .iter()
-            .zip(home)
-            .fold(0.0f64, |m, (a, c)| m.max((a - c).abs()));
+        let max_dq = largest_joint_change(self.cell.robot(), &from, home);
         let jaw0 = b.last_jaw(arm);
         let n = ((max_dq / self.settings.max_step_rad).ceil() as usize).max(1);
         let mut q = vec![0.0; home.len()];

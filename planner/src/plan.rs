@@ -449,6 +449,73 @@ impl Plan {
         plan
     }
 
+    /// The default plan for a cell of `robot` (a built-in name): [`Plan::default_plan`]'s pad,
+    /// incision and stitches; for `dvrk-psm` the cell and needle of [`Plan::psm_cell`], for
+    /// any other name the default cell with that robot (which may not validate:
+    /// `ur3-wrist` does not reach every default stitch).
+    pub fn default_plan_for(robot: &str) -> Self {
+        let mut plan = Self::default_plan();
+        if robot == "dvrk-psm" {
+            let (cell, needle) = Self::psm_cell();
+            plan.cell = cell;
+            plan.needle = needle;
+        } else {
+            plan.cell.robot = robot.to_owned();
+        }
+        plan
+    }
+
+    /// The cell and needle of two dVRK PSMs (`dvrk-psm`) over the default pad.
+    ///
+    /// A PSM's base is its remote centre of motion (the port its instrument pivots in), and its
+    /// 6 joints leave no redundancy, so the layout decides what the arms can do. This one was
+    /// found by a search (a (1+48) evolution strategy over both RCM poses, the stand's pose and
+    /// the two grasps, scored by `validate` of the default plan's stitches 0, 5 and 9 and by
+    /// both arms' home tips 3 cm or more above the pad), then rounded to millimetres and
+    /// hundredths of a radian:
+    /// - the primary's RCM 18 cm above the pad on its side (y < 0), its instrument tilted
+    ///   towards the needle stand; the secondary's 10 cm above it beyond the pad's far corner,
+    ///   tilted in;
+    /// - the needle stand beside the pad's corner on the primary's side, 2.3 cm above the pad;
+    /// - the primary holds the needle near its tail (0.25 rad) with its jaw close to the
+    ///   needle's plane; the receiver holds it near the tip (2.64 rad) with its jaw tilted 78
+    ///   degrees towards the needle's axis, from above, where a PSM's wrist can point (a jaw in
+    ///   the needle's plane there would point up).
+    ///
+    /// The layout suits incisions along the pad's long side, as the default plan's: a PSM
+    /// turns the needle about its own shaft, so an incision turned far from that direction is
+    /// out of its reach (`suture plan random --robot dvrk-psm` shows how many validate).
+    pub fn psm_cell() -> (Cell, Needle) {
+        let cell = Cell {
+            robot: "dvrk-psm".to_owned(),
+            primary_base: Pose {
+                position_m: [0.011, -0.094, 0.304],
+                rpy_rad: [-0.14, -0.5, 1.19],
+            },
+            secondary_base: Pose {
+                position_m: [0.124, 0.074, 0.216],
+                rpy_rad: [-1.07, -0.07, 0.43],
+            },
+        };
+        let needle = Needle {
+            radius_m: 0.0085,
+            stand: Pose {
+                position_m: [0.104, -0.042, 0.143],
+                rpy_rad: [2.28, -1.61, 1.53],
+            },
+            primary_grasp: Grasp {
+                angle_rad: 0.25,
+                tilt_rad: -0.16,
+            },
+            secondary_grasp: Grasp {
+                angle_rad: 2.64,
+                tilt_rad: -1.37,
+            },
+            overshoot_rad: 30f64.to_radians(),
+        };
+        (cell, needle)
+    }
+
     /// Parses a plan from JSON and checks its version.
     ///
     /// # Errors

@@ -55,6 +55,29 @@ impl Default for ReachSettings {
     }
 }
 
+/// How much smaller the manipulability of a `dvrk-psm` is than that of the cell's redundant arms
+/// at comparable margins: its `mu = |det J|` has no redundancy to spread, and its translation rows
+/// scale with the insertion depth (`mu` is about 0.015 at the 12 cm of its home, where the
+/// 10-joint `panda-wrist` sits at 0.3-0.5 on the default plan). The Panda's thresholds, `mu >=
+/// 0.015` and `beta_s = -100`, would call every PSM pose near-singular and cost 0.98 at each.
+pub const PSM_MANIPULABILITY_SCALE: f64 = 0.1;
+
+impl ReachSettings {
+    /// The settings for a cell of `robot` (a built-in name): [`ReachSettings::default`], with
+    /// the manipulability threshold and `beta_s` of (22) scaled for a `dvrk-psm` by
+    /// [`PSM_MANIPULABILITY_SCALE`] (`mu >= 0.0015`; `mu = 0.01` then costs 0.37 as `mu = 0.1`
+    /// does for a Panda).
+    pub fn for_robot(robot: &str) -> Self {
+        let mut s = Self::default();
+        if robot == "dvrk-psm" {
+            let k = PSM_MANIPULABILITY_SCALE;
+            s.min_manipulability *= k;
+            s.cost.beta_s /= k * k;
+        }
+        s
+    }
+}
+
 /// Which pose of a stitch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -680,5 +703,52 @@ mod tests {
         plan.cell.robot = "nope".to_owned();
         let report = validate(&plan, ReachSettings::default()).unwrap();
         assert_eq!(report.diagnostics[0].code, Code::UnknownRobot);
+    }
+
+    /// The two-PSM cell's default plan validates whole with the PSM's thresholds, every key
+    /// pose inside the limits with `mu` at least 4x the PSM's threshold; under the Panda's
+    /// thresholds the plan is refused as "near singular" (`mu < 0.015`), which is why the
+    /// thresholds follow the robot. Both arms' home tips stand 3 cm or more above the pad, so
+    /// an arm waiting at home (the server's start) does not press into the tissue.
+    #[test]
+    fn the_psm_cell_validates_with_the_psms_thresholds_not_the_pandas() {
+        let plan = Plan::default_plan_for("dvrk-psm");
+        assert_eq!(plan.cell.robot, "dvrk-psm");
+        assert_eq!(plan.stitches, Plan::default_plan().stitches);
+        let psm = ReachSettings::for_robot("dvrk-psm");
+        assert!((psm.min_manipulability - 0.0015).abs() < 1e-15);
+        assert!((psm.cost.beta_s - -10_000.0).abs() < 1e-9);
+        assert_eq!(
+            ReachSettings::for_robot("panda-wrist"),
+            ReachSettings::default()
+        );
+        let report = validate(&plan, psm).unwrap();
+        assert!(report.valid, "{:?}", report.diagnostics);
+        let (_, reach) = check_reachability(&plan, psm).unwrap();
+        let reach = reach.unwrap();
+        let poses: Vec<&PoseReport> = std::iter::once(&reach.stand)
+            .chain(reach.stitches.iter().flat_map(|s| &s.poses))
+            .collect();
+        assert_eq!(poses.len(), 1 + 4 * 10);
+        for p in &poses {
+            assert!(p.reached && p.manipulability > 4.0 * 0.0015, "{p:?}");
+        }
+        let panda = validate(&plan, ReachSettings::default()).unwrap();
+        assert!(!panda.valid);
+        assert!(
+            panda
+                .diagnostics
+                .iter()
+                .all(|d| matches!(d.code, Code::NearSingular | Code::HighCost)),
+            "{:?}",
+            panda.diagnostics
+        );
+        let mut cell = CellKinematics::new(&plan, psm).unwrap();
+        let home = cell.robot().home().to_vec();
+        for arm in Arm::ALL {
+            let tip = cell.tip_in_world(arm, &home).unwrap();
+            let surface = plan.calibration.origin_m[2];
+            assert!(tip.translation.z > surface + 0.03, "{arm}: {tip:?}");
+        }
     }
 }

@@ -1,7 +1,8 @@
 //! Random plans drawn the way a user makes them on the plan page: the distribution that the
 //! validator's property test, held-out evaluation plans and synthetic demonstrations share.
 //!
-//! A draw starts from [`Plan::default_plan`] (its cell, pad, calibration and needle) and then,
+//! A draw starts from [`Plan::default_plan`] (its cell, pad, calibration and needle; or from
+//! another base plan, [`PlanDistribution::draw_from`]) and then,
 //! as a user would on the page:
 //! - draws an incision anywhere on the pad: its centre uniform on the pad, its direction
 //!   uniform in [0, 2 pi), its length uniform in `incision_length_cm`, redrawn until both ends
@@ -92,7 +93,14 @@ impl PlanDistribution {
     /// One plan drawn from the distribution with `seed` (not validated: the caller keeps
     /// those that validate).
     pub fn draw(&self, seed: u64) -> Plan {
-        self.draw_bite(seed, None)
+        self.draw_bite(&Plan::default_plan(), seed, None)
+    }
+
+    /// One plan drawn as [`PlanDistribution::draw`] draws it, but from `base` instead of the
+    /// default plan: its cell, pad, calibration and needle (e.g.
+    /// [`Plan::default_plan_for`]`("dvrk-psm")`). `draw(seed)` is `draw_from(&default, seed)`.
+    pub fn draw_from(&self, base: &Plan, seed: u64) -> Plan {
+        self.draw_bite(base, seed, None)
     }
 
     /// The plan [`PlanDistribution::draw`] draws with `seed`, but with the bite (each side of
@@ -100,12 +108,12 @@ impl PlanDistribution {
     /// caller that spreads the bites of a set of plans over their range itself (a stratified
     /// draw), such as the demonstration sessions. Everything else is drawn as `draw` draws it.
     pub fn draw_with_bite(&self, seed: u64, bite_cm: f64) -> Plan {
-        self.draw_bite(seed, Some(bite_cm))
+        self.draw_bite(&Plan::default_plan(), seed, Some(bite_cm))
     }
 
-    fn draw_bite(&self, seed: u64, bite_cm: Option<f64>) -> Plan {
+    fn draw_bite(&self, base: &Plan, seed: u64, bite_cm: Option<f64>) -> Plan {
         let mut rng = SplitMix::new(seed);
-        let mut plan = Plan::default_plan();
+        let mut plan = base.clone();
         let (w, h) = (plan.tissue.width_cm, plan.tissue.height_cm);
         // The incision: redrawn until it lies on the pad (at most 1000 tries; the fallback is
         // the default incision, which always does).

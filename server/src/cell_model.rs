@@ -31,7 +31,7 @@ pub const WORLD_FRAME: &str = "world";
 #[non_exhaustive]
 pub enum ModelError {
     /// Not a built-in robot model.
-    #[error("no built-in robot model {name:?} (panda, panda-wrist, ur3-wrist)")]
+    #[error("no built-in robot model {name:?} (panda, panda-wrist, ur3-wrist, dvrk-psm)")]
     UnknownRobot {
         /// The name asked for.
         name: String,
@@ -62,6 +62,7 @@ enum JointKind {
     Fixed,
     Revolute,
     Continuous,
+    Prismatic,
 }
 
 impl JointKind {
@@ -70,6 +71,7 @@ impl JointKind {
             JointKind::Fixed => "fixed",
             JointKind::Revolute => "revolute",
             JointKind::Continuous => "continuous",
+            JointKind::Prismatic => "prismatic",
         }
     }
 }
@@ -140,9 +142,10 @@ fn parse_joints(urdf: &str) -> Result<(Vec<String>, Vec<UrdfJoint>), ModelError>
             urdf_rs::JointType::Fixed => JointKind::Fixed,
             urdf_rs::JointType::Revolute => JointKind::Revolute,
             urdf_rs::JointType::Continuous => JointKind::Continuous,
+            urdf_rs::JointType::Prismatic => JointKind::Prismatic,
             ref other => {
                 return Err(ModelError::Urdf(format!(
-                    "joint {:?} is {other:?}; only revolute, continuous and fixed joints are supported",
+                    "joint {:?} is {other:?}; only revolute, continuous, prismatic and fixed joints are supported",
                     j.name
                 )));
             }
@@ -156,7 +159,7 @@ fn parse_joints(urdf: &str) -> Result<(Vec<String>, Vec<UrdfJoint>), ModelError>
             xyz: *j.origin.xyz,
             rpy: *j.origin.rpy,
             axis: *j.axis.xyz,
-            limit: (kind == JointKind::Revolute)
+            limit: matches!(kind, JointKind::Revolute | JointKind::Prismatic)
                 .then_some([l.lower, l.upper, l.effort, l.velocity]),
         });
     }
@@ -191,7 +194,17 @@ fn link_visuals(
     joints: &[UrdfJoint],
     material: &str,
 ) -> std::fmt::Result {
-    let thin = link.starts_with("instrument") || link.starts_with("tool");
+    // The instrument: the wristed tool of `panda-wrist`/`ur3-wrist`, a PSM's from its
+    // insertion stage on (the shaft down through the RCM, its wrist).
+    let thin = [
+        "instrument",
+        "tool",
+        "outer_insertion",
+        "outer_roll",
+        "outer_wrist",
+    ]
+    .iter()
+    .any(|p| link.starts_with(p));
     let (radius, ball) = if thin { (0.003, 0.004) } else { (0.03, 0.04) };
     writeln!(
         out,

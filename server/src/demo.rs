@@ -456,7 +456,7 @@ fn page_plan(
         if let Some(n) = stitches {
             plan.stitches.truncate(n.max(1));
         }
-        if let Ok(r) = suture_planner::validate(&plan, ReachSettings::default())
+        if let Ok(r) = suture_planner::validate(&plan, ReachSettings::for_robot(&plan.cell.robot))
             && r.valid
         {
             return Ok(plan);
@@ -483,7 +483,7 @@ fn perturbed_plan(rng: &mut SplitMix, stitches: Option<usize>) -> Result<Plan, D
         plan.needle.stand.position_m[0] += j(STAND_JITTER_M);
         plan.needle.stand.position_m[1] += j(STAND_JITTER_M);
         plan.needle.stand.rpy_rad[2] += j(STAND_JITTER_RAD);
-        match suture_planner::validate(&plan, ReachSettings::default()) {
+        match suture_planner::validate(&plan, ReachSettings::for_robot(&plan.cell.robot)) {
             Ok(r) if r.valid => return Ok(plan),
             _ => continue,
         }

@@ -799,7 +799,7 @@ fn check_key_poses(
     ) else {
         return Err(Refused::EmptyMotion);
     };
-    let gap = suture_lfd::blend::joint_distance(end, planned);
+    let gap = robot.joint_distance(end, planned);
     if gap > 0.5 * SUCCESS_TOLERANCE_RAD {
         return Err(Refused::EndsOffPlan { gap_rad: gap });
     }
@@ -1085,7 +1085,7 @@ fn retarget_task(
         );
     }
     let ends_on_plan = |out: &[f64]| {
-        suture_lfd::blend::joint_distance(&out[(n - 1) * d..], &posture[(n - 1) * d..])
+        robot.joint_distance(&out[(n - 1) * d..], &posture[(n - 1) * d..])
             <= 0.5 * SUCCESS_TOLERANCE_RAD
     };
     if followed.is_ok() && ends_on_plan(&out) {
@@ -1112,10 +1112,8 @@ fn retarget_task(
     };
     let left_at = (0..failed_at.min(n))
         .find(|&k| {
-            suture_lfd::blend::joint_distance(
-                &out[k * d..(k + 1) * d],
-                &posture[k * d..(k + 1) * d],
-            ) > RECONFIGURATION_GAP_RAD
+            robot.joint_distance(&out[k * d..(k + 1) * d], &posture[k * d..(k + 1) * d])
+                > RECONFIGURATION_GAP_RAD
         })
         .unwrap_or(failed_at);
     let join = pin_samples

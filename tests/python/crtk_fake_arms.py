@@ -68,6 +68,9 @@ class Arm:
         self.home_done_at = None
         self.silent = False
         self.servo_ignored = 0
+        # Per joint, the smallest and largest servo_jp position taken (what the arm was sent).
+        self.target_min = list(q0)
+        self.target_max = list(q0)
         self.servo_recv_ns = []
         self.servo_transit_ms = []
         self.w_js = DataWriter(dp, t("measured_js", JointState), SENSOR_QOS)
@@ -127,6 +130,8 @@ class Arm:
             self.servo_transit_ms.append((now_ns - stamp_ns(m.header.stamp)) / 1e6)
             if moving and len(m.position) == len(self.q):
                 self.target = list(m.position)
+                self.target_min = [min(a, b) for a, b in zip(self.target_min, self.target)]
+                self.target_max = [max(a, b) for a, b in zip(self.target_max, self.target)]
             else:
                 self.servo_ignored += 1
         for m in self.r_jaw.take(N=64):
@@ -162,6 +167,8 @@ class Arm:
             "servo_jp_transit_p50_ms": pct(self.servo_transit_ms, 0.5),
             "servo_jp_transit_p99_ms": pct(self.servo_transit_ms, 0.99),
             "servo_ignored": self.servo_ignored,
+            "target_min": self.target_min,
+            "target_max": self.target_max,
             "state": self.state,
             "homed": self.homed,
         }

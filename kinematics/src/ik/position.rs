@@ -27,9 +27,9 @@ pub struct PositionIk {
     pub lambda_bias: f64,
     /// Seed of the restart sampler (deterministic).
     pub seed: u64,
-    /// The search stays this far inside every joint's limits, in each joint's unit (rad, or m
-    /// for a prismatic joint: 0.03 keeps a PSM's insertion 3 cm off its ends; 0 searches up to
-    /// them).
+    /// The search stays this far inside every joint's limits (rad; a prismatic joint's margin
+    /// is this times [`crate::PRISMATIC_M_PER_RAD`]: 0.03 keeps a PSM's insertion 3 mm off its
+    /// ends; 0 searches up to them).
     /// A planner that leaves a margin keeps its plans learnable: a model fitted to joints that
     /// sit exactly on a limit overshoots it half of the time.
     pub limit_margin_rad: f64,
@@ -106,20 +106,23 @@ impl PositionIk {
         let mut iterations = 0;
         let mut found = false;
         // The searched box: the limits shrunk by the margin (not below a zero-width box).
-        let lo = |l: &crate::JointLimits| {
-            (l.lower + self.limit_margin_rad).min(0.5 * (l.lower + l.upper))
+        let kinds = robot.joint_kinds();
+        let lo = |i: usize| {
+            let l = &limits[i];
+            (l.lower + self.limit_margin_rad * kinds[i].per_rad()).min(l.mid())
         };
-        let hi = |l: &crate::JointLimits| {
-            (l.upper - self.limit_margin_rad).max(0.5 * (l.lower + l.upper))
+        let hi = |i: usize| {
+            let l = &limits[i];
+            (l.upper - self.limit_margin_rad * kinds[i].per_rad()).max(l.mid())
         };
         for attempt in 0..=self.restarts {
             if attempt == 0 {
                 for i in 0..n {
-                    q[i] = seed[i].clamp(lo(&limits[i]), hi(&limits[i]));
+                    q[i] = seed[i].clamp(lo(i), hi(i));
                 }
             } else {
-                for (qi, l) in q.iter_mut().zip(limits) {
-                    *qi = lo(l) + rng.unit() * (hi(l) - lo(l));
+                for (i, qi) in q.iter_mut().enumerate() {
+                    *qi = lo(i) + rng.unit() * (hi(i) - lo(i));
                 }
             }
             let mut prev = f64::INFINITY;
@@ -164,7 +167,7 @@ impl PositionIk {
                 for (i, qi) in q.iter_mut().enumerate() {
                     let c = &ws.jacobian[i];
                     let dq: f64 = (0..6).map(|r| c[r] * y[r]).sum();
-                    *qi = (*qi + dq).clamp(lo(&limits[i]), hi(&limits[i]));
+                    *qi = (*qi + dq).clamp(lo(i), hi(i));
                 }
             }
             if found {

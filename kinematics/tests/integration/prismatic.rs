@@ -6,8 +6,8 @@
 
 use nalgebra::{Matrix4, Rotation3, Unit, Vector3};
 use suture_kinematics::{
-    ActiveSet, Arm, ArmBodies, Attachment, CellCollision, Error, JointKind, Obstacle, PositionIk,
-    Robot, Transform, VelocityIk, pose_error,
+    ActiveSet, Arm, ArmBodies, Attachment, CellCollision, Error, HapticCost, JointKind, Obstacle,
+    PRISMATIC_M_PER_RAD, PositionIk, Robot, Transform, VelocityIk, pose_error,
 };
 
 use crate::testutil::{H, Rng, check_hessian, check_jacobian, random_q};
@@ -273,6 +273,92 @@ fn prismatic_limits_are_checked_in_metres() {
         "{r:?}"
     );
     assert_eq!(q, before);
+}
+
+/// The joint-limit cost (21) counts a prismatic joint's distance to its limits in
+/// radian-equivalents (m / 0.1): a PSM's insertion 1 cm from its end costs what a revolute joint
+/// 0.1 rad from its limit costs, written out here from (21); the gradient is the cost's
+/// central finite difference.
+#[test]
+fn joint_limit_cost_counts_a_slide_in_radian_equivalents() {
+    assert_eq!(PRISMATIC_M_PER_RAD, 0.1);
+    let psm = Robot::builtin("dvrk-psm").unwrap();
+    let mut ws = psm.workspace();
+    let cost = HapticCost::default();
+    let by_hand = |q: &[f64]| -> f64 {
+        let mut h = 0.0;
+        for (i, (&qi, l)) in q.iter().zip(psm.limits()).enumerate() {
+            let s = if i == 2 { 0.1 } else { 1.0 };
+            for d in [(qi - l.lower) / s, (l.upper - qi) / s] {
+                h += (-50.0 * d * d).exp();
+            }
+        }
+        h
+    };
+    let mut q = psm.home().to_vec();
+    q[2] = 0.23; // 1 cm from the insertion's upper limit
+    let terms = cost.terms(&psm, &q, &mut ws).unwrap();
+    assert!((terms.joint_limits - by_hand(&q)).abs() < 1e-12);
+    // The insertion's part alone: 0.61 at 1 cm (exp(-50 * 0.1^2)), as a joint at 0.1 rad.
+    let mut far = q.clone();
+    far[2] = 0.12;
+    let part = terms.joint_limits - cost.terms(&psm, &far, &mut ws).unwrap().joint_limits;
+    assert!(
+        (part - ((-0.5f64).exp() - 2.0 * (-50.0f64 * 1.2 * 1.2).exp())).abs() < 1e-9,
+        "{part}"
+    );
+    let mut g = vec![0.0; 6];
+    cost.gradient(&psm, &q, &mut ws, &mut g).unwrap();
+    for i in 0..6 {
+        let h = 1e-6;
+        let (mut a, mut b) = (q.clone(), q.clone());
+        a[i] += h;
+        b[i] -= h;
+        let fd = (cost.cost(&psm, &a, &mut ws).unwrap() - cost.cost(&psm, &b, &mut ws).unwrap())
+            / (2.0 * h);
+        assert!(
+            (g[i] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+            "joint {i}: {} vs {fd}",
+            g[i]
+        );
+    }
+}
+
+/// Joint distances count a slide in radian-equivalents: 1 cm of insertion is 0.1.
+#[test]
+fn joint_distance_counts_a_slide_in_radian_equivalents() {
+    let psm = Robot::builtin("dvrk-psm").unwrap();
+    let a = psm.home().to_vec();
+    let mut b = a.clone();
+    b[2] += 0.01;
+    b[0] += 0.3;
+    assert!((psm.joint_distance(&a, &b) - (0.3f64.hypot(0.1))).abs() < 1e-12);
+    let panda = Robot::builtin("panda").unwrap();
+    let (x, y) = ([0.0; 7], [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.4]);
+    assert!((panda.joint_distance(&x, &y) - 0.5).abs() < 1e-12);
+}
+
+/// The IK's limit margin is rad for a revolute joint and rad-equivalents for a prismatic one:
+/// 0.03 keeps a PSM's insertion 3 mm (not 3 cm) inside its range.
+#[test]
+fn ik_limit_margin_is_in_radian_equivalents_for_a_slide() {
+    let psm = Robot::builtin("dvrk-psm").unwrap();
+    let mut ws = psm.workspace();
+    let mut q = psm.home().to_vec();
+    q[2] = 0.236; // 4 mm from the upper limit: inside a 3 mm margin, outside a 3 cm one
+    let target = *psm.forward(&q, &mut ws).unwrap();
+    let ik = PositionIk {
+        limit_margin_rad: 0.03,
+        restarts: 0,
+        ..PositionIk::default()
+    };
+    let mut out = vec![0.0; 6];
+    let seed = psm.home().to_vec();
+    ik.solve(&psm, &mut ws, &target, &seed, &mut out).unwrap();
+    assert!((out[2] - 0.236).abs() < 1e-6, "{out:?}");
+    q[2] = 0.238; // 2 mm from it: outside the margin, no solution
+    let target = *psm.forward(&q, &mut ws).unwrap();
+    assert!(ik.solve(&psm, &mut ws, &target, &seed, &mut out).is_err());
 }
 
 #[test]

@@ -7,7 +7,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_cha
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use suture_lfd::blend::{blend, joint_distance};
+use suture_lfd::blend::blend;
 
 use suture_planner::{CellClearance, Contact};
 
@@ -132,7 +132,8 @@ pub enum LoopEvent {
         id: u64,
         /// Simulated time when it settled (s).
         sim_time_s: f64,
-        /// Per arm, the joint distance `||q - q_ref(end)||` (rad) of the settled arm from the
+        /// Per arm, the joint distance `||q - q_ref(end)||` (rad; radian-equivalents, see
+        /// `Robot::joint_distance`) of the settled arm from the
         /// reference's last sample, measured in the same tick (the success check's input).
         reference_error_rad: [f64; ARMS],
         /// The world in that tick (holder, tissue entry/exit, knot), when the backend has one.
@@ -291,11 +292,13 @@ pub struct ControlConfig {
     /// The busy-wait under `SCHED_FIFO` (us): longer, since a FIFO thread that spins cannot be
     /// preempted by ordinary work, and the sleep's wake-up is what jitters.
     pub rt_spin_us: u64,
-    /// Largest distance of a trajectory's first sample from the arm (rad).
+    /// Largest distance of a trajectory's first sample from the arm, per joint (rad; times
+    /// [`suture_kinematics::JointKind::per_rad`] for a prismatic joint: 0.05 is 5 mm of a
+    /// PSM's insertion).
     pub start_tolerance_rad: f64,
-    /// Settled: every joint within this of the end (rad) ...
+    /// Settled: every joint within this of the end (rad, prismatic joints scaled alike) ...
     pub settle_tolerance_rad: f64,
-    /// ... and slower than this (rad/s).
+    /// ... and slower than this (rad/s, prismatic joints scaled alike).
     pub settle_velocity_rad_s: f64,
     /// How long (simulated s) to wait for settling after the last sample.
     pub settle_timeout_s: f64,
@@ -832,7 +835,9 @@ impl Loop {
         if first {
             // The first target must start where the arm is.
             let s = self.backend.state(arm);
-            let far = (0..n).any(|i| (q[i] - s.q[i]).abs() > self.cfg.start_tolerance_rad);
+            let kinds = robot.joint_kinds();
+            let far = (0..n)
+                .any(|i| (q[i] - s.q[i]).abs() > self.cfg.start_tolerance_rad * kinds[i].per_rad());
             if far {
                 return refuse(self, FailReason::StartGap { arm });
             }
@@ -936,13 +941,15 @@ impl Loop {
         if t.is_empty() || t.dof != self.backend.robot().dof() {
             return Some(FailReason::Backend);
         }
+        let kinds = self.backend.robot().joint_kinds();
         for a in 0..ARMS {
             let q = self.backend.state(a).q();
             let far = t
                 .q_at(a, 0)
                 .iter()
                 .zip(q)
-                .any(|(x, y)| (x - y).abs() > self.cfg.start_tolerance_rad);
+                .zip(kinds)
+                .any(|((x, y), k)| (x - y).abs() > self.cfg.start_tolerance_rad * k.per_rad());
             if far {
                 return Some(FailReason::StartGap { arm: a });
             }
@@ -1033,11 +1040,13 @@ impl Loop {
         self.prev_target = self.target;
         if exec.t >= exec.trajectory.duration_s() {
             exec.settle_s += dt;
+            let kinds = self.backend.robot().joint_kinds();
             let settled = (0..ARMS).all(|a| {
                 let s = self.backend.state(a);
                 (0..n).all(|i| {
-                    (s.q[i] - self.target[a][i]).abs() <= self.cfg.settle_tolerance_rad
-                        && s.dq[i].abs() <= self.cfg.settle_velocity_rad_s
+                    let k = kinds[i].per_rad();
+                    (s.q[i] - self.target[a][i]).abs() <= self.cfg.settle_tolerance_rad * k
+                        && s.dq[i].abs() <= self.cfg.settle_velocity_rad_s * k
                 }) && (s.jaw - self.jaw[a]).abs() <= 1e-3
             });
             if settled {
@@ -1045,7 +1054,10 @@ impl Loop {
                 let last = exec.trajectory.len().saturating_sub(1);
                 let mut reference_error_rad = [0.0; ARMS];
                 for (a, err) in reference_error_rad.iter_mut().enumerate() {
-                    *err = joint_distance(self.backend.state(a).q(), exec.trajectory.q_at(a, last));
+                    *err = self
+                        .backend
+                        .robot()
+                        .joint_distance(self.backend.state(a).q(), exec.trajectory.q_at(a, last));
                 }
                 if let Some(e) = self.exec.take() {
                     self.retire(e);

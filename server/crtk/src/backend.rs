@@ -34,7 +34,8 @@ impl Sentences {
             )),
             outside_limits: leak(format!(
                 "{role} arm {ns}: measured_js reports joints more than {tolerance_rad} rad \
-                 outside the robot model's limits"
+                 ({} mm for a prismatic joint) outside the robot model's limits",
+                tolerance_rad * suture_kinematics::PRISMATIC_M_PER_RAD * 1e3
             )),
             disabled: leak(format!(
                 "{role} arm {ns} is not ENABLED while a motion runs"
@@ -157,11 +158,16 @@ impl CrtkArms {
         }
         // A measurement, not a command: a real arm tracking a target on its limit may overshoot
         // it by its tracking error. Targets are checked against the limits themselves.
+        // A prismatic joint's tolerance is in radian-equivalents (1 mm of a PSM's insertion).
         let tol = self.limit_tolerance_rad;
         let outside = m.q[..m.n]
             .iter()
             .zip(self.robot.limits())
-            .any(|(&q, l)| !q.is_finite() || q < l.lower - tol || q > l.upper + tol);
+            .zip(self.robot.joint_kinds())
+            .any(|((&q, l), k)| {
+                let tol = tol * k.per_rad();
+                !q.is_finite() || q < l.lower - tol || q > l.upper + tol
+            });
         if m.n != self.robot.dof() || outside {
             return Err(BackendError::Fault {
                 what: self.sentences[a].outside_limits,

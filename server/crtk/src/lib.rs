@@ -64,7 +64,9 @@ use suture_planner::{Arm, Plan};
 pub const WATCHDOG: Duration = Duration::from_millis(50);
 /// Default tolerance on the measured joints' limits (rad): how far past a limit a real arm's
 /// `measured_js` may report a joint (its tracking error while it holds a target on the limit)
-/// before the backend faults. Commanded targets get none.
+/// before the backend faults; a prismatic joint's is this times
+/// `suture_kinematics::PRISMATIC_M_PER_RAD` (1 mm of a PSM's insertion). Commanded targets get
+/// none.
 pub const LIMIT_TOLERANCE_RAD: f64 = 0.01;
 /// Default `servo_jp` rate (Hz).
 pub const DEFAULT_RATE_HZ: f64 = 500.0;

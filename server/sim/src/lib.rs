@@ -133,6 +133,38 @@ impl Default for SimParams {
     }
 }
 
+/// The smallest acceleration (rad/s^2, or m/s^2 for a prismatic joint) a joint's effort limit
+/// must give its simulated inertia; see [`SimParams::fitted_to`].
+pub const MIN_JOINT_ACCELERATION: f64 = 30.0;
+
+impl SimParams {
+    /// These parameters for `robot`'s joints: a joint whose effort limit would accelerate its
+    /// inertia by less than [`MIN_JOINT_ACCELERATION`] gets its inertia, stiffness, damping and
+    /// friction scaled down together (the same 30 rad/s bandwidth and damping ratio), so it is
+    /// a light joint with a small motor, not a heavy one that the motor cannot move.
+    ///
+    /// The default inertias are an arm's (0.6 kg m^2 at the shoulder, a few g m^2 at the
+    /// instrument's wrist). A dVRK PSM's joints carry far less and their motors are small
+    /// (3.3 N m yaw and pitch, 0.2-0.33 N m at the instrument, 9.9 N on the insertion): with the
+    /// default inertias its roll could accelerate at 0.8 rad/s^2 and every planned motion would
+    /// lag. Every `panda` and `panda-wrist` joint already gives 97 rad/s^2 or more and keeps
+    /// these numbers; of `ur3-wrist`'s only the instrument roll (0.39 N m on 0.05 kg m^2, the
+    /// slot of a Panda's seventh joint: 7.8 rad/s^2) is lightened.
+    pub fn fitted_to(&self, robot: &Robot) -> SimParams {
+        let mut p = self.clone();
+        for (i, l) in robot.limits().iter().enumerate().take(MAX_DOF) {
+            let k = (l.effort / (MIN_JOINT_ACCELERATION * p.inertia[i])).min(1.0);
+            if k.is_finite() && k > 0.0 {
+                p.inertia[i] *= k;
+                p.stiffness[i] *= k;
+                p.damping[i] *= k;
+                p.friction[i] *= k;
+            }
+        }
+        p
+    }
+}
+
 #[derive(Debug)]
 struct SimArm {
     world_from_base: Isometry3<f64>,
@@ -172,6 +204,7 @@ impl SimCell {
         if dof > MAX_DOF {
             return Err(BackendError::TooManyJoints { dof, max: MAX_DOF });
         }
+        let params = params.fitted_to(&robot);
         let home = robot.home().to_vec();
         let tau_max: Vec<f64> = robot.limits().iter().map(|l| l.effort).collect();
         let make = |arm: Arm| -> Result<SimArm, BackendError> {
@@ -483,6 +516,38 @@ mod tests {
         let m = InstrumentCoupling::default().motors(&[q[7], q[8], q[9]]);
         for (a, b) in s.tool_motors.iter().zip(&m) {
             assert!((a - b).abs() < 1e-12, "{:?} vs {m:?}", s.tool_motors);
+        }
+    }
+
+    /// A PSM cell's joints follow a step on every joint (the roll by 0.5 rad, the insertion by
+    /// 2 cm) within 0.3 s: with the arm's default inertias its 0.33 N m roll motor would
+    /// accelerate at 0.8 rad/s^2 and cover 0.04 rad in that time. The redundant arms' parameters
+    /// are not changed by the fit.
+    #[test]
+    fn a_psm_follows_a_step_on_every_joint_with_its_small_motors() {
+        let plan = Plan::default_plan_for("dvrk-psm");
+        let mut sim = SimCell::new(&plan, SimParams::default()).unwrap();
+        let mut q = sim.state(0).q().to_vec();
+        let step = [0.2, -0.2, 0.02, 0.5, 0.3, -0.3];
+        for (qi, d) in q.iter_mut().zip(step) {
+            *qi += d;
+        }
+        sim.set_target(0, &q, 0.0).unwrap();
+        for _ in 0..300 {
+            sim.write(1e-3).unwrap();
+        }
+        sim.read().unwrap();
+        let s = *sim.state(0);
+        for (i, (d, qi)) in step.iter().zip(&q).enumerate() {
+            assert!(
+                (s.q[i] - qi).abs() < 0.05 * d.abs(),
+                "joint {i}: {} vs {qi}",
+                s.q[i]
+            );
+        }
+        for name in ["panda", "panda-wrist"] {
+            let robot = Robot::builtin(name).unwrap();
+            assert_eq!(SimParams::default().fitted_to(&robot), SimParams::default());
         }
     }
 

@@ -294,7 +294,7 @@ fn parse_plan(body: &[u8]) -> Result<Plan, ApiError> {
 
 async fn check(plan: Plan) -> Result<(Plan, Report), ApiError> {
     tokio::task::spawn_blocking(move || {
-        let report = validate(&plan, ReachSettings::default());
+        let report = validate(&plan, ReachSettings::for_robot(&plan.cell.robot));
         report.map(|r| (plan, r))
     })
     .await

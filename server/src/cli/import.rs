@@ -29,7 +29,7 @@ pub struct LerobotArgs {
     /// A TOML map file: arm, segment_by, [primitives], [joints], [fields] (README: Import).
     #[arg(long)]
     map: Option<PathBuf>,
-    /// The robot model the joints are mapped onto: panda, panda-wrist, ur3-wrist or a URDF
+    /// The robot model the joints are mapped onto: panda, panda-wrist, ur3-wrist, dvrk-psm or a URDF
     /// file (default: the dataset's robot_type when it is a built-in model, else panda-wrist).
     #[arg(long)]
     robot: Option<String>,

@@ -13,7 +13,7 @@ use suture_kinematics::{
 /// Which robot: a built-in name or a URDF path.
 #[derive(Debug, clap::Args)]
 pub struct RobotArg {
-    /// A built-in robot (panda, panda-wrist, ur3-wrist) or the path of a URDF file.
+    /// A built-in robot (panda, panda-wrist, ur3-wrist, dvrk-psm) or the path of a URDF file.
     #[arg(long)]
     robot: String,
     /// Tip link for a URDF (default: its single leaf link).

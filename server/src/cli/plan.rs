@@ -20,7 +20,13 @@ const MAX_DRAWS_PER_PLAN: u64 = 200;
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
     /// Print the default plan (10 stitches along a 10 cm incision) as JSON.
-    Default,
+    Default {
+        /// The cell's robot (a built-in: panda, panda-wrist, ur3-wrist, dvrk-psm). `dvrk-psm`
+        /// gives a cell of two dVRK PSMs with their remote centres above the pad; any other
+        /// name the default cell with that robot.
+        #[arg(long, default_value = "panda-wrist", value_parser = builtin_robot)]
+        robot: String,
+    },
     /// Check a plan: geometry, reachability of every stitch's key poses, then every primitive
     /// of every stitch planned as a run at Go plans it (limits, velocity, clearance).
     Validate {
@@ -59,7 +65,22 @@ pub enum Command {
         /// Largest bite each side (cm; the plan page allows 3, the default needle spans 0.85).
         #[arg(long, default_value_t = 3.0, value_name = "CM")]
         bite_max: f64,
+        /// Draw from the default plan of this robot's cell (as `plan default --robot`).
+        #[arg(long, default_value = "panda-wrist", value_parser = builtin_robot)]
+        robot: String,
     },
+}
+
+/// A built-in robot name, or the list of them.
+fn builtin_robot(name: &str) -> Result<String, String> {
+    if suture_kinematics::BUILTIN_ROBOTS.contains(&name) {
+        Ok(name.to_owned())
+    } else {
+        Err(format!(
+            "no built-in robot {name:?} ({})",
+            suture_kinematics::BUILTIN_ROBOTS.join(", ")
+        ))
+    }
 }
 
 fn read_plan(path: &Path) -> anyhow::Result<Plan> {
@@ -72,14 +93,14 @@ fn read_plan(path: &Path) -> anyhow::Result<Plan> {
 pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
     let mut out = std::io::stdout().lock();
     match cmd {
-        Command::Default => {
-            writeln!(out, "{}", Plan::default_plan().to_json_pretty()?)?;
+        Command::Default { robot } => {
+            writeln!(out, "{}", Plan::default_plan_for(&robot).to_json_pretty()?)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Validate { file, json } => {
             let plan = read_plan(&file)?;
-            let report =
-                validate(&plan, ReachSettings::default()).context("validating the plan")?;
+            let report = validate(&plan, ReachSettings::for_robot(&plan.cell.robot))
+                .context("validating the plan")?;
             if json {
                 writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
             } else {
@@ -97,7 +118,9 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
             out: dir,
             valid_only,
             bite_max,
+            robot,
         } => {
+            let base = Plan::default_plan_for(&robot);
             let mut dist = PlanDistribution::default();
             if bite_max.is_nan() || bite_max.is_infinite() || bite_max <= dist.bite_cm.0 {
                 anyhow::bail!("--bite-max must be a number above {} cm", dist.bite_cm.0);
@@ -112,9 +135,9 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
                 }
                 let s = seed.wrapping_add(k);
                 k += 1;
-                let plan = dist.draw(s);
-                let report =
-                    validate(&plan, ReachSettings::default()).context("validating the plan")?;
+                let plan = dist.draw_from(&base, s);
+                let report = validate(&plan, ReachSettings::for_robot(&plan.cell.robot))
+                    .context("validating the plan")?;
                 if valid_only && !report.valid {
                     continue;
                 }

@@ -47,6 +47,12 @@ pub struct Args {
     /// Model directory (learned trajectory models).
     #[arg(long, default_value = "models", value_name = "DIR")]
     pub models: PathBuf,
+    /// The plan to start with (JSON; default: `suture plan default`). Its cell's robot is the
+    /// server's for its whole run: `PUT /plan` takes plans of that robot only. A dVRK starts
+    /// from `suture plan default --robot dvrk-psm` (with the lab's RCM poses as the bases).
+    /// It must validate.
+    #[arg(long, value_name = "FILE")]
+    pub plan: Option<PathBuf>,
     /// The robot the control loop drives: `sim`, the simulated cell; `crtk`, two arms that speak
     /// CRTK over ROS 2 DDS (`--crtk`; needs the `ros2` feature, which `make build` turns on).
     #[arg(long, value_enum, default_value_t = Backend::Sim)]
@@ -420,6 +426,35 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `--plan FILE`: read, and refused unless it validates (with the findings, as
+/// `suture plan validate` prints them).
+fn starting_plan(path: &std::path::Path) -> anyhow::Result<Plan> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let plan =
+        Plan::from_json(&text).with_context(|| format!("reading plan {}", path.display()))?;
+    let report = suture_planner::validate(
+        &plan,
+        suture_planner::ReachSettings::for_robot(&plan.cell.robot),
+    )
+    .with_context(|| format!("validating {}", path.display()))?;
+    if !report.valid {
+        let findings: Vec<String> = report
+            .diagnostics
+            .iter()
+            .take(5)
+            .map(|d| d.message.clone())
+            .collect();
+        anyhow::bail!(
+            "--plan {}: the plan is invalid ({} finding(s); `suture plan validate` lists them): {}",
+            path.display(),
+            report.diagnostics.len(),
+            findings.join("; ")
+        );
+    }
+    Ok(plan)
+}
+
 async fn serve(args: Args, token: String) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(&args.addr)
         .await
@@ -431,7 +466,10 @@ async fn serve(args: Args, token: String) -> anyhow::Result<()> {
     };
     let addr = listener.local_addr().context("reading the bound address")?;
     let web_dir = args.web_dir.is_dir().then(|| args.web_dir.clone());
-    let plan = Plan::default_plan();
+    let plan = match &args.plan {
+        Some(path) => tokio::task::block_in_place(|| starting_plan(path))?,
+        None => Plan::default_plan(),
+    };
     let mut ros = tokio::task::block_in_place(|| RosSide::start(&args, &plan))?;
     let running = tokio::task::block_in_place(|| {
         start_cell_on(

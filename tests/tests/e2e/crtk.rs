@@ -391,6 +391,65 @@ async fn fault_under_a_motion(server: &Server, fake: &mut Peer, line: &str) -> S
 }
 
 /// Joints that are not the plan's robot model's are a clear error at start.
+/// Two dVRK PSMs over CRTK: fake arms with `dvrk-psm`'s joint names (the dVRK's own
+/// `measured_js` names), at its home with the insertion in metres, and
+/// `serve --backend crtk --plan` of a one-stitch PSM plan: Go enables and homes them and
+/// completes the stitch; every `servo_jp` they took stayed inside the PSM's limits, and the
+/// insertion moved by centimetres (metres on the wire, not radians).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_psm_plan_runs_on_crtk_psms() {
+    let Some(python) = python() else { return };
+    let domain = domain(2);
+    let psm = suture_kinematics::Robot::builtin("dvrk-psm").unwrap();
+    let names: Vec<&str> = psm.joint_names().collect();
+    let mut fake = fake_arms_with(&python, domain, &names, psm.home());
+    let dir = tempfile_dir("crtk-psm");
+    let mut plan: Value = serde_json::from_slice(
+        &Command::new(suture_bin())
+            .args(["plan", "default", "--robot", "dvrk-psm"])
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .unwrap();
+    plan["stitches"].as_array_mut().unwrap().truncate(1);
+    let file = dir.join("psm-plan.json");
+    std::fs::write(&file, plan.to_string()).unwrap();
+    let server = Server::from_command(crtk_server(
+        &dir,
+        domain,
+        &["--plan", file.to_str().unwrap()],
+    ));
+    let robot = server.get("/robot").await;
+    assert_eq!(robot["robot"], "dvrk-psm", "{robot}");
+    let (executing, finished) = server.go_and_watch(Duration::from_secs(120)).await;
+    let task = server.get("/task").await;
+    let finished = finished.unwrap_or_else(|| panic!("the run did not finish: {task}"));
+    assert_eq!(finished["outcome"], "completed", "{finished} {task}");
+    assert_eq!(task["completed_stitches"], 1, "{task}");
+    assert!(!executing.is_empty());
+    let stats = fake_stats(&mut fake);
+    for ns in NS {
+        assert_eq!(commanded(&fake, ns, "enable"), 1, "{ns}");
+        assert_eq!(commanded(&fake, ns, "home"), 1, "{ns}");
+        let a = &stats["arms"][ns];
+        assert!(a["servo_jp"].as_u64().unwrap() > 100, "{stats}");
+        let lo: Vec<f64> = serde_json::from_value(a["target_min"].clone()).unwrap();
+        let hi: Vec<f64> = serde_json::from_value(a["target_max"].clone()).unwrap();
+        for (i, l) in psm.limits().iter().enumerate() {
+            assert!(
+                lo[i] >= l.lower && hi[i] <= l.upper,
+                "{ns} joint {i}: {stats}"
+            );
+        }
+        let travel = hi[2] - lo[2];
+        assert!(
+            (0.005..0.2).contains(&travel),
+            "{ns}: the insertion moved {travel} m: {stats}"
+        );
+    }
+}
+
 #[test]
 fn crtk_arms_with_other_joints_are_refused_at_start() {
     let Some(python) = python() else { return };

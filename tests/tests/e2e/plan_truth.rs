@@ -166,3 +166,100 @@ fn a_plan_whose_insert_cannot_be_planned_is_invalid_and_says_where() {
         );
     }
 }
+
+/// A cell of two dVRK PSMs: `suture plan default --robot dvrk-psm` validates, and
+/// `suture serve --plan` of it runs the PSM model (6 joints, the insertion prismatic, in
+/// metres) and completes the whole default plan in the simulated cell, every entry and exit
+/// within the world's tolerance; a plan of another robot is refused while it runs (the
+/// robot is fixed at start), and a `--plan` that does not validate stops the server at start
+/// with the findings.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cell_of_two_psms_runs_the_default_plan() {
+    let tmp = std::env::temp_dir().join(format!("suture-e2e-psm-{}", std::process::id()));
+    suture_tests::remove_scratch(&tmp);
+    std::fs::create_dir_all(&tmp).unwrap();
+    let out = run(&["plan", "default", "--robot", "dvrk-psm"]);
+    let plan: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(plan["cell"]["robot"], "dvrk-psm");
+    let file = tmp.join("psm.json");
+    std::fs::write(&file, plan.to_string()).unwrap();
+    run(&["plan", "validate", file.to_str().unwrap()]);
+
+    let mut cmd = std::process::Command::new(suture_bin());
+    cmd.args([
+        "serve",
+        "--addr",
+        "127.0.0.1:0",
+        "--sim-speed",
+        "50",
+        "--plan",
+    ])
+    .arg(&file)
+    .arg("--data-dir")
+    .arg(tmp.join("data"))
+    .arg("--models")
+    .arg(tmp.join("models"))
+    .env_remove("SUTURE_TOKEN")
+    .env("RUST_LOG", "warn")
+    .stderr(std::process::Stdio::inherit());
+    let srv = Server::from_command(cmd);
+    let robot = srv.get("/robot").await;
+    assert_eq!(robot["robot"], "dvrk-psm", "{robot}");
+    let names: Vec<&str> = robot["joint_names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(names.len(), 6, "{robot}");
+    assert_eq!(names[2], "outer_insertion", "{robot}");
+    let model = srv.get("/robot/model").await;
+    assert!(
+        model["urdf"]
+            .as_str()
+            .unwrap()
+            .contains("primary/outer_insertion"),
+        "the served cell model is the PSMs'"
+    );
+    let t = Instant::now();
+    let task = run_plan(&srv, &plan, "the PSM default plan").await;
+    assert_completed(&task, 10, "the PSM default plan");
+    eprintln!(
+        "two PSMs: 10 stitches completed in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    // The insertion joint stayed in metres inside its [0, 0.24] m range.
+    let robot = srv.get("/robot").await;
+    for arm in ["primary", "secondary"] {
+        let q = robot["arms"][arm]["q"][2].as_f64().unwrap();
+        assert!((0.05..=0.24).contains(&q), "{arm}: {robot}");
+    }
+
+    let panda = serde_json::from_slice::<Value>(&run(&["plan", "default"]).stdout).unwrap();
+    let (s, v) = srv.call(reqwest::Method::PUT, "/plan", Some(&panda)).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(
+        v.to_string().contains("robot model differs"),
+        "the refusal says why: {v}"
+    );
+
+    // A plan that does not validate (the secondary's RCM 1 m away) stops the server at start.
+    let mut far = plan.clone();
+    far["cell"]["secondary_base"]["position_m"] = json!([0.0, 1.0, 0.2]);
+    let bad = tmp.join("far.json");
+    std::fs::write(&bad, far.to_string()).unwrap();
+    let out = std::process::Command::new(suture_bin())
+        .args(["serve", "--addr", "127.0.0.1:0", "--plan"])
+        .arg(&bad)
+        .arg("--data-dir")
+        .arg(tmp.join("data-bad"))
+        .env_remove("SUTURE_TOKEN")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("the plan is invalid") && err.contains("secondary arm"),
+        "{err}"
+    );
+}

@@ -3281,7 +3281,7 @@ export interface operations {
         parameters: {
             query?: {
                 /** @description A built-in robot (default: the plan's) */
-                robot?: "panda" | "panda-wrist" | "ur3-wrist";
+                robot?: "panda" | "panda-wrist" | "ur3-wrist" | "dvrk-psm";
             };
             header?: never;
             path?: never;

@@ -4,6 +4,7 @@
 // the plan's base pose times `suture kinematics fk` puts it.
 import { describe, expect, it } from "vitest";
 
+import dvrkPsmText from "../../../tests/data/robot_model/dvrk-psm.model.json?raw";
 import fkText from "../../../tests/data/robot_model/fk.json?raw";
 import pandaText from "../../../tests/data/robot_model/panda.model.json?raw";
 import pandaWristText from "../../../tests/data/robot_model/panda-wrist.model.json?raw";
@@ -24,6 +25,7 @@ const models: Record<string, RobotModelJson> = {
   panda: JSON.parse(pandaText) as RobotModelJson,
   "panda-wrist": JSON.parse(pandaWristText) as RobotModelJson,
   "ur3-wrist": JSON.parse(ur3WristText) as RobotModelJson,
+  "dvrk-psm": JSON.parse(dvrkPsmText) as RobotModelJson,
 };
 const base: Record<ArmName, Mat4> = {
   primary: poseToMat(plan.cell.primary_base),
@@ -31,9 +33,11 @@ const base: Record<ArmName, Mat4> = {
 };
 
 describe("the served robot model", () => {
-  it("has a fixture for every robot of fk.json (panda, panda-wrist, ur3-wrist)", () => {
+  it("has a fixture for every robot of fk.json (panda, panda-wrist, ur3-wrist, dvrk-psm)", () => {
     expect(Object.keys(fk.robots).sort()).toEqual(Object.keys(models).sort());
     expect(Object.keys(models)).toContain("ur3-wrist");
+    // The PSM's insertion is a prismatic joint: its fk cases move the tip along the shaft.
+    expect(models["dvrk-psm"]!.urdf).toContain('type="prismatic"');
   });
 
   for (const [robot, json] of Object.entries(models)) {
@@ -58,6 +62,10 @@ describe("the served robot model", () => {
     expect(pw.arms.primary!.toolFrom).toBe(8);
     expect(pw.linkFrames("primary", fk.robots["panda-wrist"]!.cases[0]!.q)).toHaveLength(13);
     expect(new CellModel(models["ur3-wrist"]!).arms.secondary!.toolFrom).toBe(7);
+    // A PSM: thin from its insertion stage (the shaft), not only at the jaw.
+    const psm = new CellModel(models["dvrk-psm"]!);
+    const frames = psm.linkFrames("primary", fk.robots["dvrk-psm"]!.cases[0]!.q);
+    expect(psm.arms.primary!.toolFrom).toBeLessThan(frames.length - 3);
     const p = new CellModel(models.panda!);
     expect(p.arms.primary!.toolFrom).toBeGreaterThan(p.linkFrames("primary", fk.robots.panda!.cases[0]!.q).length - 1);
   });

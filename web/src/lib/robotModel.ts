@@ -1,7 +1,7 @@
 // The cell's robot model as the server serves it (`GET /api/v1/robot/model`): one URDF for both
 // arms, each arm's links prefixed (`primary/panda_link0`) under a `world` link whose fixed joints
 // carry the plan's base poses. The 3D view and its forward kinematics come from this URDF, so
-// every robot the server knows (panda, panda-wrist, ur3-wrist) draws without a copy here.
+// every robot the server knows (panda, panda-wrist, ur3-wrist, dvrk-psm) draws without a copy here.
 
 import { axisAngle, fromXyzRpy, identity, mul, type Mat4 } from "./kinematics";
 import type { ArmName, RobotModel, Vec3 } from "./types";
@@ -164,9 +164,12 @@ export class CellModel {
       const baseAt = joints.findIndex((j) => j.child === arm.base_link);
       if (baseAt < 0) throw new Error(`${arm.base_link} is not on the chain to ${arm.tip_link}`);
       // Link frames are [base, child of joints[baseAt + 1], ...]; the instrument's first link
-      // (instrument_*) starts at its parent (the flange), so the segment from there is thin.
+      // (instrument_*, or a PSM's insertion stage, outer_insertion*) starts at its parent (the
+      // flange, the PSM's pitch link), so the segment from there is thin.
       const links = joints.slice(baseAt + 1).map((j) => j.child.slice(arm.prefix.length));
-      const first = links.findIndex((l) => l.startsWith("instrument") || l.startsWith("tool"));
+      const first = links.findIndex(
+        (l) => l.startsWith("instrument") || l.startsWith("tool") || l.startsWith("outer_insertion"),
+      );
       const toolFrom = first < 0 ? links.length + 1 : first;
       this.arms[arm.arm] = { arm, joints, qIndex, baseAt, toolFrom };
     }
