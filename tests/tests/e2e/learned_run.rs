@@ -52,6 +52,53 @@ fn train_all(export: &Path, models: &Path) {
     }
 }
 
+/// Checks every primitive-arm motion of a run's `executing` events: on its learned model (with
+/// a mean w, not refused), or on the plan with the reason the model's motion was refused; with
+/// `approach_on_model`, the approach and grasp of every stitch, which the models learn well, ran
+/// on the models with the model leading (mean w above the w = 0.05 of a plan-led blend).
+/// Returns how many motions ran on a model.
+fn motions_on_model(executing: &[Value], approach_on_model: bool) -> usize {
+    let primitives: Vec<&Value> = executing
+        .iter()
+        .filter(|e| e["activity"]["activity"] == "primitive")
+        .collect();
+    assert_eq!(primitives.len(), 7 * STITCHES, "{executing:#?}");
+    let mut on_model = 0;
+    for e in &primitives {
+        let kind = e["activity"]["kind"].as_str().unwrap();
+        let refused: Vec<&str> = e["refused_models"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r.as_str().unwrap())
+            .collect();
+        for (i, arm) in ["primary", "secondary"].iter().enumerate() {
+            if !PAIRS.contains(&(kind, arm)) {
+                continue;
+            }
+            let name = format!("{kind}/{arm}: ");
+            if e["sources"][i] == "model" {
+                on_model += 1;
+                assert!(e["mean_w"][i].as_f64().is_some(), "{e}");
+                assert!(!refused.iter().any(|r| r.starts_with(&name)), "{e}");
+            } else {
+                assert!(
+                    refused.iter().any(|r| r.starts_with(&name)),
+                    "{kind}/{arm} ran on the plan without a reason: {e}"
+                );
+            }
+        }
+        if approach_on_model && (kind == "approach" || kind == "grasp") {
+            assert_eq!(e["sources"][0], "model", "{kind} fell back: {e}");
+        }
+        if approach_on_model && kind == "approach" {
+            let w = e["mean_w"][0].as_f64().unwrap();
+            assert!(w > 0.1, "{e}");
+        }
+    }
+    on_model
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[cfg_attr(
     not(feature = "torch"),
@@ -149,44 +196,7 @@ async fn demonstrations_train_models_that_run_a_whole_plan() {
     // follow its path in the tissue and end on it); the approach and grasp of every stitch,
     // which the models learn well, ran on the models, the model leading (mean w above the
     // w = 0.05 of a plan-led blend).
-    let primitives: Vec<&Value> = executing
-        .iter()
-        .filter(|e| e["activity"]["activity"] == "primitive")
-        .collect();
-    assert_eq!(primitives.len(), 7 * STITCHES, "{executing:#?}");
-    let mut on_model = 0;
-    for e in &primitives {
-        let kind = e["activity"]["kind"].as_str().unwrap();
-        let refused: Vec<&str> = e["refused_models"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|r| r.as_str().unwrap())
-            .collect();
-        for (i, arm) in ["primary", "secondary"].iter().enumerate() {
-            if !PAIRS.contains(&(kind, arm)) {
-                continue;
-            }
-            let name = format!("{kind}/{arm}: ");
-            if e["sources"][i] == "model" {
-                on_model += 1;
-                assert!(e["mean_w"][i].as_f64().is_some(), "{e}");
-                assert!(!refused.iter().any(|r| r.starts_with(&name)), "{e}");
-            } else {
-                assert!(
-                    refused.iter().any(|r| r.starts_with(&name)),
-                    "{kind}/{arm} ran on the plan without a reason: {e}"
-                );
-            }
-        }
-        if kind == "approach" || kind == "grasp" {
-            assert_eq!(e["sources"][0], "model", "{kind} fell back: {e}");
-        }
-        if kind == "approach" {
-            let w = e["mean_w"][0].as_f64().unwrap();
-            assert!(w > 0.1, "{e}");
-        }
-    }
+    let on_model = motions_on_model(&executing, true);
     eprintln!(
         "{on_model} of {} primitive-arm motions ran on the learned models",
         9 * STITCHES
@@ -237,6 +247,46 @@ async fn demonstrations_train_models_that_run_a_whole_plan() {
         t_trained.as_secs_f64(),
         t0.elapsed().as_secs_f64()
     );
+    drop(srv);
+
+    // 7. The same models on a cell of two dVRK PSMs, another robot (6 joints, the insertion
+    // prismatic) than the panda-wrist the demonstrations were made on: their task-space motions
+    // are retargeted onto the PSMs by IK and checked like any other. Every stitch completes,
+    // each motion on its model or on the plan with the reason.
+    let out = run(&["plan", "default", "--robot", "dvrk-psm"]);
+    let mut psm: Value = serde_json::from_slice(&out.stdout).unwrap();
+    psm["stitches"] = json!(psm["stitches"].as_array().unwrap()[..STITCHES]);
+    let file = tmp.join("psm.json");
+    std::fs::write(&file, psm.to_string()).unwrap();
+    let mut cmd = Command::new(suture_bin());
+    cmd.args([
+        "serve",
+        "--addr",
+        "127.0.0.1:0",
+        "--sim-speed",
+        "50",
+        "--plan",
+    ])
+    .arg(&file)
+    .arg("--data-dir")
+    .arg(tmp.join("data-psm"))
+    .arg("--models")
+    .arg(&models)
+    .env_remove("SUTURE_TOKEN")
+    .env("RUST_LOG", "warn")
+    .stderr(Stdio::inherit());
+    let srv = Server::from_command(cmd);
+    let (executing, finished) = srv.go_and_watch(Duration::from_secs(600)).await;
+    let task = srv.get("/task").await;
+    let finished = finished.unwrap_or_else(|| panic!("the PSM run never finished: {task}"));
+    assert_eq!(finished["outcome"], "completed", "{finished}\n{task}");
+    assert_eq!(task["completed_stitches"], STITCHES, "{task}");
+    let on_psm = motions_on_model(&executing, false);
+    eprintln!(
+        "two PSMs: {on_psm} of {} primitive-arm motions ran on the panda-wrist demonstrations' models",
+        9 * STITCHES
+    );
+    assert!(on_psm * 2 >= 9 * STITCHES, "{on_psm} on the models");
     drop(srv);
     suture_tests::remove_scratch(&tmp);
 }
