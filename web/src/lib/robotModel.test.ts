@@ -11,7 +11,7 @@ import pandaWristText from "../../../tests/data/robot_model/panda-wrist.model.js
 import planText from "../../../tests/data/robot_model/plan_default.json?raw";
 import ur3WristText from "../../../tests/data/robot_model/ur3-wrist.model.json?raw";
 import { mul, poseToMat, type Mat4 } from "./kinematics";
-import { CellModel, chainTo, parseUrdf, type RobotModelJson } from "./robotModel";
+import { CellModel, chainTo, jointLabels, parseUrdf, type RobotModelJson } from "./robotModel";
 import type { ArmName, Plan } from "./types";
 
 interface FkCase {
@@ -68,6 +68,18 @@ describe("the served robot model", () => {
     expect(psm.arms.primary!.toolFrom).toBeLessThan(frames.length - 3);
     const p = new CellModel(models.panda!);
     expect(p.arms.primary!.toolFrom).toBeGreaterThan(p.linkFrames("primary", fk.robots.panda!.cases[0]!.q).length - 1);
+  });
+});
+
+describe("jointLabels", () => {
+  it("names each arm's joints from the served model, marking prismatic ones in m", () => {
+    expect(jointLabels(models["dvrk-psm"]!, "secondary")).toEqual([
+      "outer_yaw", "outer_pitch", "outer_insertion (m)", "outer_roll", "outer_wrist_pitch", "outer_wrist_yaw",
+    ]);
+    const pw = jointLabels(models["panda-wrist"]!, "primary");
+    expect(pw).toHaveLength(10);
+    expect(pw[0]).toBe("panda_joint1");
+    expect(pw.some((l) => l.endsWith("(m)"))).toBe(false);
   });
 });
 

@@ -207,3 +207,15 @@ export class CellModel {
     return f.length ? f[f.length - 1]! : null;
   }
 }
+
+/** The labels of an arm's joints for plots: each joint's name without the arm prefix, with
+ * "(m)" after a prismatic one (a dVRK PSM's `outer_insertion`; the others are in rad). */
+export function jointLabels(model: RobotModelJson, arm: ArmName): string[] {
+  const a = model.arms.find((x) => x.arm === arm);
+  if (!a) return [];
+  const types = new Map(parseUrdf(model.urdf).joints.map((j) => [j.name, j.type]));
+  return a.joint_names.map((n) => {
+    const short = n.startsWith(a.prefix) ? n.slice(a.prefix.length) : n;
+    return types.get(n) === "prismatic" ? `${short} (m)` : short;
+  });
+}

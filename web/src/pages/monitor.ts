@@ -5,6 +5,7 @@
 import { ApiError, describe, get, post } from "../lib/api";
 import { clear, fmt, h, type Page, toast } from "../lib/dom";
 import { LivePlot } from "../lib/plots";
+import { jointLabels, type RobotModelJson } from "../lib/robotModel";
 import { bus, live, setTask } from "../lib/store";
 import { describeSources } from "../lib/sources";
 import { refreshTask } from "../lib/stream";
@@ -155,12 +156,34 @@ export class MonitorPage implements Page {
 
   private makePlots(): void {
     const at = (k: string) => document.querySelector<HTMLElement>(`[data-plot=${k}]`)!;
-    const n = JOINTS.length; // the panda-wrist's 10; a shorter arm leaves the last series empty
-    this.plots.qp = new LivePlot(at("q-primary"), { title: "primary joints q (rad)", series: JOINTS.slice(0, n) });
-    this.plots.qs = new LivePlot(at("q-secondary"), { title: "secondary joints q (rad)", series: JOINTS.slice(0, n) });
+    // The panda-wrist's 10 until the cell's robot model says which joints the arms have.
+    this.plots.qp = new LivePlot(at("q-primary"), { title: "primary joints q (rad)", series: JOINTS });
+    this.plots.qs = new LivePlot(at("q-secondary"), { title: "secondary joints q (rad)", series: JOINTS });
+    void this.labelJoints();
     this.plots.mu = new LivePlot(at("mu"), { title: "manipulability μ", series: ["primary", "secondary"], colors: ["#3b82f6", "#f59e0b"], capacity: 600 });
     this.plots.cost = new LivePlot(at("cost"), { title: "cost H (joint limits + singularity)", series: ["primary", "secondary"], colors: ["#3b82f6", "#f59e0b"], capacity: 600 });
     this.plots.force = new LivePlot(at("force"), { title: "|external force| (N)", series: ["primary", "secondary"], colors: ["#3b82f6", "#f59e0b"] });
+  }
+
+  /** Rebuilds the joint plots with the served robot model's joint names (a cell of dVRK PSMs
+   * has 6 joints, its insertion in m), so a shorter arm has no empty series. */
+  private async labelJoints(): Promise<void> {
+    try {
+      const model = await get<RobotModelJson>("/robot/model");
+      if (this.disposed) return;
+      const at = (k: string) => document.querySelector<HTMLElement>(`[data-plot=${k}]`);
+      for (const [key, arm, plot] of [["q-primary", "primary", "qp"], ["q-secondary", "secondary", "qs"]] as const) {
+        const labels = jointLabels(model, arm);
+        const el = at(key);
+        if (!el || labels.length === 0 || labels.join() === JOINTS.join()) continue;
+        const unit = labels.some((l) => l.endsWith("(m)")) ? "rad; m where marked" : "rad";
+        this.plots[plot]?.destroy();
+        clear(el);
+        this.plots[plot] = new LivePlot(el, { title: `${arm} joints q (${unit})`, series: labels });
+      }
+    } catch {
+      /* the default labels stay; the header shows the connection state */
+    }
   }
 
   private onTelemetry(t: Telemetry): void {
