@@ -116,7 +116,7 @@ pub enum Error {
     },
     /// The arm's joints are not the plan's robot model's.
     #[error(
-        "the {arm} arm on {namespace} has joints {got:?}, the plan's robot model {robot} has {expected:?}: joint counts and names must match"
+        "the {arm} arm on {namespace} has joints {got:?}, the plan's robot model {robot} has {expected:?}: joint counts and names must match (start the server with `--plan` of a plan whose cell.robot has the arm's joints; `suture plan default --robot dvrk-psm` for a dVRK PSM)"
     )]
     JointMismatch {
         /// The arm's role.

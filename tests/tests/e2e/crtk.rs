@@ -471,6 +471,10 @@ fn crtk_arms_with_other_joints_are_refused_at_start() {
         stderr.contains("joint counts and names must match") && stderr.contains("outer_yaw"),
         "{stderr}"
     );
+    assert!(
+        stderr.contains("--plan") && stderr.contains("dvrk-psm"),
+        "the refusal says how to start a PSM cell: {stderr}"
+    );
 }
 
 /// `--ros2` with the simulator: a Cyclone DDS subscriber sees each arm's joints and tip pose,
