@@ -27,8 +27,17 @@ pub struct OptimizeSettings {
 }
 
 impl Default for OptimizeSettings {
-    /// Shifts up to 2.5 mm in 0.5 mm steps, turns up to 15 degrees in 5 degree steps.
+    /// Shifts up to 2.5 mm in 0.5 mm steps, turns up to 15 degrees in 5 degree steps; the
+    /// cost of the redundant arms ([`ReachSettings::default`]).
     fn default() -> Self {
+        Self::for_robot("panda-wrist")
+    }
+}
+
+impl OptimizeSettings {
+    /// The default search, with the cost and thresholds of a cell of `robot`
+    /// ([`ReachSettings::for_robot`]: a PSM's singularity cost is scaled to its manipulability).
+    pub fn for_robot(robot: &str) -> Self {
         Self {
             max_shift_cm: 0.25,
             shift_step_cm: 0.05,
@@ -37,7 +46,7 @@ impl Default for OptimizeSettings {
             reach: ReachSettings {
                 starts: 1,
                 refine_iterations: 0,
-                ..ReachSettings::default()
+                ..ReachSettings::for_robot(robot)
             },
         }
     }

@@ -388,10 +388,12 @@ pub async fn optimize_plan(
             details: json!({"valid": false, "diagnostics": geometry}),
         });
     }
-    let out = tokio::task::spawn_blocking(move || optimize(&plan, &OptimizeSettings::default()))
-        .await
-        .map_err(ApiError::internal)?
-        .map_err(|e| ApiError::bad_request(e.to_string()))?;
+    let out = tokio::task::spawn_blocking(move || {
+        optimize(&plan, &OptimizeSettings::for_robot(&plan.cell.robot))
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let improvement = if out.before_total.is_finite() && out.before_total > 0.0 {
         Some(1.0 - out.after_total / out.before_total)
     } else {

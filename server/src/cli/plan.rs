@@ -162,7 +162,8 @@ pub fn run(cmd: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Optimize { file, json } => {
             let plan = read_plan(&file)?;
-            let o = optimize(&plan, &OptimizeSettings::default()).context("optimising the plan")?;
+            let o = optimize(&plan, &OptimizeSettings::for_robot(&plan.cell.robot))
+                .context("optimising the plan")?;
             if json {
                 writeln!(out, "{}", serde_json::to_string_pretty(&o)?)?;
             } else {

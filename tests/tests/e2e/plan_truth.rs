@@ -235,6 +235,39 @@ async fn a_cell_of_two_psms_runs_the_default_plan() {
         assert!((0.05..=0.24).contains(&q), "{arm}: {robot}");
     }
 
+    // Plans drawn the way the plan page draws them from the PSM cell, with bites its needle
+    // spans: most do not validate (the layout suits incisions along the pad's long side), and
+    // those that do run (seeds no other test uses).
+    let drawn = tmp.join("drawn");
+    let out = run(&[
+        "plan",
+        "random",
+        "--robot",
+        "dvrk-psm",
+        "--count",
+        "2",
+        "--seed",
+        "20001",
+        "--bite-max",
+        "0.85",
+        "--valid-only",
+        "--out",
+        drawn.to_str().unwrap(),
+    ]);
+    let listed = String::from_utf8_lossy(&out.stdout).into_owned();
+    let files: Vec<&str> = listed
+        .lines()
+        .filter_map(|l| l.split('\t').next())
+        .collect();
+    assert_eq!(files.len(), 2, "{listed}");
+    for f in files {
+        let drawn = read_json(Path::new(f));
+        assert_eq!(drawn["cell"], plan["cell"], "{f}");
+        let n = drawn["stitches"].as_array().unwrap().len();
+        let task = run_plan(&srv, &drawn, f).await;
+        assert_completed(&task, n, f);
+    }
+
     let panda = serde_json::from_slice::<Value>(&run(&["plan", "default"]).stdout).unwrap();
     let (s, v) = srv.call(reqwest::Method::PUT, "/plan", Some(&panda)).await;
     assert_eq!(s, 409, "{v}");
