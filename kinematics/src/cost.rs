@@ -77,6 +77,18 @@ impl ForceCue {
 }
 
 impl HapticCost {
+    /// The default gains for `robot`: `beta_s` divided by the square of
+    /// [`Robot::manipulability_scale`], so a `dvrk-psm`'s `mu = 0.01` costs what a Panda's
+    /// `mu = 0.1` does (0.37) instead of 0.99.
+    pub fn for_robot(robot: &Robot) -> Self {
+        let d = Self::default();
+        let k = robot.manipulability_scale();
+        Self {
+            beta_s: d.beta_s / (k * k),
+            ..d
+        }
+    }
+
     fn validate(&self) -> Result<()> {
         let bad = |what, value, reason| {
             Err(Error::InvalidParameter {

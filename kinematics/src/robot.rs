@@ -111,6 +111,8 @@ pub struct Robot {
     pub(crate) home: Vec<f64>,
     /// Index of `instrument_roll` when the last three joints are the instrument wrist.
     pub(crate) wrist_start: Option<usize>,
+    /// See [`Robot::manipulability_scale`].
+    pub(crate) manipulability_scale: f64,
 }
 
 /// The built-in robot models of the dual-arm cell, shipped as URDF files (see
@@ -156,7 +158,22 @@ const UR3_HOME: [f64; 6] = [0.0, -1.0, 1.2, -1.9, -std::f64::consts::FRAC_PI_2, 
 /// frame's axis, the wrist 0.1 m past the RCM.
 const DVRK_PSM_HOME: [f64; 6] = [0.0, 0.0, 0.12, 0.0, 0.0, 0.0];
 
+/// How much smaller a `dvrk-psm`'s manipulability is than the redundant arms' at comparable
+/// margins: its `mu = |det J|` has no redundant joint to spread, and its translation rows
+/// scale with the insertion depth (`mu` is about 0.015 at the 12 cm of its home, where the
+/// 10-joint `panda-wrist` sits at 0.3-0.5 on the default plan). See
+/// [`Robot::manipulability_scale`].
+const DVRK_PSM_MANIPULABILITY_SCALE: f64 = 0.1;
+
 impl Robot {
+    /// What this robot's manipulability counts for against the redundant arms the thesis'
+    /// thresholds were set on: 1 for every model but `dvrk-psm` (0.1) and URDFs. A threshold or
+    /// gain in `mu` is scaled by it (`HapticCost::for_robot`, the validator's `mu >= 0.015`):
+    /// with the Panda's, every PSM pose would be "near singular" and cost 0.98.
+    pub fn manipulability_scale(&self) -> f64 {
+        self.manipulability_scale
+    }
+
     /// A built-in model by name: `panda` (7-DOF, flange), `panda-wrist` (10-DOF, tool tip),
     /// `ur3-wrist` (9-DOF, tool tip), `dvrk-psm` (6-DOF: the dVRK PSM with a large needle
     /// driver, from the dVRK's modified DH table, base at the remote centre of motion, tip
@@ -182,6 +199,9 @@ impl Robot {
         robot.name = name.to_owned();
         robot.home.iter_mut().for_each(|q| *q = 0.0);
         robot.home[..arm_home.len()].copy_from_slice(arm_home);
+        if name == "dvrk-psm" {
+            robot.manipulability_scale = DVRK_PSM_MANIPULABILITY_SCALE;
+        }
         Ok(robot)
     }
 
@@ -359,6 +379,7 @@ impl Robot {
             joints,
             tip_offset: pending,
             wrist_start,
+            manipulability_scale: 1.0,
         })
     }
 

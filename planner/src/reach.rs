@@ -55,24 +55,17 @@ impl Default for ReachSettings {
     }
 }
 
-/// How much smaller the manipulability of a `dvrk-psm` is than that of the cell's redundant arms
-/// at comparable margins: its `mu = |det J|` has no redundancy to spread, and its translation rows
-/// scale with the insertion depth (`mu` is about 0.015 at the 12 cm of its home, where the
-/// 10-joint `panda-wrist` sits at 0.3-0.5 on the default plan). The Panda's thresholds, `mu >=
-/// 0.015` and `beta_s = -100`, would call every PSM pose near-singular and cost 0.98 at each.
-pub const PSM_MANIPULABILITY_SCALE: f64 = 0.1;
-
 impl ReachSettings {
     /// The settings for a cell of `robot` (a built-in name): [`ReachSettings::default`], with
-    /// the manipulability threshold and `beta_s` of (22) scaled for a `dvrk-psm` by
-    /// [`PSM_MANIPULABILITY_SCALE`] (`mu >= 0.0015`; `mu = 0.01` then costs 0.37 as `mu = 0.1`
-    /// does for a Panda).
+    /// the manipulability threshold scaled by the robot's
+    /// [`Robot::manipulability_scale`] and the cost [`HapticCost::for_robot`] (a `dvrk-psm`:
+    /// `mu >= 0.0015`, `beta_s = -10000`). An unknown name keeps the defaults (validation then
+    /// reports the robot).
     pub fn for_robot(robot: &str) -> Self {
         let mut s = Self::default();
-        if robot == "dvrk-psm" {
-            let k = PSM_MANIPULABILITY_SCALE;
-            s.min_manipulability *= k;
-            s.cost.beta_s /= k * k;
+        if let Ok(r) = Robot::builtin(robot) {
+            s.min_manipulability *= r.manipulability_scale();
+            s.cost = HapticCost::for_robot(&r);
         }
         s
     }

@@ -533,8 +533,8 @@ impl CellFrames {
         CellFrames {
             tf: model.tf_frames(),
             ws: robot.workspace(),
+            cost: HapticCost::for_robot(&robot),
             robot,
-            cost: HapticCost::default(),
         }
     }
 

@@ -433,7 +433,7 @@ impl TeleopIk {
         let robot = self.robot.clone();
         let a = &mut self.arms[k];
         let (mut force, torque, cost) =
-            match HapticCost::default().force_cue(&robot, &a.q, &mut a.ws) {
+            match HapticCost::for_robot(&robot).force_cue(&robot, &a.q, &mut a.ws) {
                 Ok(cue) => {
                     let w = cue.wrench;
                     let f = a.world_from_base * Vector3::new(w[0], w[1], w[2]);

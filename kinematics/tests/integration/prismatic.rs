@@ -338,6 +338,33 @@ fn joint_distance_counts_a_slide_in_radian_equivalents() {
     assert!((panda.joint_distance(&x, &y) - 0.5).abs() < 1e-12);
 }
 
+/// A PSM's manipulability counts a tenth of the redundant arms': `HapticCost::for_robot`
+/// divides `beta_s` by 0.01, so at the PSM's home (mu about 0.015) the singularity cost (22) is
+/// small, where the Panda's gains would charge about 0.98 for every PSM pose.
+#[test]
+fn a_psms_singularity_cost_is_scaled_to_its_manipulability() {
+    let psm = Robot::builtin("dvrk-psm").unwrap();
+    assert_eq!(psm.manipulability_scale(), 0.1);
+    for name in ["panda", "panda-wrist", "ur3-wrist"] {
+        let r = Robot::builtin(name).unwrap();
+        assert_eq!(r.manipulability_scale(), 1.0, "{name}");
+        assert_eq!(HapticCost::for_robot(&r), HapticCost::default(), "{name}");
+    }
+    let cost = HapticCost::for_robot(&psm);
+    assert!((cost.beta_s - -10_000.0).abs() < 1e-9);
+    let mut ws = psm.workspace();
+    let q = psm.home().to_vec();
+    let mu = psm.manipulability(&q, &mut ws).unwrap();
+    assert!((0.005..0.05).contains(&mu), "{mu}");
+    let scaled = cost.terms(&psm, &q, &mut ws).unwrap();
+    assert!((scaled.singularity - (-10_000.0 * mu * mu).exp()).abs() < 1e-12);
+    let pandas = HapticCost::default().terms(&psm, &q, &mut ws).unwrap();
+    assert!(
+        pandas.singularity > 0.97 && scaled.singularity < 0.3,
+        "{pandas:?} {scaled:?}"
+    );
+}
+
 /// The IK's limit margin is rad for a revolute joint and rad-equivalents for a prismatic one:
 /// 0.03 keeps a PSM's insertion 3 mm (not 3 cm) inside its range.
 #[test]

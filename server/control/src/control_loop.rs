@@ -1100,7 +1100,7 @@ pub fn arm_cues(
     ws: &mut suture_kinematics::Workspace,
     frame: &Telemetry,
 ) -> [ArmCues; ARMS] {
-    let cost = suture_kinematics::HapticCost::default();
+    let cost = suture_kinematics::HapticCost::for_robot(robot);
     let mut out = [ArmCues::NONE; ARMS];
     for (o, s) in out.iter_mut().zip(&frame.arms) {
         if let Ok(cue) = cost.force_cue(robot, s.q(), ws) {

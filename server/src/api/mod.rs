@@ -53,7 +53,7 @@ pub async fn robot(State(st): State<AppState>) -> Result<Json<dto::RobotView>, A
     let t = *st.telemetry.borrow();
     let robot = st.control.robot.clone();
     let mut ws = robot.workspace();
-    let cost = HapticCost::default();
+    let cost = HapticCost::for_robot(&robot);
     let ik_mode: dto::IkModeName = teleop::IkMode::load(&st.ik_mode).into();
     let mut arm = |a: usize| -> Result<dto::ArmView, ApiError> {
         let s = &t.arms[a];
