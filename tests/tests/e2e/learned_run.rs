@@ -258,24 +258,7 @@ async fn demonstrations_train_models_that_run_a_whole_plan() {
     psm["stitches"] = json!(psm["stitches"].as_array().unwrap()[..STITCHES]);
     let file = tmp.join("psm.json");
     std::fs::write(&file, psm.to_string()).unwrap();
-    let mut cmd = Command::new(suture_bin());
-    cmd.args([
-        "serve",
-        "--addr",
-        "127.0.0.1:0",
-        "--sim-speed",
-        "50",
-        "--plan",
-    ])
-    .arg(&file)
-    .arg("--data-dir")
-    .arg(tmp.join("data-psm"))
-    .arg("--models")
-    .arg(&models)
-    .env_remove("SUTURE_TOKEN")
-    .env("RUST_LOG", "warn")
-    .stderr(Stdio::inherit());
-    let srv = Server::from_command(cmd);
+    let srv = Server::start_on(&tmp.join("data-psm"), &models, 50.0, Some(&file));
     let (executing, finished) = srv.go_and_watch(Duration::from_secs(600)).await;
     let task = srv.get("/task").await;
     let finished = finished.unwrap_or_else(|| panic!("the PSM run never finished: {task}"));

@@ -185,24 +185,7 @@ async fn a_cell_of_two_psms_runs_the_default_plan() {
     std::fs::write(&file, plan.to_string()).unwrap();
     run(&["plan", "validate", file.to_str().unwrap()]);
 
-    let mut cmd = std::process::Command::new(suture_bin());
-    cmd.args([
-        "serve",
-        "--addr",
-        "127.0.0.1:0",
-        "--sim-speed",
-        "50",
-        "--plan",
-    ])
-    .arg(&file)
-    .arg("--data-dir")
-    .arg(tmp.join("data"))
-    .arg("--models")
-    .arg(tmp.join("models"))
-    .env_remove("SUTURE_TOKEN")
-    .env("RUST_LOG", "warn")
-    .stderr(std::process::Stdio::inherit());
-    let srv = Server::from_command(cmd);
+    let srv = Server::start_on(&tmp.join("data"), &tmp.join("models"), 50.0, Some(&file));
     let robot = srv.get("/robot").await;
     assert_eq!(robot["robot"], "dvrk-psm", "{robot}");
     let names: Vec<&str> = robot["joint_names"]

@@ -42,10 +42,19 @@ impl Drop for Server {
 impl Server {
     /// `suture serve --addr 127.0.0.1:0 --sim-speed SPEED --data-dir DATA --models MODELS`.
     pub fn start(data: &Path, models: &Path, sim_speed: f64) -> Self {
+        Self::start_on(data, models, sim_speed, None)
+    }
+
+    /// [`Server::start`], with `--plan PLAN` when given (the plan, and so the cell's robot,
+    /// the server starts on).
+    pub fn start_on(data: &Path, models: &Path, sim_speed: f64, plan: Option<&Path>) -> Self {
         let mut cmd = Command::new(suture_bin());
         cmd.args(["serve", "--addr", "127.0.0.1:0", "--sim-speed"])
-            .arg(sim_speed.to_string())
-            .arg("--data-dir")
+            .arg(sim_speed.to_string());
+        if let Some(plan) = plan {
+            cmd.arg("--plan").arg(plan);
+        }
+        cmd.arg("--data-dir")
             .arg(data)
             .arg("--models")
             .arg(models)
